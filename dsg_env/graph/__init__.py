@@ -1,0 +1,28 @@
+"""The scene-graph layer: the :class:`SceneGraph` type, its JSON/GraphML export, the relation
+vocabulary and the fixed-size encoding for observations."""
+
+from dsg_env.graph.encode import EncoderConfig, GraphEncoder, to_gym_graph
+from dsg_env.graph.scene_graph import (
+    NODE_STATES,
+    SCHEMA_VERSION,
+    Edge,
+    GraphDiff,
+    GraphFormatError,
+    ObjectNode,
+    RemovedNode,
+    SceneGraph,
+)
+
+__all__ = [
+    "NODE_STATES",
+    "SCHEMA_VERSION",
+    "Edge",
+    "EncoderConfig",
+    "GraphDiff",
+    "GraphEncoder",
+    "GraphFormatError",
+    "ObjectNode",
+    "RemovedNode",
+    "SceneGraph",
+    "to_gym_graph",
+]
