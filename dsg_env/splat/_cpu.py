@@ -1,0 +1,337 @@
+"""Fast CPU backend: tiled front-to-back compositing with hand-written numba forward/backward kernels.
+
+The projection (EWA, 2D covariance, conic) stays in torch (``_torch_ref.project_gaussians``,
+differentiable by autograd, so gradients reach means, quats, scales and viewmats); only the
+compositing runs here, inside :class:`_RasterizeToPixels` (a ``torch.autograd.Function``).
+
+Layout: the image is cut into ``tile_size`` square tiles; each tile holds the ids of the Gaussians
+whose footprint box meets it, front to back (binning walks the Gaussians in depth order). A tile is
+one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels of the Gaussian's box
+only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
+walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
+one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
+Arithmetic inside the kernels is float64. Kernels are compiled once per machine (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+import torch
+from torch import Tensor
+
+from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection, depth_order, pixel_bboxes
+
+__all__ = ["rasterize_cpu", "warmup"]
+
+
+@nb.njit(cache=True)
+def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no cover - numba
+    n_tiles = ntx * nty
+    C = cam_start.shape[0] - 1
+    counts = np.zeros(C * n_tiles + 1, np.int64)
+    for c in range(C):
+        for k in range(cam_start[c], cam_start[c + 1]):
+            g = order_flat[k]
+            x0, x1, y0, y1 = boxes[c, g, 0], boxes[c, g, 1], boxes[c, g, 2], boxes[c, g, 3]
+            if x1 <= x0 or y1 <= y0:
+                continue
+            for ty in range(y0 // tile_size, (y1 - 1) // tile_size + 1):
+                for tx in range(x0 // tile_size, (x1 - 1) // tile_size + 1):
+                    counts[c * n_tiles + ty * ntx + tx + 1] += 1
+    offsets = np.cumsum(counts)
+    fill = offsets[:-1].copy()
+    ids = np.empty(offsets[-1], np.int32)
+    for c in range(C):
+        for k in range(cam_start[c], cam_start[c + 1]):
+            g = order_flat[k]
+            x0, x1, y0, y1 = boxes[c, g, 0], boxes[c, g, 1], boxes[c, g, 2], boxes[c, g, 3]
+            if x1 <= x0 or y1 <= y0:
+                continue
+            for ty in range(y0 // tile_size, (y1 - 1) // tile_size + 1):
+                for tx in range(x0 // tile_size, (x1 - 1) // tile_size + 1):
+                    t = c * n_tiles + ty * ntx + tx
+                    ids[fill[t]] = g
+                    fill[t] += 1
+    return offsets, ids
+
+
+@nb.njit(parallel=True, cache=True)
+def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+             alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
+    K = colors.shape[2]
+    n_tiles = offsets.shape[0] - 1
+    per_cam = n_tiles // out.shape[0]
+    for job in nb.prange(n_tiles):
+        c = job // per_cam
+        t = job % per_cam
+        px0 = (t % ntx) * tile_size
+        py0 = (t // ntx) * tile_size
+        px1 = min(px0 + tile_size, width)
+        py1 = min(py0 + tile_size, height)
+        tw = px1 - px0
+        npix = tw * (py1 - py0)
+        trans = np.ones(npix)
+        acc = np.zeros((npix, K))
+        done = np.zeros(npix, np.bool_)
+        lst = np.zeros(npix, np.int32)
+        ndone = 0
+        start = offsets[job]
+        for j in range(start, offsets[job + 1]):
+            if ndone == npix:
+                break
+            g = ids[j]
+            bx0 = max(boxes[c, g, 0], px0)
+            bx1 = min(boxes[c, g, 1], px1)
+            by0 = max(boxes[c, g, 2], py0)
+            by1 = min(boxes[c, g, 3], py1)
+            mx = np.float64(means2d[c, g, 0])
+            my = np.float64(means2d[c, g, 1])
+            ca = np.float64(conics[c, g, 0])
+            cb = np.float64(conics[c, g, 1])
+            cc = np.float64(conics[c, g, 2])
+            o = np.float64(opac[c, g])
+            # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
+            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            for py in range(by0, by1):
+                dy = my - (py + 0.5)
+                row = (py - py0) * tw - px0
+                for px in range(bx0, bx1):
+                    p = row + px
+                    if done[p]:
+                        continue
+                    dx = mx - (px + 0.5)
+                    sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+                    if sigma < 0.0 or sigma > sig_max:
+                        continue
+                    alpha = min(ALPHA_MAX, o * math.exp(-sigma))
+                    if alpha < alpha_min:
+                        continue
+                    next_t = trans[p] * (1.0 - alpha)
+                    if next_t <= t_min:
+                        done[p] = True
+                        ndone += 1
+                        continue
+                    w = alpha * trans[p]
+                    for k in range(K):
+                        acc[p, k] += colors[c, g, k] * w
+                    trans[p] = next_t
+                    lst[p] = j - start + 1
+        for py in range(py0, py1):
+            for px in range(px0, px1):
+                p = (py - py0) * tw + (px - px0)
+                for k in range(K):
+                    out[c, py, px, k] = acc[p, k]
+                t_final[c, py, px] = trans[p]
+                last[c, py, px] = lst[p]
+
+
+@nb.njit(parallel=True, cache=True)
+def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+              alpha_min, t_final, last, v_out, v_alpha, g_pairs):  # pragma: no cover - numba
+    K = colors.shape[2]
+    n_tiles = offsets.shape[0] - 1
+    per_cam = n_tiles // t_final.shape[0]
+    for job in nb.prange(n_tiles):
+        c = job // per_cam
+        t = job % per_cam
+        px0 = (t % ntx) * tile_size
+        py0 = (t // ntx) * tile_size
+        px1 = min(px0 + tile_size, width)
+        py1 = min(py0 + tile_size, height)
+        tw = px1 - px0
+        npix = tw * (py1 - py0)
+        trans = np.empty(npix)
+        tfin = np.empty(npix)
+        lst = np.empty(npix, np.int32)
+        va = np.empty(npix)
+        vo = np.empty((npix, K))
+        buf = np.zeros((npix, K))
+        max_last = 0
+        for py in range(py0, py1):
+            for px in range(px0, px1):
+                p = (py - py0) * tw + (px - px0)
+                trans[p] = t_final[c, py, px]
+                tfin[p] = t_final[c, py, px]
+                lst[p] = last[c, py, px]
+                max_last = max(max_last, lst[p])
+                va[p] = v_alpha[c, py, px]
+                for k in range(K):
+                    vo[p, k] = v_out[c, py, px, k]
+        start = offsets[job]
+        gcol = np.empty(K)
+        for jj in range(max_last - 1, -1, -1):
+            j = start + jj
+            g = ids[j]
+            bx0 = max(boxes[c, g, 0], px0)
+            bx1 = min(boxes[c, g, 1], px1)
+            by0 = max(boxes[c, g, 2], py0)
+            by1 = min(boxes[c, g, 3], py1)
+            mx = np.float64(means2d[c, g, 0])
+            my = np.float64(means2d[c, g, 1])
+            ca = np.float64(conics[c, g, 0])
+            cb = np.float64(conics[c, g, 1])
+            cc = np.float64(conics[c, g, 2])
+            o = np.float64(opac[c, g])
+            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            gmx = 0.0
+            gmy = 0.0
+            ga = 0.0
+            gb = 0.0
+            gc = 0.0
+            go = 0.0
+            for k in range(K):
+                gcol[k] = 0.0
+            for py in range(by0, by1):
+                dy = my - (py + 0.5)
+                row = (py - py0) * tw - px0
+                for px in range(bx0, bx1):
+                    p = row + px
+                    if jj >= lst[p]:
+                        continue
+                    dx = mx - (px + 0.5)
+                    sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+                    if sigma < 0.0 or sigma > sig_max:
+                        continue
+                    vis = math.exp(-sigma)
+                    alpha = min(ALPHA_MAX, o * vis)
+                    if alpha < alpha_min:
+                        continue
+                    ra = 1.0 / (1.0 - alpha)
+                    tp = trans[p] * ra  # transmittance in front of this Gaussian
+                    trans[p] = tp
+                    fac = alpha * tp
+                    v_a = tfin[p] * ra * va[p]  # d(1 - T_final)/d alpha
+                    for k in range(K):
+                        col = colors[c, g, k]
+                        gcol[k] += fac * vo[p, k]
+                        v_a += (col * tp - buf[p, k] * ra) * vo[p, k]
+                        buf[p, k] += col * fac
+                    if o * vis <= ALPHA_MAX:
+                        v_sigma = -o * vis * v_a
+                        gmx += v_sigma * (ca * dx + cb * dy)
+                        gmy += v_sigma * (cb * dx + cc * dy)
+                        ga += 0.5 * v_sigma * dx * dx
+                        gb += v_sigma * dx * dy
+                        gc += 0.5 * v_sigma * dy * dy
+                        go += vis * v_a
+            g_pairs[j, 0] = gmx
+            g_pairs[j, 1] = gmy
+            g_pairs[j, 2] = ga
+            g_pairs[j, 3] = gb
+            g_pairs[j, 4] = gc
+            g_pairs[j, 5] = go
+            for k in range(K):
+                g_pairs[j, 6 + k] = gcol[k]
+
+
+@nb.njit(parallel=True, cache=True)
+def _reduce_pairs(g_pairs, offsets, ids, n_cams, n_gauss):  # pragma: no cover - numba
+    per_cam = (offsets.shape[0] - 1) // n_cams
+    out = np.zeros((n_cams, n_gauss, g_pairs.shape[1]))
+    for c in nb.prange(n_cams):
+        for j in range(offsets[c * per_cam], offsets[(c + 1) * per_cam]):
+            g = ids[j]
+            for q in range(g_pairs.shape[1]):
+                out[c, g, q] += g_pairs[j, q]
+    return out
+
+
+def _np(x: Tensor) -> np.ndarray:
+    return x.detach().contiguous().numpy()
+
+
+class _RasterizeToPixels(torch.autograd.Function):
+    """Compositing of projected Gaussians; gradients to means2d, conics, opacities and colors."""
+
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, colors, boxes, offsets, ids, width, height, tile_size,
+                ntx, alpha_min, t_min):
+        C, _, K = colors.shape
+        out = np.zeros((C, height, width, K), dtype=np.float64)
+        t_final = np.ones((C, height, width), dtype=np.float64)
+        last = np.zeros((C, height, width), dtype=np.int32)
+        args = (_np(means2d), _np(conics), _np(opacities), _np(colors), boxes, offsets, ids)
+        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, t_final, last)
+        ctx.args = args
+        ctx.geom = (width, height, tile_size, ntx, alpha_min)
+        ctx.t_final, ctx.last = t_final, last
+        ctx.dtype = colors.dtype
+        render = torch.from_numpy(out).to(colors.dtype)
+        alphas = torch.from_numpy(1.0 - t_final).to(colors.dtype)
+        return render, alphas
+
+    @staticmethod
+    def backward(ctx, v_render, v_alphas):
+        means2d, conics, opac, colors, boxes, offsets, ids = ctx.args
+        C, N, K = colors.shape
+        v_out = np.ascontiguousarray(v_render.detach().double().numpy())
+        v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
+        g_pairs = np.zeros((ids.shape[0], 6 + K))
+        width, height, tile_size, ntx, alpha_min = ctx.geom
+        _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+                  alpha_min, ctx.t_final, ctx.last, v_out, v_alpha, g_pairs)
+        grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
+        return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
+                None, None, None, None, None, None, None, None, None)
+
+
+def rasterize_cpu(
+    proj: Projection,
+    colors: Tensor,
+    width: int,
+    height: int,
+    tile_size: int = 16,
+    truncate: bool = True,
+) -> tuple[Tensor, Tensor, dict]:
+    """Composite projected Gaussians with the numba kernels (same contract as ``rasterize_pairs``).
+
+    Args:
+        proj: projected Gaussians (CPU tensors).
+        colors: ``[C, N, K]`` per-camera features.
+        width: image width W.
+        height: image height H.
+        tile_size: tile edge in pixels.
+        truncate: False disables the 1/255 threshold and the early stop (exact gradient checks).
+
+    Returns:
+        ``(render [C, H, W, K], alphas [C, H, W, 1], info)`` without background; ``info`` holds
+        ``tile_offsets`` and ``n_isects`` (number of tile-Gaussian pairs).
+    """
+    if tile_size < 1:
+        raise ValueError(f"tile_size must be >= 1, got {tile_size}")
+    C = colors.shape[0]
+    ntx = (width + tile_size - 1) // tile_size
+    nty = (height + tile_size - 1) // tile_size
+    boxes = pixel_bboxes(proj.means2d, proj.radii, width, height).numpy()
+    orders = depth_order(proj.depths, proj.radii)
+    cam_start = np.zeros(C + 1, np.int64)
+    cam_start[1:] = np.cumsum([len(o) for o in orders])
+    order_flat = torch.cat(orders).numpy() if C else np.zeros(0, np.int64)
+    offsets, ids = _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty)
+    alpha_min = ALPHA_MIN if truncate else 0.0
+    t_min = T_MIN if truncate else 0.0
+    render, alphas = _RasterizeToPixels.apply(
+        proj.means2d, proj.conics, proj.opacities, colors, boxes, offsets, ids, width, height,
+        tile_size, ntx, alpha_min, t_min,
+    )
+    info = {"tile_offsets": offsets, "n_isects": int(ids.shape[0]), "tile_size": tile_size}
+    return render, alphas[..., None], info
+
+
+def warmup() -> None:
+    """Compile (or load from the numba cache) the kernels for float32 and float64 on a tiny scene."""
+    from dsg_env.splat._torch_ref import project_gaussians
+
+    for dtype in (torch.float32, torch.float64):
+        means = torch.tensor([[0.0, 0.0, 2.0]], dtype=dtype, requires_grad=True)
+        quats = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=dtype)
+        scales = torch.full((1, 3), 0.1, dtype=dtype)
+        opac = torch.tensor([0.8], dtype=dtype)
+        view = torch.eye(4, dtype=dtype)[None]
+        K = torch.tensor([[[8.0, 0, 4], [0, 8.0, 4], [0, 0, 1]]], dtype=dtype)
+        proj = project_gaussians(means, quats, scales, opac, view, K, 8, 8)
+        render, alphas, _ = rasterize_cpu(proj, torch.ones(1, 1, 3, dtype=dtype), 8, 8, tile_size=4)
+        (render.sum() + alphas.sum()).backward()
