@@ -1,0 +1,529 @@
+"""Spatial relation reasoning over candidate pairs (paper, Section "Spatial Relationship Reasoning").
+
+"For each candidate pair, the 3D geometric information, semantic labels, and multi-granularity
+visual descriptions are jointly provided to the LLM ... The LLM combines geometric cues, including
+relative position, height difference, and spatial overlap, with the visual context." Two reasoners
+decide one relation (or none) per candidate pair, in the vocabulary of :mod:`dsg_env.graph.vocab`:
+
+- :class:`LLMReasoner`: the paper's method through an OpenAI-compatible chat API; with
+  ``visual_context=False`` it gets labels and geometry only (the paper's "w/o visual context").
+- :class:`GeometricReasoner`: the offline default, deterministic rules on the boxes and points.
+
+:func:`reason_relations` is the entry the pipeline calls: candidates -> descriptions -> reasoning.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from dsg_env.graph.vocab import ABOVE, BELOW, IN, NEXT_TO, NONE, ON, PREDICATES, UNDER, check_predicate
+from dsg_env.relations.candidates import CandidateConfig, CandidatePair, candidate_pairs
+from dsg_env.relations.describe import ObjectDescription, context_box, mask_box
+from dsg_env.relations.llm_client import ChatClient, LLMError, image_part, text_part
+from dsg_env.relations.objects import RelationObject
+from dsg_env.relations.relation import AnswerError, Failure, Relation, parse_json_answer
+
+__all__ = [
+    "GeometricConfig",
+    "GeometricReasoner",
+    "LLMReasoner",
+    "LLMReasonerConfig",
+    "Reasoner",
+    "RelationConfig",
+    "RelationReport",
+    "reason_relations",
+]
+
+
+class Reasoner(Protocol):
+    """What :func:`reason_relations` needs from a reasoner."""
+
+    name: str
+    failures: list[Failure]
+    wants_descriptions: bool
+
+    def reason(
+        self,
+        pair: CandidatePair,
+        a: RelationObject,
+        b: RelationObject,
+        desc_a: ObjectDescription | None = None,
+        desc_b: ObjectDescription | None = None,
+    ) -> Relation | None: ...
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometric reasoner
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GeometricConfig:
+    """Thresholds of the geometric rules (metres and fractions; "footprint" = the box's xy rectangle).
+
+    Attributes:
+        support_gap: ``on`` needs ``|subject bottom - object top| <= support_gap``; above/below need
+            a vertical gap larger than it ("not touching").
+        min_footprint_overlap: ``on``/``under``: fraction of the subject's footprint over the
+            object's footprint; ``above``/``below``: overlap over the smaller footprint.
+        min_contained: ``in``: fraction of the subject's box volume inside the object's box.
+        floor_tol: ``under``: the subject's bottom within this of the object's bottom (both stand
+            on the same floor, the object reaching down around the subject: legs, sides).
+        roof_min_points: ``under``: at least this many object points above the subject's top,
+            within its footprint (the underside). Without them a contained subject is ``in``.
+        roof_shrink: the footprint used for the roof test is shrunk by this fraction per side
+            (table legs touching the subject's sides are not a roof).
+        min_level_overlap: ``next to``: overlap of the two height intervals over the shorter one.
+        max_side_gap: ``next to``: largest horizontal gap between the footprints.
+        max_side_footprint_overlap: ``next to``: footprints may overlap at most this fraction of the
+            smaller one (side by side, not stacked).
+        max_vertical_gap: ``above``/``below``: largest vertical gap.
+        evidence_bonus: confidence added when the context crop of the subject shows the object
+            where the predicate puts it (``on``: below; ``under``: above; ``next to``: left/right).
+    """
+
+    support_gap: float = 0.03
+    min_footprint_overlap: float = 0.4
+    min_contained: float = 0.5
+    floor_tol: float = 0.04
+    roof_min_points: int = 3
+    roof_shrink: float = 0.1
+    min_level_overlap: float = 0.5
+    max_side_gap: float = 0.15
+    max_side_footprint_overlap: float = 0.2
+    max_vertical_gap: float = 1.0
+    evidence_bonus: float = 0.1
+
+
+def _footprint_overlap(a: RelationObject, b: RelationObject) -> float:
+    lo = np.maximum(a.box.min[:2], b.box.min[:2])
+    hi = np.minimum(a.box.max[:2], b.box.max[:2])
+    return float(np.prod(np.clip(hi - lo, 0.0, None)))
+
+
+def _area(o: RelationObject) -> float:
+    return float(np.prod(o.box.size[:2]))
+
+
+def _frac(num: float, den: float) -> float:
+    return num / den if den > 1e-12 else 0.0
+
+
+def _side_gap(a: RelationObject, b: RelationObject) -> float:
+    g = np.maximum(0.0, np.maximum(a.box.min[:2] - b.box.max[:2], b.box.min[:2] - a.box.max[:2]))
+    return float(np.hypot(*g))
+
+
+def _contained(s: RelationObject, o: RelationObject) -> float:
+    lo, hi = np.maximum(s.box.min, o.box.min), np.minimum(s.box.max, o.box.max)
+    return _frac(float(np.prod(np.clip(hi - lo, 0.0, None))), s.box.volume)
+
+
+_EXPECTED_DIRECTION = {ON: {"below"}, UNDER: {"above"}, ABOVE: {"below"}, BELOW: {"above"},
+                       NEXT_TO: {"left", "right"}, IN: {"left", "right", "above", "below"}}
+
+
+class GeometricReasoner:
+    """Deterministic relations from geometry (the offline default).
+
+    Rules for a pair, the smaller object (by box volume) tried as subject first, first match wins:
+
+    1. ``under``: the subject's footprint lies under the object's (``min_footprint_overlap``), the
+       object has points above the subject's top within the (shrunk) footprint, reaches down to the
+       subject's level and both bottoms are within ``floor_tol`` (a box under a table).
+    2. ``in``: the subject's box is at least ``min_contained`` inside the object's box and the
+       subject is the smaller (an apple in a bowl).
+    3. ``on``: the subject's bottom face is within ``support_gap`` of the object's top face, its
+       centre is above that face, and its footprint overlaps the object's (a mug on a table).
+    4. ``above`` / ``below``: footprints overlap, a vertical gap in ``(support_gap,
+       max_vertical_gap]``; the smaller object is the subject (a shelf above a counter).
+    5. ``next to``: height intervals overlap (``min_level_overlap``), footprints do not overlap much
+       and are within ``max_side_gap``; the smaller object is the subject (a book next to a lamp).
+
+    Confidence is ``0.5 + 0.4 * score`` (score: the rule's overlap or containment fraction, for
+    ``next to`` one minus the relative gap), plus ``evidence_bonus`` when the subject's context
+    description shows the object in the expected image direction. Descriptions never change the
+    predicate.
+    """
+
+    name = "geometric"
+    wants_descriptions = True
+
+    def __init__(self, config: GeometricConfig | None = None):
+        self.config = config or GeometricConfig()
+        self.failures: list[Failure] = []
+
+    # -- single rules (subject s, object o) ---------------------------------------------------
+    def _under(self, s: RelationObject, o: RelationObject) -> float | None:
+        c = self.config
+        fp = _frac(_footprint_overlap(s, o), _area(s))
+        if fp < c.min_footprint_overlap or o.box.min[2] > s.box.max[2] or s.box.max[2] >= o.box.max[2]:
+            return None
+        if abs(s.box.min[2] - o.box.min[2]) > c.floor_tol:
+            return None
+        shrink = s.box.size[:2] * c.roof_shrink
+        lo, hi = s.box.min[:2] + shrink, s.box.max[:2] - shrink
+        p = o.points
+        roof = np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), axis=1) & (p[:, 2] >= s.box.max[2] - 1e-6)
+        return min(fp, 1.0) if int(roof.sum()) >= c.roof_min_points else None
+
+    def _in(self, s: RelationObject, o: RelationObject) -> float | None:
+        if s.box.volume >= o.box.volume:
+            return None
+        f = _contained(s, o)
+        return f if f >= self.config.min_contained else None
+
+    def _on(self, s: RelationObject, o: RelationObject) -> float | None:
+        c = self.config
+        if abs(s.box.min[2] - o.box.max[2]) > c.support_gap or s.box.center[2] <= o.box.max[2]:
+            return None
+        fp = _frac(_footprint_overlap(s, o), _area(s))
+        return min(fp, 1.0) if fp >= c.min_footprint_overlap else None
+
+    def decide(self, a: RelationObject, b: RelationObject) -> tuple[str, str, str, float] | None:
+        """``(subject_id, predicate, object_id, score)`` for two objects, or ``None``."""
+        c = self.config
+        small, large = (a, b) if (a.box.volume, a.object_id) <= (b.box.volume, b.object_id) else (b, a)
+        for rule, pred in ((self._under, UNDER), (self._in, IN), (self._on, ON)):
+            for s, o in ((small, large), (large, small)):
+                score = rule(s, o)
+                if score is not None:
+                    return s.object_id, pred, o.object_id, score
+        fp = _frac(_footprint_overlap(small, large), min(_area(small), _area(large)))
+        gap_up = small.box.min[2] - large.box.max[2]  # small above large
+        gap_down = large.box.min[2] - small.box.max[2]  # small below large
+        if fp >= c.min_footprint_overlap:
+            if c.support_gap < gap_up <= c.max_vertical_gap:
+                return small.object_id, ABOVE, large.object_id, min(fp, 1.0)
+            if c.support_gap < gap_down <= c.max_vertical_gap:
+                return small.object_id, BELOW, large.object_id, min(fp, 1.0)
+        z_ov = min(a.box.max[2], b.box.max[2]) - max(a.box.min[2], b.box.min[2])
+        level = _frac(max(z_ov, 0.0), min(a.box.size[2], b.box.size[2]))
+        gap = _side_gap(a, b)
+        if level >= c.min_level_overlap and fp <= c.max_side_footprint_overlap and gap <= c.max_side_gap:
+            return small.object_id, NEXT_TO, large.object_id, 1.0 - gap / c.max_side_gap if c.max_side_gap > 0 else 1.0
+        return None
+
+    def reason(self, pair, a, b, desc_a=None, desc_b=None) -> Relation | None:
+        """The relation of a candidate pair, or ``None``."""
+        d = self.decide(a, b)
+        if d is None:
+            return None
+        subj, pred, obj, score = d
+        conf = 0.5 + 0.4 * float(np.clip(score, 0.0, 1.0))
+        desc = desc_a if subj == a.object_id else desc_b
+        if desc is not None and any(n.object_id == obj and n.direction in _EXPECTED_DIRECTION[pred]
+                                    for n in desc.neighbours):
+            conf += self.config.evidence_bonus
+        return Relation(subj, pred, obj, min(conf, 1.0), self.name)
+
+
+# ---------------------------------------------------------------------------------------------
+# LLM reasoner
+# ---------------------------------------------------------------------------------------------
+DEFINITIONS = {
+    ON: "A rests on B's top surface (B supports A)",
+    IN: "A is inside B (a bowl, a box, an open shelf or cabinet)",
+    NEXT_TO: "A and B stand side by side on the same level, close together",
+    ABOVE: "A is higher than B with horizontal overlap, not touching it",
+    BELOW: "A is lower than B with horizontal overlap, not touching it",
+    UNDER: "A is beneath B's underside (a box under a table), on the floor",
+}
+if set(DEFINITIONS) != set(PREDICATES):  # the prompt must explain exactly the shared vocabulary
+    raise ImportError(f"reason.DEFINITIONS {sorted(DEFINITIONS)} do not match vocab {sorted(PREDICATES)}")
+
+SYSTEM_PROMPT = (
+    "You infer the spatial relationship between two objects of an indoor 3D scene graph. The world frame is in "
+    "metres with z pointing up. Read 'subject <predicate> object'. The predicates are:\n"
+    + "\n".join(f"- {p}: {d}" for p, d in DEFINITIONS.items())
+    + "\n- none: no relation of this list holds.\n"
+    'Answer with one JSON object only, no other text: {"subject": <id>, "predicate": <predicate>, '
+    '"object": <id>}, where subject and object are the two ids given (in either order).\n'
+    "Example: a mug whose bottom is at the height of a table's top, above the table, gives "
+    '{"subject": "Mug|1", "predicate": "on", "object": "DiningTable|2"}.'
+)
+
+
+@dataclass(frozen=True)
+class LLMReasonerConfig:
+    """Settings of :class:`LLMReasoner`.
+
+    Attributes:
+        visual_context: include both structured visual descriptions in the prompt (``False`` is the
+            paper's "w/o visual context" ablation: labels and geometry only).
+        attach_images: also attach both objects' context crops as images (for a VLM reasoner such
+            as Qwen3-VL; the paper feeds the text descriptions). Ignored without visual context.
+        format_retries: a malformed answer is re-asked this many times, then recorded as a failure.
+        decimals: rounding of the numbers in the prompt.
+        confidence: confidence given to an LLM relation that states none.
+        context_scale: scale of the attached context crops (paper: 2.5).
+    """
+
+    visual_context: bool = True
+    attach_images: bool = False
+    context_scale: float = 2.5
+    format_retries: int = 1
+    decimals: int = 2
+    confidence: float = 1.0
+
+
+def _vec(v: np.ndarray, n: int) -> str:
+    return "[" + ", ".join(f"{x:.{n}f}" for x in v) + "]"
+
+
+class LLMReasoner:
+    """One chat request per candidate pair; the answer is parsed strictly.
+
+    The answer must be the JSON object ``{"subject", "predicate", "object"}`` (optionally with a
+    numeric ``confidence`` in [0, 1] and a string ``reason``), subject and object the pair's ids or
+    labels as given (a label only when the two labels differ), the predicate from the vocabulary
+    or ``none``. A malformed answer (bad JSON, unknown predicate, foreign object) is re-asked
+    ``format_retries`` times with the error, then recorded in ``failures``; HTTP errors and
+    timeouts are retried by the client and, when they persist, recorded too.
+
+    Args:
+        client: the chat client (its on-disk cache makes reruns free).
+        config: prompt settings.
+    """
+
+    wants_descriptions = True
+
+    def __init__(self, client: ChatClient, config: LLMReasonerConfig | None = None):
+        self.client = client
+        self.config = config or LLMReasonerConfig()
+        self.failures: list[Failure] = []
+        self.wants_descriptions = self.config.visual_context
+
+    @property
+    def name(self) -> str:
+        return f"llm:{self.client.model}" + ("" if self.config.visual_context else ":no-context")
+
+    def _object_block(self, tag: str, o: RelationObject, desc: ObjectDescription | None) -> str:
+        n = self.config.decimals
+        lines = [f"Object {tag}: id \"{o.object_id}\", label \"{o.label}\"",
+                 f"  centre (x, y, z): {_vec(o.box.center, n)} m; extent (dx, dy, dz): {_vec(o.box.size, n)} m",
+                 f"  bottom z: {o.box.min[2]:.{n}f} m; top z: {o.box.max[2]:.{n}f} m"]
+        if self.config.visual_context:
+            if desc is not None:
+                lines.append(f"  visual description: {json.dumps(desc.structured(), ensure_ascii=False)}")
+                lines.append(f"  appearance: {desc.object_text}")
+            else:
+                lines.append("  visual description: not available")
+        return "\n".join(lines)
+
+    def messages(self, pair: CandidatePair, a: RelationObject, b: RelationObject,
+                 desc_a: ObjectDescription | None = None, desc_b: ObjectDescription | None = None) -> list[dict]:
+        """The chat messages for one pair (object A = ``a``, object B = ``b``)."""
+        n = self.config.decimals
+        dz = a.box.center[2] - b.box.center[2]
+        geo = [
+            "Geometry of the pair:",
+            f"  height difference (A centre z - B centre z): {dz:+.{n}f} m",
+            f"  A bottom - B top: {a.box.min[2] - b.box.max[2]:+.{n}f} m; "
+            f"B bottom - A top: {b.box.min[2] - a.box.max[2]:+.{n}f} m",
+            f"  3D box IoU (boxes enlarged by a small margin): {pair.iou:.3f}",
+            f"  point overlap: {pair.overlap:.3f} of the smaller object's points lie close to the other's points",
+        ]
+        ask = ("Which relation holds between A and B? Answer with the JSON object only; predicate one of "
+               + ", ".join(f'"{p}"' for p in (*PREDICATES, NONE)) + ".")
+        text = "\n".join([self._object_block("A", a, desc_a), self._object_block("B", b, desc_b), *geo, ask])
+        content: str | list = text
+        if self.config.visual_context and self.config.attach_images:
+            parts = [text_part(text)]
+            for tag, o in (("A", a), ("B", b)):
+                if o.view is not None:
+                    r0, r1, c0, c1 = context_box(mask_box(o.view.mask), self.config.context_scale, o.view.shape)
+                    parts += [text_part(f"Context image of object {tag} ({o.label}):"),
+                              image_part(o.view.rgb[r0:r1, c0:c1])]
+            content = parts
+        return [{"role": "system", "content": SYSTEM_PROMPT}, {"role": "user", "content": content}]
+
+    def parse(self, text: str, a: RelationObject, b: RelationObject) -> tuple[str, str, str, float] | None:
+        """``(subject_id, predicate, object_id, confidence)``, ``None`` for ``"none"``.
+
+        Raises:
+            AnswerError: naming what is wrong with the answer.
+        """
+        d = parse_json_answer(text, ("subject", "predicate", "object"), ("confidence", "reason"))
+        if not isinstance(d["predicate"], str):
+            raise AnswerError("predicate must be a string")
+        try:
+            pred = check_predicate(d["predicate"], allow_none=True)
+        except ValueError as e:
+            raise AnswerError(f"unknown predicate {d['predicate']!r}; allowed: {[*PREDICATES, NONE]}") from e
+        if pred == NONE:
+            return None
+        names: dict[str, str] = {a.object_id: a.object_id, b.object_id: b.object_id}
+        if a.label.lower() != b.label.lower():
+            names.setdefault(a.label.lower(), a.object_id)
+            names.setdefault(b.label.lower(), b.object_id)
+
+        def resolve(key: str) -> str:
+            v = d[key]
+            if not isinstance(v, str):
+                raise AnswerError(f"{key} must be a string")
+            v = v.strip()
+            hit = names.get(v) or names.get(v.lower())
+            if hit is None:
+                raise AnswerError(f"{key} {v!r} is neither {a.object_id!r} nor {b.object_id!r}")
+            return hit
+
+        s, o = resolve("subject"), resolve("object")
+        if s == o:
+            raise AnswerError("subject and object are the same object")
+        conf = d.get("confidence", self.config.confidence)
+        if isinstance(conf, bool) or not isinstance(conf, (int, float)) or not 0.0 <= conf <= 1.0:
+            raise AnswerError(f"confidence must be a number in [0, 1], got {conf!r}")
+        return s, pred, o, float(conf)
+
+    def reason(self, pair, a, b, desc_a=None, desc_b=None) -> Relation | None:
+        """Ask the model about one pair; failures are recorded, not raised."""
+        msgs = self.messages(pair, a, b, desc_a, desc_b)
+        ids = (a.object_id, b.object_id)
+        raw = ""
+        for attempt in range(self.config.format_retries + 1):
+            try:
+                raw = self.client.chat(msgs).text
+            except LLMError as e:
+                self.failures.append(Failure("reason", ids, f"http: {e}", raw))
+                return None
+            try:
+                parsed = self.parse(raw, a, b)
+            except AnswerError as e:
+                if attempt == self.config.format_retries:
+                    self.failures.append(Failure("reason", ids, str(e), raw))
+                    return None
+                msgs = msgs + [{"role": "assistant", "content": raw},
+                               {"role": "user", "content": f"That answer is invalid: {e}. Reply with the JSON "
+                                                           "object only, using the ids and predicates given."}]
+                continue
+            if parsed is None:
+                return None
+            s, p, o, conf = parsed
+            return Relation(s, p, o, conf, self.name)
+        return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class RelationConfig:
+    """Settings of :func:`reason_relations`.
+
+    Attributes:
+        candidates: candidate-pair thresholds.
+        min_confidence: relations below this confidence are dropped.
+    """
+
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    min_confidence: float = 0.0
+
+
+@dataclass
+class RelationReport:
+    """What happened in one :func:`reason_relations` call.
+
+    Attributes:
+        reasoner, describer: names of the components (``describer`` is ``None`` when unused).
+        n_objects, n_candidates, n_relations: counts.
+        predicates: relations per predicate.
+        candidates: the candidate pairs.
+        failures: describer and reasoner failures.
+        timings: seconds for ``candidates``, ``describe``, ``reason`` and ``total``.
+        llm: ``requests_sent``, ``cache_hits`` and ``retries`` of the chat clients involved.
+    """
+
+    reasoner: str
+    describer: str | None
+    n_objects: int
+    n_candidates: int
+    n_relations: int
+    predicates: dict[str, int]
+    candidates: list[CandidatePair]
+    failures: list[Failure]
+    timings: dict[str, float]
+    llm: dict[str, int]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["failures"] = [f.to_dict() for f in self.failures]
+        return d
+
+
+def _clients(*components) -> list[ChatClient]:
+    out: list[ChatClient] = []
+    for c in components:
+        cl = getattr(c, "client", None)
+        if isinstance(cl, ChatClient) and all(cl is not x for x in out):
+            out.append(cl)
+    return out
+
+
+def reason_relations(
+    objects: Sequence[RelationObject],
+    reasoner: Reasoner | None = None,
+    describer=None,
+    config: RelationConfig | None = None,
+) -> tuple[list[Relation], RelationReport]:
+    """Candidate pairs, visual descriptions and one relation per pair.
+
+    Args:
+        objects: the scene's objects (unique ids).
+        reasoner: :class:`GeometricReasoner` (default) or :class:`LLMReasoner`.
+        describer: ``RuleDescriber`` / ``VLMDescriber`` or ``None``; only objects of candidate pairs
+            are described, and only when the reasoner wants descriptions.
+        config: thresholds.
+
+    Returns:
+        ``(relations, report)``: relations in candidate order, at most one per pair.
+    """
+    cfg = config or RelationConfig()
+    reasoner = reasoner if reasoner is not None else GeometricReasoner()
+    ids = [o.object_id for o in objects]
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"duplicate object ids: {sorted({i for i in ids if ids.count(i) > 1})}")
+    clients = _clients(reasoner, describer)
+    before = [(c.requests_sent, c.cache_hits, c.retries) for c in clients]
+    n_fail_r = len(reasoner.failures)
+    n_fail_d = len(getattr(describer, "failures", []))
+    t0 = time.perf_counter()
+    pairs = candidate_pairs(objects, cfg.candidates)
+    t1 = time.perf_counter()
+    descs: dict[str, ObjectDescription] = {}
+    use_desc = describer is not None and getattr(reasoner, "wants_descriptions", False)
+    if use_desc:
+        involved = sorted({k for p in pairs for k in (p.i, p.j)})
+        descs = describer.describe_all([objects[k] for k in involved])
+    t2 = time.perf_counter()
+    rels: list[Relation] = []
+    for p in pairs:
+        a, b = objects[p.i], objects[p.j]
+        r = reasoner.reason(p, a, b, descs.get(a.object_id), descs.get(b.object_id))
+        if r is not None and r.confidence >= cfg.min_confidence:
+            rels.append(r)
+    t3 = time.perf_counter()
+    failures = list(getattr(describer, "failures", [])[n_fail_d:]) + list(reasoner.failures[n_fail_r:])
+    llm = {"requests_sent": 0, "cache_hits": 0, "retries": 0}
+    for c, (r0, h0, y0) in zip(clients, before):
+        llm["requests_sent"] += c.requests_sent - r0
+        llm["cache_hits"] += c.cache_hits - h0
+        llm["retries"] += c.retries - y0
+    report = RelationReport(
+        reasoner=reasoner.name,
+        describer=describer.name if use_desc else None,
+        n_objects=len(objects),
+        n_candidates=len(pairs),
+        n_relations=len(rels),
+        predicates=dict(Counter(r.predicate for r in rels)),
+        candidates=pairs,
+        failures=failures,
+        timings={"candidates": t1 - t0, "describe": t2 - t1, "reason": t3 - t2, "total": t3 - t0},
+        llm=llm,
+    )
+    return rels, report
