@@ -56,8 +56,10 @@ __all__ = [
     "default_label_similarity",
     "evaluate_nodes",
     "exact_label_similarity",
+    "gt_objects_from_graph",
     "hungarian_match",
     "normalize_label",
+    "pred_objects_from_graph",
     "predicted_boxes",
 ]
 
@@ -111,6 +113,46 @@ class GTObject:
             raise ValueError(f"ground-truth object {self.id!r} has state {self.state!r}; expected one of {GT_STATES}")
         if not isinstance(self.box, AABB):
             raise ValueError(f"ground-truth object {self.id!r}: box must be a dsg_env.geometry.AABB")
+
+
+def gt_objects_from_graph(graph) -> list[GTObject]:
+    """Ground-truth objects of a last-stage :class:`dsg_env.graph.SceneGraph` (every node, with its state).
+
+    Raises:
+        ValueError: naming a node that has no box.
+    """
+    out = []
+    for n in graph.nodes():
+        if n.box is None:
+            raise ValueError(f"ground-truth node {n.id!r} has no box")
+        out.append(GTObject(n.id, n.label, n.box, n.state))
+    return out
+
+
+def pred_objects_from_graph(
+    graph, points: Mapping[Hashable, np.ndarray] | None = None, include_missing: bool = False
+) -> list[PredObject]:
+    """A method's final :class:`dsg_env.graph.SceneGraph` as predictions.
+
+    Args:
+        graph: the predicted scene graph.
+        points: ``node id -> [N, 3]`` object points (e.g. Gaussian means); nodes not in it use
+            their box uncleaned.
+        include_missing: nodes the method itself marked ``missing`` are left out by default (the
+            method declared them gone from the map); True keeps them.
+
+    Raises:
+        ValueError: naming a node with neither points nor a box.
+    """
+    pts = points or {}
+    out = []
+    for n in graph.nodes():
+        if n.state == "missing" and not include_missing:
+            continue
+        if n.id not in pts and n.box is None:
+            raise ValueError(f"predicted node {n.id!r} has neither points nor a box")
+        out.append(PredObject(n.id, n.label, points=pts.get(n.id), box=n.box))
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -251,3 +251,28 @@ def test_config_round_trip():
     assert EvalConfig.from_dict(c.to_dict()) == c
     with pytest.raises(ValueError, match="unknown EvalConfig keys"):
         EvalConfig.from_dict({"eps": 1})
+
+
+def test_graph_adapters():
+    from dsg_env.eval.nodes import gt_objects_from_graph, pred_objects_from_graph
+    from dsg_env.graph import SceneGraph
+
+    gt = SceneGraph("gt")
+    for o in GT:
+        gt.add_node(o.id, label=o.label, state=o.state, box=o.box)
+    pred = SceneGraph("pred")
+    for o in perfect_map():
+        pred.add_node(f"n{o.id}", label=o.label, state="stable", box=TABLE)  # boxes replaced by points below
+    pred.add_node("ghost", label="Mug", state="missing", box=MUG_OLD)  # declared gone by the method
+    gts = gt_objects_from_graph(gt)
+    assert sorted(g.id for g in gts) == sorted(o.id for o in GT)
+    pts = {f"n{o.id}": o.points for o in perfect_map()}
+    preds = pred_objects_from_graph(pred, pts)
+    assert len(preds) == 4
+    m = evaluate_nodes(preds, gts, label_sim=exact_label_similarity)
+    assert m.f1 == 1.0 and m.mrr == 0.0
+    with_ghost = evaluate_nodes(pred_objects_from_graph(pred, pts, include_missing=True), gts,
+                                label_sim=exact_label_similarity)
+    assert with_ghost.n_residual == 1
+    only_boxes = pred_objects_from_graph(pred)  # every node falls back to its (wrong) table box
+    assert evaluate_nodes(only_boxes, gts, label_sim=exact_label_similarity).tp == 1
