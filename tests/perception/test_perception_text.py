@@ -62,7 +62,9 @@ def test_similar_types_are_closer(embedder):
     mug_cup = label_similarity("Mug", "Cup", embedder)
     mug_sofa = label_similarity("Mug", "Sofa", embedder)
     assert mug_cup > mug_sofa + 0.2
-    assert label_similarity("CoffeeTable", "SideTable", embedder) > label_similarity("CoffeeTable", "Apple", embedder)
+    assert label_similarity("CoffeeTable", "SideTable", embedder) > label_similarity(
+        "CoffeeTable", "Apple", embedder
+    )
     assert label_similarity("Mug", "mug", embedder) == pytest.approx(1.0, abs=1e-5)
     assert label_similarity("Mug", "Sofa", embedder) < LABEL_MATCH_THRESHOLD
 
