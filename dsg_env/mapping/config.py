@@ -1,0 +1,89 @@
+"""Configuration of the semantic Gaussian map (association, seeding, optimisation, pruning)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class AssociationConfig:
+    """Object association of the paper's Section "Object Representation and Association".
+
+    ``s = s_geometry + s_semantic`` (Eq. 3) lies in ``[0, 2]``. A detection is matched to the
+    best-scoring free map object when ``s >= score_threshold`` and the rendered-mask IoU is at least
+    ``min_geometry`` (without the geometric floor, two far-apart mugs would merge on semantics alone).
+    The paper gives no value for the threshold; 1.3 means "same category and an IoU of 0.3", while
+    unrelated categories (s_semantic ~0.55-0.7 with MiniLM text features) need an IoU above ~0.65, so
+    an object that took another's place does not merge into it.
+    """
+
+    score_threshold: float = 1.3
+    min_geometry: float = 0.15
+    rendered_mask_threshold: float = 0.5  # a pixel belongs to an object's rendered mask above this weight
+
+
+@dataclass
+class SeedingConfig:
+    """New Gaussians from masked depth (back-projection of every ``stride``-th pixel)."""
+
+    object_stride: int = 2
+    background_stride: int = 4
+    scale_factor: float = 0.7  # isotropic scale = factor * stride * depth / fx (one pixel footprint)
+    init_opacity: float = 0.9
+    min_depth: float = 0.1
+    max_depth: float = 8.0
+    unmapped_alpha: float = 0.5  # pixels whose rendered alpha is below this are "unmapped" and get seeds
+
+
+@dataclass
+class OptimConfig:
+    """Per-keyframe optimisation of the current window (paper: optimise, then render)."""
+
+    iterations: int = 10
+    window: int = 3  # the new keyframe + (window - 1) earlier keyframes that overlap it
+    lr_means: float = 1e-3
+    lr_colors: float = 2.5e-2
+    lr_opacity: float = 5e-2
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    w_ssim: float = 0.2  # colour loss = (1 - w) L1 + w (1 - SSIM), as 3DGS
+    w_depth: float = 0.5
+    w_semantic: float = 0.5  # L1 between rendered object channels and the keyframe's object masks
+    max_objects_per_render: int = 24  # object channels rendered at once (the rest share "other")
+
+
+@dataclass
+class PruneConfig:
+    min_opacity: float = 0.02
+    max_scale: float = 0.3  # metres; larger Gaussians smear across objects
+    every: int = 1  # prune after every k-th keyframe
+
+
+@dataclass
+class MapConfig:
+    """Everything the semantic Gaussian map needs; defaults from the paper where it gives them."""
+
+    width: int = 160
+    height: int = 120
+    device: str = "cpu"
+    backend: str = "auto"  # rasterizer backend: auto | torch | cpu | gsplat
+    max_pose_jump: float = 3.0  # metres between consecutive keyframes before a frame is rejected
+    association: AssociationConfig = field(default_factory=AssociationConfig)
+    seeding: SeedingConfig = field(default_factory=SeedingConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    prune: PruneConfig = field(default_factory=PruneConfig)
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MapConfig:
+        d = dict(d)
+        return cls(
+            association=AssociationConfig(**d.pop("association", {})),
+            seeding=SeedingConfig(**d.pop("seeding", {})),
+            optim=OptimConfig(**d.pop("optim", {})),
+            prune=PruneConfig(**d.pop("prune", {})),
+            **d,
+        )

@@ -1,0 +1,397 @@
+"""The semantic 3D Gaussian map: one Gaussian set per object plus a background set.
+
+Per keyframe (paper Section "Object Representation and Association"):
+
+1. render every map object in the frustum to a mask, associate detections by rendered-mask IoU
+   plus semantic similarity (Eqs. 1-3, greedy), update matched features by Eq. 4;
+2. seed Gaussians by back-projecting masked depth: unmatched detections become new objects,
+   matched ones grow where their render does not cover the detection yet, the background grows
+   where nothing is mapped;
+3. optimise the Gaussians of the current window through the differentiable rasterizer (colour
+   L1 + SSIM, depth L1, object channels against the keyframe's object masks), then prune.
+
+Steps 1-2 (:meth:`SemanticGaussianMap.integrate`) and 3 (:meth:`SemanticGaussianMap.optimize`) are
+separate so that change detection can render before (DynamicGSG) or after (DSG) optimising.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project
+from dsg_env.mapping.association import AssociationResult, associate
+from dsg_env.mapping.config import MapConfig
+from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
+from dsg_env.mapping.objects import BestView, MapObject
+from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
+from dsg_env.perception.detection import Detection, validate_detections
+from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Keyframe:
+    """A keyframe kept for window optimisation, at the map's resolution."""
+
+    index: int
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] float32
+    K: np.ndarray
+    T_wc: np.ndarray
+    labels: np.ndarray  # [H, W] int32 map-object id per pixel (0 = background / none)
+    stage: int = 0
+
+
+@dataclass
+class IntegrateReport:
+    """What :meth:`SemanticGaussianMap.integrate` did with one frame."""
+
+    keyframe: int
+    skipped: str | None = None
+    matched: dict[int, int] = field(default_factory=dict)  # detection index -> object id
+    created: dict[int, int] = field(default_factory=dict)  # detection index -> new object id
+    association: AssociationResult | None = None
+    added_gaussians: int = 0
+    seconds: float = 0.0
+
+
+@dataclass
+class ObjectInfo:
+    """Query result for one map object."""
+
+    obj_id: int
+    label: str
+    feature: np.ndarray
+    n_obs: int
+    n_gaussians: int
+    points: np.ndarray  # [P, 3] Gaussian means (opacity above the point threshold)
+    box: AABB | None
+    first_seen: int
+    last_seen: int
+    state: str
+
+
+def resize_frame(frame: Frame, width: int, height: int) -> Frame:
+    """The frame at another resolution: RGB by area averaging, depth and ids by nearest, K scaled."""
+    H, W = frame.depth.shape
+    if (W, H) == (width, height):
+        return frame
+    sx, sy = width / W, height / H
+    K = np.asarray(frame.K, dtype=np.float64).copy()
+    K[0] *= sx
+    K[1] *= sy
+    rgb = cv2.resize(frame.rgb, (width, height), interpolation=cv2.INTER_AREA)
+    depth = cv2.resize(frame.depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
+    inst = None
+    if frame.instance is not None:
+        inst = cv2.resize(frame.instance.astype(np.int32), (width, height), interpolation=cv2.INTER_NEAREST)
+    return Frame(rgb, depth, K, frame.T_wc, frame.index, inst, dict(frame.instance_ids), dict(frame.meta))
+
+
+def resize_mask(mask: np.ndarray, width: int, height: int) -> np.ndarray:
+    if mask.shape == (height, width):
+        return mask
+    return cv2.resize(mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+class SemanticGaussianMap:
+    """Objects as Gaussian sets, associated and optimised frame by frame.
+
+    Example:
+        >>> m = SemanticGaussianMap(MapConfig())               # doctest: +SKIP
+        >>> for frame in frames:                                # doctest: +SKIP
+        ...     m.update(frame, detector.detect(frame))
+        >>> [o.label for o in m.objects()]                      # doctest: +SKIP
+    """
+
+    def __init__(self, config: MapConfig | None = None):
+        self.config = config or MapConfig()
+        self.store = GaussianStore.empty(self.config.device)
+        self.objects_by_id: dict[int, MapObject] = {}
+        self.keyframes: list[Keyframe] = []
+        self.removed: list[dict] = []  # history of removed objects (change detection records why)
+        self.stage = 0
+        self._next_id = 1
+        self._rng = np.random.default_rng(self.config.seed)
+        self.timings: Counter = Counter()
+        self.backend_used: str | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # queries
+    # ------------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.objects_by_id)
+
+    def object_points(self, obj_id: int, min_opacity: float = 0.1) -> np.ndarray:
+        sel = self.store.obj_ids == obj_id
+        sel &= self.store.opacities.detach() >= min_opacity
+        return self.store.means.detach()[sel].cpu().numpy().astype(np.float64)
+
+    def objects(self, min_opacity: float = 0.1) -> list[ObjectInfo]:
+        counts = self.store.object_counts()
+        out = []
+        for oid in sorted(self.objects_by_id):
+            o = self.objects_by_id[oid]
+            pts = self.object_points(oid, min_opacity)
+            out.append(ObjectInfo(oid, o.label, o.feature, o.n_obs, counts.get(oid, 0), pts,
+                                  aabb_from_points(pts) if len(pts) else None, o.first_seen, o.last_seen, o.state))
+        return out
+
+    def in_frustum_fraction(self, obj_id: int, K: np.ndarray, T_wc: np.ndarray, width: int, height: int,
+                            store: GaussianStore | None = None) -> float:
+        """Fraction of the object's Gaussian means that project inside the image, in front of the camera."""
+        store = store or self.store
+        pts = store.means.detach()[store.obj_ids == obj_id].cpu().numpy()
+        if len(pts) == 0:
+            return 0.0
+        uv, z = project(pts, K, T_wc)
+        inside = (z > 0.05) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+        return float(inside.mean())
+
+    def visible_objects(self, K: np.ndarray, T_wc: np.ndarray, width: int, height: int,
+                        min_fraction: float = 0.0, store: GaussianStore | None = None) -> list[int]:
+        """Ids of map objects with more than ``min_fraction`` of their Gaussians in the frustum."""
+        store = store or self.store
+        if len(store) == 0:
+            return []
+        means = store.means.detach().cpu().numpy()
+        ids = store.obj_ids.cpu().numpy()
+        uv, z = project(means, K, T_wc)
+        inside = (z > 0.05) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+        out = []
+        for oid in np.unique(ids[ids != BACKGROUND_ID]):
+            sel = ids == oid
+            frac = inside[sel].mean()
+            if frac > min_fraction and int(oid) in self.objects_by_id:
+                out.append(int(oid))
+        return out
+
+    def render(self, K: np.ndarray, T_wc: np.ndarray, width: int | None = None, height: int | None = None,
+               object_ids: list[int] | None = None, store: GaussianStore | None = None) -> MapRender:
+        """Render the map (or another store such as the historical map) from any camera."""
+        store = store or self.store
+        with torch.no_grad():
+            r = render_gaussians(store, K, width or self.config.width, height or self.config.height, T_wc=T_wc,
+                                 object_ids=object_ids, backend=self.config.backend)
+        self.backend_used = r.backend
+        return r
+
+    # ------------------------------------------------------------------------------------------
+    # per-keyframe update
+    # ------------------------------------------------------------------------------------------
+    def begin_stage(self) -> None:
+        """Mark a revisit: objects created from now on belong to the next stage."""
+        self.stage += 1
+
+    def update(self, frame: Frame, detections: list[Detection]) -> IntegrateReport:
+        """Associate + seed, then optimise the window and prune (the whole mapping step)."""
+        rep = self.integrate(frame, detections)
+        if rep.skipped is None:
+            self.optimize()
+            self.prune()
+        return rep
+
+    def _check_frame(self, frame: Frame) -> str | None:
+        try:
+            frame.validate()
+        except ValueError as e:
+            return str(e)
+        valid = np.isfinite(frame.depth) & (frame.depth > 0)
+        if not valid.any():
+            return f"frame {frame.index}: no valid depth (zero or invalid everywhere)"
+        if self.keyframes:
+            jump = float(np.linalg.norm(np.asarray(frame.T_wc)[:3, 3] - self.keyframes[-1].T_wc[:3, 3]))
+            if jump > self.config.max_pose_jump:
+                return (f"frame {frame.index}: camera moved {jump:.2f} m since the last keyframe "
+                        f"(> max_pose_jump={self.config.max_pose_jump}); pose rejected")
+        return None
+
+    def integrate(self, frame: Frame, detections: list[Detection]) -> IntegrateReport:
+        """Association (Eqs. 1-4) and Gaussian seeding for one frame; no optimisation."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        rep = IntegrateReport(keyframe=frame.index)
+        reason = self._check_frame(frame)
+        if reason is None:
+            try:
+                validate_detections(detections, frame)
+            except ValueError as e:
+                reason = str(e)
+        if reason is not None:
+            log.warning("skipping %s", reason)
+            rep.skipped = reason
+            return rep
+        W, H = cfg.width, cfg.height
+        f = resize_frame(frame, W, H)
+        masks = np.stack([resize_mask(d.mask, W, H) for d in detections]) if detections else np.zeros((0, H, W), bool)
+        feats = np.stack([d.feature for d in detections]) if detections else np.zeros((0, 1), np.float32)
+
+        # 1. render the objects in the frustum and associate
+        vis = self.visible_objects(f.K, f.T_wc, W, H)
+        if len(self.store):
+            r = self.render(f.K, f.T_wc, W, H, object_ids=vis)
+            obj_masks = r.object_masks(cfg.association.rendered_mask_threshold)
+            alpha = r.alpha.cpu().numpy()
+        else:
+            obj_masks, alpha = np.zeros((0, H, W), bool), np.zeros((H, W), np.float32)
+        obj_feats = np.stack([self.objects_by_id[o].feature for o in vis]) if vis else np.zeros((0, feats.shape[1]))
+        if len(vis) and obj_feats.shape[1] != feats.shape[1] and len(detections):
+            raise ValueError(f"frame {frame.index}: detection features have {feats.shape[1]} dims, "
+                             f"map features {obj_feats.shape[1]}; use one detector per map")
+        res = associate(masks, feats, obj_masks, obj_feats, vis, cfg.association)
+        rep.association = res
+
+        # 2. bookkeeping and seeding
+        labels = np.zeros((H, W), np.int32)
+        unmapped = alpha < cfg.seeding.unmapped_alpha
+        before = len(self.store)
+        order = np.argsort([d.area for d in detections])[::-1]  # small objects paint over large ones
+        for i in order:
+            d, m = detections[i], masks[i]
+            oid = res.matches[i]
+            if oid is None:
+                oid = self._new_object(d, f.index)
+                rep.created[int(i)] = oid
+                seed = m
+            else:
+                self.objects_by_id[oid].observe(d.feature, d.label, d.score, f.index)
+                rep.matched[int(i)] = oid
+                seed = m & unmapped
+            if d.source_id:
+                self.objects_by_id[oid].source_ids[d.source_id] += 1
+            labels[m] = oid
+            self._seed(f, seed, oid, cfg.seeding.object_stride)
+        for i in order:  # best views once every detection of the frame is labelled
+            oid = res.matches[i] if res.matches[i] is not None else rep.created[int(i)]
+            self._update_best_view(oid, f, masks[i], labels)
+        background = unmapped & ~masks.any(axis=0)
+        self._seed(f, background, BACKGROUND_ID, cfg.seeding.background_stride)
+        rep.added_gaussians = len(self.store) - before
+        self.keyframes.append(Keyframe(f.index, f.rgb, f.depth.astype(np.float32), f.K, np.asarray(f.T_wc),
+                                       labels, self.stage))
+        rep.seconds = time.perf_counter() - t0
+        self.timings["integrate"] += rep.seconds
+        return rep
+
+    def _new_object(self, d: Detection, keyframe: int) -> int:
+        oid = self._next_id
+        self._next_id += 1
+        o = MapObject(oid, d.feature.astype(np.float32), n_obs=1, first_seen=keyframe, last_seen=keyframe,
+                      stage_created=self.stage, state="stable" if self.stage == 0 else "appeared")
+        o.label_votes[d.label] += d.score
+        self.objects_by_id[oid] = o
+        return oid
+
+    def _update_best_view(self, oid: int, f: Frame, mask: np.ndarray, labels: np.ndarray) -> None:
+        o = self.objects_by_id[oid]
+        area = int(mask.sum())
+        if o.best_view is None or area > o.best_view.area:
+            o.best_view = BestView(f.index, area, f.rgb, mask.copy(), labels.copy())
+
+    def _seed(self, f: Frame, mask: np.ndarray, oid: int, stride: int) -> None:
+        s = self.config.seeding
+        depth = np.where((f.depth >= s.min_depth) & (f.depth <= s.max_depth), f.depth, 0.0)
+        pts, pix = backproject(depth, f.K, f.T_wc, mask=mask, stride=stride, return_pixels=True)
+        if len(pts) == 0:
+            return
+        z = depth[pix[:, 0], pix[:, 1]]
+        scales = s.scale_factor * stride * z / f.K[0, 0]
+        colors = f.rgb[pix[:, 0], pix[:, 1]].astype(np.float32) / 255.0
+        self.store.append(pts, scales, colors, oid, opacity=s.init_opacity)
+
+    # ------------------------------------------------------------------------------------------
+    # optimisation and pruning
+    # ------------------------------------------------------------------------------------------
+    def _window(self) -> list[Keyframe]:
+        n = self.config.optim.window
+        if not self.keyframes:
+            return []
+        cur = self.keyframes[-1]
+        earlier = self.keyframes[:-1]
+        if not earlier or n <= 1:
+            return [cur]
+        recent = earlier[-1:]
+        rest = earlier[:-1]
+        picks = []
+        if rest and n > 2:
+            idx = self._rng.choice(len(rest), size=min(n - 2, len(rest)), replace=False)
+            picks = [rest[i] for i in sorted(idx)]
+        return [cur, *recent, *picks]
+
+    def optimize(self, iterations: int | None = None, keyframes: list[Keyframe] | None = None) -> list[float]:
+        """Optimise the Gaussians on the current window; returns the loss per iteration."""
+        t0 = time.perf_counter()
+        cfg = self.config.optim
+        iters = cfg.iterations if iterations is None else iterations
+        window = keyframes if keyframes is not None else self._window()
+        if iters <= 0 or not window or len(self.store) == 0:
+            return []
+        params = self.store.parameters()
+        opt = torch.optim.Adam([
+            {"params": [params["means"]], "lr": cfg.lr_means},
+            {"params": [params["color_logits"]], "lr": cfg.lr_colors},
+            {"params": [params["opacity_logits"]], "lr": cfg.lr_opacity},
+            {"params": [params["log_scales"]], "lr": cfg.lr_scales},
+            {"params": [params["quats"]], "lr": cfg.lr_quats},
+        ])
+        dev = self.store.device
+        targets = []
+        for kf in window:
+            ids = [int(i) for i in np.unique(kf.labels) if i != 0 and int(i) in self.objects_by_id]
+            ids = ids[: self.config.optim.max_objects_per_render]
+            rgb = torch.as_tensor(kf.rgb, dtype=torch.float32, device=dev) / 255.0
+            depth = torch.as_tensor(kf.depth, dtype=torch.float32, device=dev)
+            lab = torch.as_tensor(kf.labels, device=dev)
+            onehot = (lab[..., None] == torch.tensor(ids, device=dev, dtype=lab.dtype)).to(torch.float32) \
+                if ids else torch.zeros(*lab.shape, 0, device=dev)
+            targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev)))
+        losses = []
+        for it in range(iters):
+            kf, ids, rgb, depth, onehot, vm = targets[it % len(targets)]
+            r = render_gaussians(self.store, kf.K, self.config.width, self.config.height, viewmat=vm,
+                                 object_ids=ids, backend=self.config.backend)
+            loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb)
+            loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
+            if ids:
+                loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(float(loss.detach()))
+            self.backend_used = r.backend
+        self.store.freeze()
+        self.timings["optimize"] += time.perf_counter() - t0
+        return losses
+
+    def prune(self) -> int:
+        """Remove transparent or huge Gaussians; objects left without Gaussians are dropped."""
+        p = self.config.prune
+        with torch.no_grad():
+            keep = (self.store.opacities >= p.min_opacity) & (self.store.scales.max(dim=1).values <= p.max_scale)
+        n = self.store.keep(keep)
+        counts = self.store.object_counts()
+        for oid in [o for o in self.objects_by_id if counts.get(o, 0) == 0]:
+            self.remove_object(oid, reason="pruned: no Gaussians left")
+        return n
+
+    def remove_object(self, obj_id: int, reason: str, extra_gaussians: torch.Tensor | None = None) -> int:
+        """Delete an object and its Gaussians (plus ``extra_gaussians`` [N] bool); record it in ``removed``."""
+        o = self.objects_by_id.pop(obj_id, None)
+        sel = self.store.obj_ids == obj_id
+        if extra_gaussians is not None:
+            sel |= extra_gaussians
+        pts = self.object_points(obj_id)
+        n = self.store.keep(~sel)
+        if o is not None:
+            self.removed.append({"obj_id": obj_id, "label": o.label, "reason": reason, "stage": self.stage,
+                                 "last_seen": o.last_seen, "n_gaussians": n,
+                                 "box": aabb_from_points(pts).to_dict() if len(pts) else None})
+        return n

@@ -1,0 +1,128 @@
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from dsg_env.geometry import Frame
+from dsg_env.mapping import MapConfig, SemanticGaussianMap
+from dsg_env.mapping.io import export_ply, load_map, read_ply, save_map
+
+from .conftest import H, W, detections, feature, poses
+
+
+def _cfg(**kw):
+    return MapConfig(width=W, height=H, **kw)
+
+
+def build(scene, n=4, cfg=None):
+    m = SemanticGaussianMap(cfg or _cfg())
+    for i, T in enumerate(poses(n)):
+        f = scene.render(T, i)
+        m.update(f, detections(f))
+    return m
+
+
+def test_objects_created_then_associated(box_scene):
+    m = build(box_scene, 4)
+    objs = m.objects()
+    assert sorted(o.label for o in objs) == ["Bin", "Box"]
+    for o in objs:
+        assert o.n_obs == 4 and o.first_seen == 0 and o.last_seen == 3
+        assert o.n_gaussians > 10
+        truth = {"Box": ([1.8, -0.5, 0.0], [2.2, -0.1, 0.4]), "Bin": ([1.8, 0.35, 0.0], [2.1, 0.65, 0.5])}[o.label]
+        c = (np.array(truth[0]) + truth[1]) / 2
+        assert np.linalg.norm(o.box.center[:2] - c[:2]) < 0.15  # seen surfaces only: the xy centre is close
+    # each object owns one id and its source ids are those of one GT object
+    for o in m.objects_by_id.values():
+        assert len(o.source_ids) == 1
+
+
+def test_feature_running_mean_eq4(box_scene):
+    m = SemanticGaussianMap(_cfg())
+    T = poses(2)
+    f0 = box_scene.render(T[0], 0)
+    m.update(f0, detections(f0, {1: "Box"}))
+    oid = next(iter(m.objects_by_id))
+    f1 = box_scene.render(T[1], 1)
+    dets = detections(f1, {1: "Box"})
+    g = feature("Box") * 0.8 + feature("Crate") * 0.6
+    dets[0].feature = (g / np.linalg.norm(g)).astype(np.float32)
+    rep = m.update(f1, dets)
+    assert rep.matched == {0: oid}
+    expect = (1 * feature("Box") + dets[0].feature) / 2  # Eq. 4 with n = 1
+    np.testing.assert_allclose(m.objects_by_id[oid].feature, expect / np.linalg.norm(expect), atol=1e-6)
+    assert m.objects_by_id[oid].n_obs == 2
+
+
+def test_optimisation_lowers_the_loss(box_scene):
+    m = SemanticGaussianMap(_cfg())
+    f = box_scene.render(poses(1)[0], 0)
+    m.integrate(f, detections(f))
+    losses = m.optimize(iterations=25)
+    assert len(losses) == 25 and losses[-1] < losses[0]
+
+
+def test_bad_frames_are_skipped_with_a_warning(box_scene, caplog):
+    m = build(box_scene, 1)
+    n = len(m.store)
+    f = box_scene.render(poses(2)[1], 5)
+    bad = Frame(f.rgb, np.full_like(f.depth, np.nan), f.K, f.T_wc, 5)
+    with caplog.at_level(logging.WARNING):
+        rep = m.update(bad, [])
+    assert rep.skipped and "frame 5" in rep.skipped and "NaN" in rep.skipped
+    zero = Frame(f.rgb, np.zeros_like(f.depth), f.K, f.T_wc, 6)
+    assert "no valid depth" in m.update(zero, []).skipped
+    jump = f.T_wc.copy()
+    jump[0, 3] += 10
+    assert "moved" in m.update(Frame(f.rgb, f.depth, f.K, jump, 7), []).skipped
+    dets = detections(f)
+    dets[0].mask = dets[0].mask[:10]
+    assert "does not match the frame" in m.update(f, dets).skipped
+    assert len(m.store) == n and len(m.keyframes) == 1  # nothing corrupted
+    assert m.update(f, []).skipped is None  # an empty detection list is fine
+
+
+def test_save_load_round_trip(box_scene, tmp_path):
+    m = build(box_scene, 2)
+    save_map(m, tmp_path / "map")
+    m2 = load_map(tmp_path / "map")
+    T = poses(3)[2]
+    r1, r2 = m.render(m.keyframes[0].K, T), m2.render(m2.keyframes[0].K, T)
+    torch.testing.assert_close(r1.rgb, r2.rgb)
+    assert [o.label for o in m.objects()] == [o.label for o in m2.objects()]
+    assert m2.objects_by_id[1].best_view is not None
+    # stage 2 continues on the loaded map
+    m2.begin_stage()
+    f = box_scene.render(T, 10)
+    rep = m2.update(f, detections(f))
+    assert len(rep.matched) == 2
+    (tmp_path / "map" / "map.json").write_text("{not json")
+    with pytest.raises(ValueError, match="corrupt JSON"):
+        load_map(tmp_path / "map")
+
+
+def test_ply_export_layout(box_scene, tmp_path):
+    m = build(box_scene, 1)
+    p = export_ply(m.store, tmp_path / "g.ply")
+    head = p.read_bytes()[:600].decode("ascii", errors="ignore")
+    for k in ["property float x", "property float f_dc_0", "property float opacity", "property float scale_2",
+              "property float rot_3", "property int object_id"]:
+        assert k in head
+    d = read_ply(p)
+    np.testing.assert_allclose(d["x"], m.store.means[:, 0].numpy())
+    np.testing.assert_array_equal(d["object_id"], m.store.obj_ids.numpy())
+    rgb = 0.5 + 0.28209479177387814 * np.stack([d["f_dc_0"], d["f_dc_1"], d["f_dc_2"]], 1)
+    np.testing.assert_allclose(rgb, m.store.colors.numpy(), atol=1e-5)
+
+
+def test_relocated_object_appears_as_new_object_in_stage_two(box_scene):
+    m = build(box_scene, 3)
+    m.begin_stage()
+    box_scene.move(1, [1.6, 0.9, 0.0])
+    for i, T in enumerate(poses(3)):
+        f = box_scene.render(T, 10 + i)
+        m.update(f, detections(f))
+    boxes = [o for o in m.objects_by_id.values() if o.label == "Box"]
+    assert len(boxes) == 2  # the old instance stays until change detection removes it
+    assert sorted(o.state for o in boxes) == ["appeared", "stable"]
