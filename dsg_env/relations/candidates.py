@@ -43,8 +43,10 @@ class CandidateConfig:
         box_margin: metres added on every side of both boxes before the IoU; ``None`` = ``d / 2``.
         min_iou: pairs with IoU (of the enlarged boxes) ``<= min_iou`` are discarded (paper: zero).
         min_overlap: pairs whose overlap ratio is below this are dropped.
-        max_points: at most this many points per object enter the nearest-neighbour search (seeded
-            random subset), bounding the cost for dense map objects; ``None`` = all.
+        max_points: at most this many query points per object (a seeded random subset: the ratio
+            is estimated on them), bounding the cost for dense map objects; ``None`` = all. The
+            reference side is never subsampled (a sparse reference would miss neighbours); only its
+            points within the query object's box grown by ``d`` are searched, which is exact.
         seed: seed of that subset.
         faiss_threads: OpenMP threads FAISS uses during the call (the previous setting is restored
             afterwards); ``None`` leaves FAISS's setting alone. Each search is small (at most
@@ -162,34 +164,33 @@ def candidate_pairs(
         return []
     faiss = _faiss()
     volumes = np.array([o.box.volume for o in objects])
-    pts: dict[int, np.ndarray] = {}
-    indexes: dict[int, object] = {}
+    queries: dict[int, np.ndarray] = {}
+    d = cfg.overlap_distance
 
-    def points_of(k: int) -> np.ndarray:
-        if k not in pts:
+    def queries_of(k: int) -> np.ndarray:
+        if k not in queries:
             rng = np.random.default_rng([cfg.seed, k])
-            pts[k] = np.ascontiguousarray(_subsample(objects[k].points, cfg.max_points, rng), dtype=np.float32)
-        return pts[k]
-
-    def index_of(k: int):
-        if k not in indexes:
-            idx = faiss.IndexFlatL2(3)
-            idx.add(points_of(k))
-            indexes[k] = idx
-        return indexes[k]
+            queries[k] = np.ascontiguousarray(_subsample(objects[k].points, cfg.max_points, rng), dtype=np.float32)
+        return queries[k]
 
     def verify(i: int, j: int) -> CandidatePair | None:
         # The smaller object by box volume is the one whose points are tested (ties: fewer points).
         key_i, key_j = (volumes[i], len(objects[i].points)), (volumes[j], len(objects[j].points))
         small, large = (i, j) if key_i <= key_j else (j, i)
-        q = points_of(small)
-        # Only points inside the large object's box grown by d can have a neighbour within d.
-        lo, hi = objects[large].box.min - cfg.overlap_distance, objects[large].box.max + cfg.overlap_distance
-        near = np.all((q >= lo) & (q <= hi), axis=1)
-        n_near = int(near.sum())
-        if n_near == 0:
+        q = queries_of(small)
+        # Only query points inside the large box grown by d can have a neighbour within d, and only
+        # reference points inside the small box grown by d can be one: both cuts are exact.
+        bl, bs = objects[large].box, objects[small].box
+        near = np.all((q >= bl.min - d) & (q <= bl.max + d), axis=1)
+        if not near.any():
             return None
-        ratio = overlap_ratio(q[near], None, cfg.overlap_distance, index_of(large)) * n_near / len(q)
+        ref = objects[large].points
+        ref = ref[np.all((ref >= bs.min - d) & (ref <= bs.max + d), axis=1)]
+        if len(ref) == 0:
+            return None
+        index = faiss.IndexFlatL2(3)
+        index.add(np.ascontiguousarray(ref, dtype=np.float32))
+        ratio = overlap_ratio(q[near], None, d, index) * int(near.sum()) / len(q)
         if ratio < cfg.min_overlap or ratio <= 0.0:
             return None
         return CandidatePair(i, j, objects[i].object_id, objects[j].object_id, float(iou[i, j]), ratio, small)

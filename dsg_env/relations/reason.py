@@ -85,6 +85,8 @@ class GeometricConfig:
         max_vertical_gap: ``above``/``below``: largest vertical gap.
         evidence_bonus: confidence added when the context crop of the subject shows the object
             where the predicate puts it (``on``: below; ``under``: above; ``next to``: left/right).
+        prune_indirect_support: ``on`` is direct support: drop ``A on C`` when A is on/in some B
+            that is (transitively) on/in C (an apple in a bowl on a table is not "on" the table).
     """
 
     support_gap: float = 0.03
@@ -98,6 +100,7 @@ class GeometricConfig:
     max_side_footprint_overlap: float = 0.2
     max_vertical_gap: float = 1.0
     evidence_bonus: float = 0.1
+    prune_indirect_support: bool = True
 
 
 def _footprint_overlap(a: RelationObject, b: RelationObject) -> float:
@@ -221,6 +224,29 @@ class GeometricReasoner:
                                     for n in desc.neighbours):
             conf += self.config.evidence_bonus
         return Relation(subj, pred, obj, min(conf, 1.0), self.name)
+
+    def refine(self, relations: list[Relation]) -> list[Relation]:
+        """Scene-level clean-up after the pairwise decisions (``prune_indirect_support``)."""
+        if not self.config.prune_indirect_support:
+            return list(relations)
+        support: dict[str, set[str]] = {}
+        for r in relations:
+            if r.predicate in (ON, IN):
+                support.setdefault(r.subject, set()).add(r.object)
+
+        def reaches(start: str, goal: str) -> bool:
+            seen, stack = {start}, [start]
+            while stack:
+                for nxt in support.get(stack.pop(), ()):
+                    if nxt == goal:
+                        return True
+                    if nxt not in seen:
+                        seen.add(nxt)
+                        stack.append(nxt)
+            return False
+
+        return [r for r in relations if not (
+            r.predicate == ON and any(b != r.object and reaches(b, r.object) for b in support.get(r.subject, ())))]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -507,6 +533,9 @@ def reason_relations(
         r = reasoner.reason(p, a, b, descs.get(a.object_id), descs.get(b.object_id))
         if r is not None and r.confidence >= cfg.min_confidence:
             rels.append(r)
+    refine = getattr(reasoner, "refine", None)
+    if callable(refine):
+        rels = refine(rels)
     t3 = time.perf_counter()
     failures = list(getattr(describer, "failures", [])[n_fail_d:]) + list(reasoner.failures[n_fail_r:])
     llm = {"requests_sent": 0, "cache_hits": 0, "retries": 0}
