@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from conftest import SCENE_160, make_frame
+from _perception_frames import SCENE_160, make_frame
 
 from dsg_env.perception import make_detector
 from dsg_env.perception.detection import mask_to_box, validate_detections
