@@ -34,6 +34,8 @@ def resolve_backend(backend: str, device: torch.device) -> str:
         return "cpu"
     if backend == "cpu" and device.type != "cpu":
         raise ValueError(f"backend='cpu' needs CPU tensors, got device {device}")
+    if backend == "gsplat" and device.type != "cuda":
+        raise ValueError(f"backend='gsplat' needs CUDA tensors, got device {device}")
     return backend
 
 
