@@ -165,32 +165,44 @@ class GraphEncoder:
 
     def select_nodes(self, graph: SceneGraph, T_wc: np.ndarray) -> list[str]:
         """The node ids that get slots, in slot order (the truncation policy of the module docstring)."""
-        ids = [n.id for n in graph.nodes() if self.config.include_missing or n.state != "missing"]
+        nodes = graph.nx.nodes
+        ids = [nid for nid, st in nodes(data="state") if self.config.include_missing or st != "missing"]
         if len(ids) > self.max_nodes:
             pos = np.asarray(T_wc, dtype=np.float64)[:3, 3]
-
-            def dist(nid: str) -> float:
-                c = graph.nx.nodes[nid]["centroid"]
-                return np.inf if c is None else float(np.linalg.norm(c - pos))
-
-            ids = sorted(ids, key=lambda nid: (dist(nid), nid))[: self.max_nodes]
+            cents = [nodes[nid]["centroid"] for nid in ids]
+            dist = np.array([np.inf if c is None else 0.0 for c in cents])
+            have = np.isfinite(dist)
+            if have.any():
+                dist[have] = np.linalg.norm(np.stack([c for c in cents if c is not None]) - pos, axis=1)
+            order = sorted(range(len(ids)), key=lambda i: (dist[i], ids[i]))
+            ids = [ids[i] for i in order[: self.max_nodes]]
         return sorted(ids)
 
     def _node_features(self, graph: SceneGraph, ids: list[str], T_wc: np.ndarray) -> np.ndarray:
         R_cw = T_wc[:3, :3].T
         t = T_wc[:3, 3]
         r = float(self.config.max_range)
-        feats = np.zeros((len(ids), self.feature_dim), np.float32)
+        n = len(ids)
+        feats = np.zeros((n, self.feature_dim), np.float32)
+        centers = np.zeros((n, 3))
+        has_c = np.zeros(n, bool)
+        sizes = np.zeros((n, 3))
+        counts = np.zeros(n)
         for i, nid in enumerate(ids):
             d = graph.nx.nodes[nid]
             feats[i, self.slices["category"]] = self.category_vector(d["label"])
-            c = d["box"].center if d["box"] is not None else d["centroid"]
+            box = d["box"]
+            c = box.center if box is not None else d["centroid"]
             if c is not None:
-                feats[i, self.slices["center"]] = np.clip(R_cw @ (c - t), -r, r)
-            if d["box"] is not None:
-                feats[i, self.slices["extent"]] = np.clip(np.abs(R_cw) @ d["box"].size, 0.0, 2 * r)
+                centers[i], has_c[i] = c, True
+            if box is not None:
+                sizes[i] = box.size
             feats[i, self.cat_dim + 6 + NODE_STATES.index(d["state"])] = 1.0
-            feats[i, self.slices["count"]] = min(np.log1p(d["n_obs"]), np.log1p(self.config.max_count))
+            counts[i] = d["n_obs"]
+        local = (centers - t) @ R_cw.T
+        feats[:, self.slices["center"]] = np.where(has_c[:, None], np.clip(local, -r, r), 0.0)
+        feats[:, self.slices["extent"]] = np.clip(sizes @ np.abs(R_cw).T, 0.0, 2 * r)
+        feats[:, self.cat_dim + 9] = np.minimum(np.log1p(counts), np.log1p(self.config.max_count))
         return feats
 
     def _edges(self, graph: SceneGraph, ids: list[str]) -> np.ndarray:
