@@ -104,7 +104,7 @@ class ThreeRScanConfig:
         translation_unit: unit of the translations in ``3RScan.json`` transforms, ``"mm"`` (the FAQ)
             or ``"m"``.
         resolution: ``"depth"`` (colour resized to depth) or ``"color"`` (depth resized to colour).
-        depth_scale: stored depth units per metre (1000: millimetres).
+        depth_scale: stored depth units per metre; None: ``m_depthShift`` of ``_info.txt``, else 1000 (mm).
         stride: keep every ``stride``-th frame in :meth:`ThreeRScanScan.frames`.
         invalid_pose: ``"raise"`` on a frame whose pose is not rigid/finite, or ``"skip"`` it in
             :meth:`ThreeRScanScan.frames` (3RScan has some frames with invalid tracking).
@@ -116,7 +116,7 @@ class ThreeRScanConfig:
 
     translation_unit: str = "mm"
     resolution: str = "depth"
-    depth_scale: float = 1000.0
+    depth_scale: float | None = None
     stride: int = 1
     invalid_pose: str = "raise"
     pixel_center_offset: float = 0.5
@@ -134,7 +134,7 @@ class ThreeRScanConfig:
             raise ValueError(f"invalid_pose must be 'raise' or 'skip', got {self.invalid_pose!r}")
         if int(self.stride) < 1:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
-        if self.depth_scale <= 0:
+        if self.depth_scale is not None and self.depth_scale <= 0:
             raise ValueError(f"depth_scale must be positive, got {self.depth_scale}")
         norm = {" ".join(str(k).lower().split()): vocab.check_predicate(v) for k, v in self.relation_map.items()}
         object.__setattr__(self, "relation_map", norm)
@@ -317,6 +317,16 @@ class ThreeRScanScan:
         return int(w), int(h)
 
     @property
+    def depth_scale(self) -> float:
+        """Stored depth units per metre: the config's, else ``m_depthShift``, else 1000."""
+        if self.config.depth_scale is not None:
+            return float(self.config.depth_scale)
+        v = self.info.get("m_depthShift", 1000.0)
+        if not isinstance(v, (int, float)) or v <= 0:
+            raise DataError(f"{self._store.where('_info.txt')}: bad m_depthShift {v!r}")
+        return float(v)
+
+    @property
     def color_size(self) -> tuple[int, int] | None:
         """``(W, H)`` of the colour images from ``_info.txt`` (None if absent)."""
         return self._size("color")
@@ -410,7 +420,7 @@ class ThreeRScanScan:
         raw = decode_image(self._store.read(dname, "depth image"), dwhere)
         if raw.dtype != np.uint16:
             raise DataError(f"{dwhere}: depth must be a 16-bit image, got {raw.dtype}")
-        depth = depth_from_array(raw, self.config.depth_scale, dwhere)
+        depth = depth_from_array(raw, self.depth_scale, dwhere)
         dsize = self.depth_size
         if dsize is not None and (depth.shape[1], depth.shape[0]) != dsize:
             raise DataError(f"{dwhere}: depth image is {depth.shape[1]}x{depth.shape[0]}, but _info.txt says "

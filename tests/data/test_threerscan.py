@@ -352,3 +352,12 @@ def test_bad_alignment_and_annotations(sample):
     shutil.rmtree(c / RESCAN)
     with pytest.raises(FileNotFoundError, match="3RScan scan folder not found"):
         ThreeRScan(c).pair(RESCAN)
+
+
+def test_depth_shift_from_info(sample):
+    info = sample / REF / "sequence" / "_info.txt"
+    base = ThreeRScan(sample).scan(REF).frame(0).depth
+    info.write_text(info.read_text().replace("m_depthShift = 1000", "m_depthShift = 2000"))
+    np.testing.assert_allclose(ThreeRScan(sample).scan(REF).frame(0).depth, base / 2, rtol=1e-6)
+    forced = ThreeRScan(sample, ThreeRScanConfig(depth_scale=1000.0)).scan(REF).frame(0).depth
+    np.testing.assert_array_equal(forced, base)
