@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-__all__ = ["ALL_NOISE_POLICIES", "EvalConfig", "NODE_AGGREGATIONS"]
+__all__ = ["ALL_NOISE_POLICIES", "DBSCAN_BACKENDS", "EvalConfig", "NODE_AGGREGATIONS"]
 
 #: What :func:`dsg_env.eval.nodes.clean_points` does when DBSCAN labels every point as noise.
 ALL_NOISE_POLICIES: tuple[str, ...] = ("keep", "drop")
+#: DBSCAN implementations: open3d's ``cluster_dbscan`` or the equivalent numba grid version of ``eval.nodes``.
+DBSCAN_BACKENDS: tuple[str, ...] = ("open3d", "grid")
 #: How per-scene node metrics are pooled: ``macro`` = mean of per-scene rates, ``micro`` = rates of summed counts.
 NODE_AGGREGATIONS: tuple[str, ...] = ("macro", "micro")
 
@@ -33,6 +35,8 @@ class EvalConfig:
         all_noise: ``"keep"`` keeps the voxel-downsampled points when DBSCAN finds no cluster
             (ConceptGraphs' ``pcd_denoise_dbscan`` does the same), ``"drop"`` empties the object,
             so it gets no box and is left out of the predictions.
+        dbscan_backend: ``"open3d"`` (``cluster_dbscan``, the paper's tool) or ``"grid"`` (the same
+            clustering on a uniform grid with numba; much faster for large objects).
         node_aggregation: ``"macro"`` (mean over scenes of per-scene P/R/F1/MRR; the paper's
             Table I has F1 below the harmonic mean of its P and R on every row, which only a
             per-scene mean produces) or ``"micro"`` (rates of counts summed over scenes).
@@ -47,6 +51,7 @@ class EvalConfig:
     label_sim_threshold: float = 0.75
     clean: bool = True
     all_noise: str = "keep"
+    dbscan_backend: str = "open3d"
     node_aggregation: str = "macro"
     match_inverse_predicates: bool = True
 
@@ -65,6 +70,10 @@ class EvalConfig:
                 raise ValueError(f"EvalConfig.{name} must be in [0, 1], got {v!r}")
         if self.all_noise not in ALL_NOISE_POLICIES:
             raise ValueError(f"EvalConfig.all_noise must be one of {ALL_NOISE_POLICIES}, got {self.all_noise!r}")
+        if self.dbscan_backend not in DBSCAN_BACKENDS:
+            raise ValueError(
+                f"EvalConfig.dbscan_backend must be one of {DBSCAN_BACKENDS}, got {self.dbscan_backend!r}"
+            )
         if self.node_aggregation not in NODE_AGGREGATIONS:
             raise ValueError(
                 f"EvalConfig.node_aggregation must be one of {NODE_AGGREGATIONS}, got {self.node_aggregation!r}"

@@ -276,3 +276,39 @@ def test_graph_adapters():
     assert with_ghost.n_residual == 1
     only_boxes = pred_objects_from_graph(pred)  # every node falls back to its (wrong) table box
     assert evaluate_nodes(only_boxes, gts, label_sim=exact_label_similarity).tp == 1
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_grid_dbscan_equals_open3d(seed):
+    """The numba grid DBSCAN gives open3d's clusters: identical on core points; a border point may
+    differ only when it lies within eps of two clusters (open3d: first come, grid: nearest core)."""
+    import open3d as o3d
+
+    from dsg_env.eval.nodes import _dbscan_grid
+
+    rng = np.random.default_rng(seed)
+    parts = [rng.normal(rng.uniform(-2, 2, 3), rng.uniform(0.02, 0.3), (int(rng.integers(5, 300)), 3))
+             for _ in range(int(rng.integers(1, 6)))]
+    pts = np.concatenate(parts + [rng.uniform(-3, 3, (int(rng.integers(0, 40)), 3))])
+    eps, mp = float(rng.choice([0.05, 0.1, 0.2])), int(rng.integers(2, 15))
+    ref = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).cluster_dbscan(eps, mp))
+    got = _dbscan_grid(pts, eps, mp)
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    core = (d < eps).sum(axis=1) >= mp
+    assert np.array_equal(ref[core], got[core])
+    assert np.array_equal(ref == -1, got == -1)
+    for i in np.nonzero(ref != got)[0]:
+        assert not core[i]
+        near = {int(x) for x in ref[(d[i] < eps) & core]}
+        assert len(near) >= 2 and int(got[i]) in near
+
+
+def test_grid_backend_in_clean_points():
+    rng = np.random.default_rng(3)
+    body = grid_points(box([0, 0, 0], [0.4, 0.3, 0.2]), step=0.01)
+    pts = np.concatenate([body, np.array([2.0, 0, 0]) + rng.uniform(0, 0.05, (30, 3))])
+    a = clean_points(pts)
+    b = clean_points(pts, EvalConfig(dbscan_backend="grid"))
+    assert np.array_equal(a, b) and len(a) == len(body)
+    with pytest.raises(ValueError, match="dbscan_backend"):
+        EvalConfig(dbscan_backend="sklearn")
