@@ -24,6 +24,10 @@ ties by id) are kept; the kept nodes fill the slots sorted by id. Edges whose bo
 are sorted by (subject slot, object slot, predicate index); over ``MAX_E``, the most confident are
 kept (ties in that order) and then put back in that order.
 
+Checked: ``gymnasium.utils.env_checker.check_env`` accepts this space without a warning;
+SB3's ``check_env`` warns that ``node_feats`` and ``edge_index`` have an "unconventional shape"
+(2-D, neither image nor vector). That warning is expected: the graph extractor reads them as 2-D.
+
 :func:`to_gym_graph` converts the same content into a ``gymnasium.spaces.GraphInstance`` (variable
 size, edge labels as predicate indices) for a wrapper exposing ``gymnasium.spaces.Graph``.
 """
