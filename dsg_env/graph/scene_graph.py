@@ -171,6 +171,7 @@ class GraphDiff:
         moved_nodes: id -> centroid distance (m) for ids in both that moved more than the threshold.
         state_changes: id -> (old state, new state) for ids in both whose state differs.
         added_edges / removed_edges: ``(subject, predicate, object)`` triples (sorted).
+        changed_edges: triples in both whose confidence or source differs (sorted).
     """
 
     added_nodes: list[str] = field(default_factory=list)
@@ -179,11 +180,12 @@ class GraphDiff:
     state_changes: dict[str, tuple[str, str]] = field(default_factory=dict)
     added_edges: list[tuple[str, str, str]] = field(default_factory=list)
     removed_edges: list[tuple[str, str, str]] = field(default_factory=list)
+    changed_edges: list[tuple[str, str, str]] = field(default_factory=list)
 
     @property
     def is_empty(self) -> bool:
         return not (self.added_nodes or self.removed_nodes or self.moved_nodes or self.state_changes
-                    or self.added_edges or self.removed_edges)
+                    or self.added_edges or self.removed_edges or self.changed_edges)
 
     def to_dict(self) -> dict:
         return {
@@ -193,12 +195,14 @@ class GraphDiff:
             "state_changes": {k: list(v) for k, v in self.state_changes.items()},
             "added_edges": [list(t) for t in self.added_edges],
             "removed_edges": [list(t) for t in self.removed_edges],
+            "changed_edges": [list(t) for t in self.changed_edges],
         }
 
     def summary(self) -> str:
         return (f"+{len(self.added_nodes)} nodes, -{len(self.removed_nodes)} nodes, "
                 f"{len(self.moved_nodes)} moved, {len(self.state_changes)} state changes, "
-                f"+{len(self.added_edges)} edges, -{len(self.removed_edges)} edges")
+                f"+{len(self.added_edges)} edges, -{len(self.removed_edges)} edges, "
+                f"{len(self.changed_edges)} changed edges")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -559,8 +563,14 @@ class SceneGraph:
             if da["state"] != db["state"]:
                 states[nid] = (da["state"], db["state"])
         ea, eb = set(self.edges()), set(other.edges())
+        changed = []
+        for s, p, o in sorted(ea & eb):
+            da, db = self._g.edges[s, o, p], other._g.edges[s, o, p]
+            if da["source"] != db["source"] or abs(da["confidence"] - db["confidence"]) > 1e-9:
+                changed.append((s, p, o))
         return GraphDiff(added_nodes=sorted(b - a), removed_nodes=sorted(a - b), moved_nodes=moved,
-                         state_changes=states, added_edges=sorted(eb - ea), removed_edges=sorted(ea - eb))
+                         state_changes=states, added_edges=sorted(eb - ea), removed_edges=sorted(ea - eb),
+                         changed_edges=changed)
 
     def copy(self) -> SceneGraph:
         """A deep copy (nodes, edges, stages, history, removed-node history)."""

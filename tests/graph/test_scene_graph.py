@@ -120,8 +120,14 @@ def test_diff_added_removed_moved_and_edges():
     assert list(d.moved_nodes) == [MUG] and d.moved_nodes[MUG] == pytest.approx(0.5)
     assert d.added_edges == [("Bowl|1", "next to", MUG)]
     assert d.removed_edges == sorted([(MUG, "on", TABLE), (APPLE, "on", TABLE)])
-    assert d.state_changes == {}
+    assert d.state_changes == {} and d.changed_edges == []
     assert not d.is_empty and "1 moved" in d.summary()
+    newer = old.copy()
+    newer.add_edge(MUG, "on", TABLE, confidence=0.4, source="geometric")  # overwrite: same triple
+    newer.update_node(MUG, state="missing")
+    d2 = old.diff(newer)
+    assert d2.changed_edges == [(MUG, "on", TABLE)] and d2.added_edges == [] == d2.removed_edges
+    assert d2.state_changes == {MUG: ("stable", "missing")}
     assert old.diff(old.copy()).is_empty
     assert old.diff(new, move_threshold=0.01).moved_nodes.keys() == {MUG, APPLE}
     json.dumps(d.to_dict())
