@@ -159,8 +159,8 @@ def pred_objects_from_graph(
 # Labels
 # ---------------------------------------------------------------------------------------------
 def normalize_label(label: str) -> str:
-    """``"CoffeeMachine"``, ``"coffee_machine"``, ``" Coffee  machine"`` -> ``"coffee machine"``."""
-    s = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", " ", str(label))
+    """``"CoffeeMachine"``, ``"coffee_machine"``, ``"CoffeeMachine|+1.00|+0.90|-0.50"`` -> ``"coffee machine"``."""
+    s = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", " ", str(label).split("|", 1)[0])
     return " ".join(s.replace("_", " ").replace("-", " ").lower().split())
 
 
@@ -216,7 +216,7 @@ def _grid_dbscan_py(p, keys, start, end, dims, eps2, min_points):  # pragma: no 
     for c in range(C):
         for a in range(start[c], end[c]):
             cell_of[a] = c
-    nbr = np.full((C, 125), -1, np.int64)  # occupied neighbour cells within +-2 (self included)
+    nbr = np.full((C, 125), -1, np.int32)  # occupied neighbour cells within +-2 (self included)
     for c in range(C):
         m = 0
         for di in range(-2, 3):
@@ -517,7 +517,7 @@ class NodeMetrics:
         n_residual: missing objects whose old box is matched by a non-TP prediction.
         n_dropped: predictions left without points by the cleaning.
         matches: the verified matches (``pred_id -> gt_id`` with IoU and similarity).
-        rejected: Hungarian pairs that failed a threshold (for inspection).
+        rejected: Hungarian pairs with some overlap that failed a threshold (for inspection).
         residuals: prediction -> missing-object pairs behind ``n_residual``.
     """
 
@@ -610,7 +610,8 @@ def evaluate_nodes(
         else np.zeros(iou.shape)
     ok, bad = hungarian_match(iou, sim, cfg.iou_threshold, cfg.label_sim_threshold)
     matches = [NodeMatch(kept[i].id, final[j].id, float(iou[i, j]), float(sim[i, j])) for i, j in ok]
-    rejected = [NodeMatch(kept[i].id, final[j].id, float(iou[i, j]), float(sim[i, j])) for i, j in bad]
+    rejected = [NodeMatch(kept[i].id, final[j].id, float(iou[i, j]), float(sim[i, j])) for i, j in bad
+                if iou[i, j] > 0]  # zero-overlap pairs the assignment filled in carry no information
 
     tp_rows = {i for i, _ in ok}
     rest = [i for i in range(len(kept)) if i not in tp_rows]

@@ -217,6 +217,7 @@ def test_bad_inputs_are_named():
 
 def test_labels_normalise():
     assert normalize_label("CoffeeMachine") == normalize_label("coffee_machine") == "coffee machine"
+    assert normalize_label("CoffeeMachine|+1.00|+0.90|-0.50") == "coffee machine"
     s = exact_label_similarity(["Mug", "Cup"], ["mug"])
     assert s.tolist() == [[1.0], [0.0]]
 
