@@ -31,7 +31,7 @@ CLASSES = ("CoffeeTable", "Mug", "Sofa", "Apple", "Book", "coffee table")
 
 @pytest.fixture(scope="module")
 def tiny_paths(tmp_path_factory):
-    from _perception_tiny_models import build_tiny_models
+    from dsg_env.perception.tiny import build_tiny_models
 
     return build_tiny_models(tmp_path_factory.mktemp("tiny_foundation"), CLASSES)
 
@@ -296,3 +296,30 @@ def test_importing_perception_is_lazy():
         "assert 'transformers' not in sys.modules and 'sentence_transformers' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_full_path_on_a_rendered_frame(detector, rendered_frames):
+    frame = rendered_frames[0]
+    dets = detector.detect(frame)
+    validate_detections(dets, frame)
+    assert len(dets) > 0
+    for d in dets:
+        assert d.box == mask_to_box(d.mask) and d.feature.shape == (16,)
+
+
+def test_many_classes_are_split_over_prompts(tiny_paths):
+    from dsg_env.perception.foundation import DEFAULT_CLASSES
+
+    classes = DEFAULT_CLASSES[
+        :16
+    ]  # words outside the tiny vocabulary tokenize to [UNK]: still one token each
+    det = FoundationDetector(
+        FoundationConfig(classes=classes, device="cpu", box_threshold=0.05, **tiny_paths)
+    )
+    det.load()
+    assert len(det.prompts) > 1  # the tiny text encoder takes 32 tokens
+    assert sorted(i for p in det.prompts for i in p.class_indices) == list(range(16))
+    boxes, scores, cls = det.detect_boxes(make_frame().rgb)
+    assert len(boxes) > 0 and set(cls.tolist()) <= set(range(16))
+    chunk_of = {i: k for k, p in enumerate(det.prompts) for i in p.class_indices}
+    assert len({chunk_of[c] for c in cls.tolist()}) > 1  # detections come from several prompts

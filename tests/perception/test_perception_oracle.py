@@ -199,3 +199,24 @@ def test_make_detector_presets(frame):
         make_detector("yolo")
     with pytest.raises(ValueError, match="needs an OracleConfig"):
         make_detector("oracle", {"min_mask_area": 3})
+
+
+def test_oracle_on_rendered_simulator_frames(rendered_frames, embedder):
+    det = OracleDetector(OracleConfig(), embedder=embedder)
+    noisy = OracleDetector(OracleConfig(noise=OracleNoiseConfig.noisy(seed=0)), embedder=embedder)
+    n_objects = 0
+    for f in rendered_frames:
+        dets = validate_detections(det.detect(f), f)
+        expected = {
+            oid
+            for iid, oid in f.instance_ids.items()
+            if object_type(oid) not in ("Floor", "Wall", "Ceiling") and (f.instance == iid).sum() >= 25
+        }
+        assert {d.source_id for d in dets} == expected
+        inv = {v: k for k, v in f.instance_ids.items()}
+        for d in dets:
+            np.testing.assert_array_equal(d.mask, f.instance == inv[d.source_id])
+            assert d.label == object_type(d.source_id)
+        n_objects += len(dets)
+        validate_detections(noisy.detect(f), f)
+    assert n_objects >= 5

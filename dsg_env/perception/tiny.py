@@ -1,7 +1,8 @@
 """Tiny randomly initialised GroundingDINO / SAM / CLIP checkpoints, written offline with save_pretrained.
 
-Nothing is downloaded: configs are built in code, the GroundingDINO tokenizer is a ``BertTokenizerFast``
-over a small vocabulary written here.
+For smoke tests and benchmarks of the foundation path without weights: configs are built in code,
+the GroundingDINO tokenizer is a ``BertTokenizerFast`` over the words of the class list. The outputs
+are meaningless (random weights) but every shape, dtype and processing step is the real one.
 """
 
 from __future__ import annotations
@@ -10,13 +11,25 @@ from pathlib import Path
 
 from dsg_env.perception.text import humanize_label
 
+__all__ = ["CLIP_DIM", "build_tiny_models"]
+
 SPECIAL = ["[PAD]", "[UNK]", "[CLS]", "[SEP]", "[MASK]", ".", ","]
 CLIP_DIM = 16
 TEXT_LEN = 32
 
 
-def build_tiny_models(root: Path, classes, seed: int = 0) -> dict[str, str]:
-    """Write ``gdino/``, ``sam/`` and ``clip/`` under ``root``; return their paths by role."""
+def build_tiny_models(root: str | Path, classes, seed: int = 0) -> dict[str, str]:
+    """Write tiny ``gdino/``, ``sam/`` and ``clip/`` checkpoints under ``root``.
+
+    Args:
+        root: output directory (created).
+        classes: class names whose words make up the tokenizer vocabulary.
+        seed: torch seed of the random initialisation.
+
+    Returns:
+        ``{"detector_model", "segmenter_model", "clip_model"}`` paths, ready for
+        ``FoundationConfig(**paths)``. CLIP features have ``CLIP_DIM`` (16) dims.
+    """
     import torch
     from transformers import (
         BertTokenizerFast,
