@@ -498,18 +498,21 @@ class FoundationDetector:
         all_b, all_s, all_c = [], [], []
         for chunk in self.prompts:
             inputs = self.det_processor(images=image, text=chunk.text, return_tensors="pt")
+            token_class = chunk.token_class
             n_tok = inputs["input_ids"].shape[1]
-            if n_tok != len(chunk.token_class):
+            if n_tok < len(token_class):
                 raise RuntimeError(
-                    f"prompt tokenized to {n_tok} tokens in the processor but {len(chunk.token_class)} when packed"
+                    f"prompt tokenized to {n_tok} tokens in the processor but {len(token_class)} when packed"
                 )
+            if n_tok > len(token_class):  # a processor that pads the text: padding belongs to no class
+                token_class = np.concatenate([token_class, np.full(n_tok - len(token_class), -1)])
             inputs = {k: v.to(self.device) for k, v in inputs.items()}
             with torch.inference_mode():
                 out = self.det_model(**inputs)
             b, s, c = grounded_postprocess(
                 out.logits[0],
                 out.pred_boxes[0],
-                chunk.token_class,
+                token_class,
                 (H, W),
                 cfg.box_threshold,
                 cfg.text_threshold,

@@ -104,6 +104,9 @@ def object_type(object_id: str) -> str:
 class OracleNoiseConfig:
     """Seeded noise model of the oracle detector. Every effect is off by default.
 
+    Frames with the same index get the same draws: give each pass of a sequence its own ``seed``
+    when their noise should be independent.
+
     Attributes:
         seed: base seed; per-object rngs derive from ``(seed, frame.index, instance id)``.
         miss_prob: probability an object is not detected in a frame.
