@@ -13,11 +13,16 @@ The Unity build is downloaded by ``ai2thor`` on first use; where it cannot be re
 
 from __future__ import annotations
 
+import os
+import socket
+from pathlib import Path
+
 import numpy as np
 
 from dsg_env.geometry import AABB, Frame, intrinsics_from_fov, unity_to_world, yaw_pitch_pose
 from dsg_env.sim.base import STRUCTURAL_TYPES, RoomInfo, SimObject, Simulator, StepResult
 
+DOWNLOAD_HOST = "s3-us-west-2.amazonaws.com"
 _STRUCTURAL_PREFIXES = ("Floor", "Wall", "Ceiling", "StandardWall", "StandardCeiling", "StandardDoor", "Door")
 
 
@@ -137,6 +142,24 @@ class ThorSimulator(Simulator):
         self._event = None
         self._index = 0
 
+    def _preflight(self) -> None:
+        """Fail fast, in one line, when no Unity build is reachable (instead of a long download hang)."""
+        exe = self._params.get("local_executable_path")
+        if exe:
+            if not os.path.exists(exe):
+                raise ThorUnavailableError(f"AI2-THOR backend unavailable: no Unity build at {exe}")
+            return
+        releases = Path(os.path.expanduser("~")) / ".ai2thor" / "releases"
+        if releases.is_dir() and any(releases.iterdir()):
+            return
+        host, _, port = os.environ.get("DSG_THOR_DOWNLOAD_HOST", DOWNLOAD_HOST).partition(":")
+        try:
+            socket.create_connection((host, int(port or 80)), timeout=3.0).close()
+        except OSError:
+            raise ThorUnavailableError(
+                f"AI2-THOR backend unavailable: no local build in {releases} and the download host {host} is "
+                "unreachable; use the built-in simulator (dsg_env.sim.builtin) offline") from None
+
     def _start(self, scene: str):
         factory = self._factory
         if factory is None:
@@ -145,6 +168,7 @@ class ThorSimulator(Simulator):
             except ImportError as e:
                 raise ThorUnavailableError("AI2-THOR backend unavailable: the 'ai2thor' package is not installed "
                                            "(pip install 'dsg-env[thor]')") from e
+            self._preflight()
             factory = Controller
         try:
             return factory(scene=scene, **self._params)

@@ -797,4 +797,8 @@ def build(object_type: str, size, color) -> tuple[Mesh, list[Surface]]:
     if len(s) != 3 or min(s) <= 0:
         raise ValueError(f"object size must be three positive numbers, got {size}")
     m, surf = BUILDERS[object_type](s, tuple(float(c) for c in color))
+    z0 = float(m.vertices[:, 2].min())
+    if abs(z0) > 1e-9:  # keep the convention: the bottom is at z = 0
+        m.vertices[:, 2] -= z0
+        surf = [Surface(u.x0, u.x1, u.y0, u.y1, u.z - z0, u.clearance, u.inside) for u in surf]
     return m, surf

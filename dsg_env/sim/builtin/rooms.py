@@ -150,7 +150,11 @@ class Scene:
         return 1 + max((o.instance_id for o in self.objects), default=0)
 
     def bounds(self) -> AABB:
-        return AABB([-WALL_T, -WALL_T, -0.05], [self.width + WALL_T, self.depth + WALL_T, self.height + 0.05])
+        """World box of all geometry (walls, door frame, floor and ceiling slabs included)."""
+        boxes = [o.aabb() for o in self.objects if o.enabled]
+        lo = np.min([b.min for b in boxes], axis=0)
+        hi = np.max([b.max for b in boxes], axis=0)
+        return AABB(lo, hi)
 
     def new_object_id(self, object_type: str, center_world) -> str:
         """A unique AI2-THOR id for an object whose position is ``center_world``."""
