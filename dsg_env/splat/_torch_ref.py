@@ -26,6 +26,7 @@ __all__ = [
     "pixel_bboxes",
     "project_gaussians",
     "quat_scale_to_covar",
+    "quat_to_rotmat",
     "rasterize_pairs",
 ]
 
@@ -54,15 +55,14 @@ class Projection:
     radii: Tensor
 
 
-def quat_scale_to_covar(quats: Tensor, scales: Tensor) -> Tensor:
-    """3D covariances ``R S S^T R^T`` from (normalised) wxyz quaternions and scales.
+def quat_to_rotmat(quats: Tensor) -> Tensor:
+    """Rotation matrices of wxyz quaternions (normalised here).
 
     Args:
-        quats: ``[N, 4]`` wxyz quaternions; normalised here.
-        scales: ``[N, 3]`` activated (positive) scales.
+        quats: ``[N, 4]`` wxyz quaternions.
 
     Returns:
-        ``[N, 3, 3]`` covariances.
+        ``[N, 3, 3]`` rotations.
     """
     q = quats / quats.norm(dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
@@ -74,7 +74,20 @@ def quat_scale_to_covar(quats: Tensor, scales: Tensor) -> Tensor:
         ],
         dim=-1,
     ).reshape(q.shape[:-1] + (3, 3))
-    m = rot * scales[..., None, :]
+    return rot
+
+
+def quat_scale_to_covar(quats: Tensor, scales: Tensor) -> Tensor:
+    """3D covariances ``R S S^T R^T`` from (normalised) wxyz quaternions and scales.
+
+    Args:
+        quats: ``[N, 4]`` wxyz quaternions; normalised here.
+        scales: ``[N, 3]`` activated (positive) scales.
+
+    Returns:
+        ``[N, 3, 3]`` covariances.
+    """
+    m = quat_to_rotmat(quats) * scales[..., None, :]
     return m @ m.transpose(-1, -2)
 
 
@@ -120,8 +133,8 @@ def project_gaussians(
     R = viewmats[:, None, :3, :3]  # [C,1,3,3]
     t = viewmats[:, None, :3, 3]  # [C,1,3]
     means_c = (R @ means[None, :, :, None])[..., 0] + t  # [C,N,3]
-    covar = quat_scale_to_covar(quats, scales)  # [N,3,3]
-    covar_c = R @ covar[None] @ R.transpose(-1, -2)  # [C,N,3,3]
+    # camera-frame covariance R Rq S S^T Rq^T R^T = M M^T with M = R Rq S
+    M = R @ (quat_to_rotmat(quats) * scales[:, None, :])[None]  # [C,N,3,3]
 
     tx, ty, tz = means_c.unbind(-1)
     depth_ok = (tz > near_plane) & (tz < far_plane)
@@ -134,14 +147,12 @@ def project_gaussians(
     # EWA Jacobian at the mean, x/z and y/z clamped to 1.3x the field of view (gsplat persp_proj).
     ux = torch.maximum(torch.minimum(tx / tz_safe, lim_x_pos), -lim_x_neg)
     uy = torch.maximum(torch.minimum(ty / tz_safe, lim_y_pos), -lim_y_neg)
-    zeros = torch.zeros_like(tz)
-    J = torch.stack(
-        [fx / tz_safe, zeros, -fx * ux / tz_safe, zeros, fy / tz_safe, -fy * uy / tz_safe], dim=-1
-    ).reshape(C, -1, 2, 3)
-    cov2d = J @ covar_c @ J.transpose(-1, -2)  # [C,N,2,2]
-    a = cov2d[..., 0, 0] + eps2d
-    b = cov2d[..., 0, 1]
-    c = cov2d[..., 1, 1] + eps2d
+    # rows of J M with the EWA Jacobian J = [[fx/z, 0, -fx ux/z], [0, fy/z, -fy uy/z]]
+    jm0 = (fx / tz_safe)[..., None] * (M[..., 0, :] - ux[..., None] * M[..., 2, :])  # [C,N,3]
+    jm1 = (fy / tz_safe)[..., None] * (M[..., 1, :] - uy[..., None] * M[..., 2, :])
+    a = (jm0 * jm0).sum(-1) + eps2d  # 2D covariance J cov_c J^T + eps2d I
+    b = (jm0 * jm1).sum(-1)
+    c = (jm1 * jm1).sum(-1) + eps2d
     det = a * c - b * b
     det_safe = det.clamp(min=1e-10)
     conics = torch.stack([c / det_safe, -b / det_safe, a / det_safe], dim=-1)
