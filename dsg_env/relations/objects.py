@@ -24,6 +24,7 @@ __all__ = [
     "View",
     "build_relation_objects",
     "label_from_object_id",
+    "objects_from_simulator",
     "select_best_views",
 ]
 
@@ -244,3 +245,41 @@ def build_relation_objects(
                 raise ValueError(f"object {oid}: points must be a non-empty [N, 3] array, got {pts.shape}")
             out.append(RelationObject.from_points(oid, lab, pts, views.get(oid)))
     return out
+
+
+def objects_from_simulator(
+    sim: Any,
+    frames: Sequence[Any] = (),
+    spacing: float = 0.02,
+    min_points: int = 300,
+    max_points: int = 20000,
+    include_structural: bool = False,
+    seed: int = 0,
+) -> list[RelationObject]:
+    """Ground-truth relation objects from a simulator (``dsg_env.sim`` API, duck-typed).
+
+    Each object gets surface points from ``sim.object_points`` at about one point per ``spacing^2``
+    of its box surface (clipped to ``[min_points, max_points]``; the relation stage's overlap
+    distance assumes surfaces sampled every 1-2 cm, like the paper's 1 cm voxel maps), its
+    ground-truth box, and its best view among ``frames`` (``geometry.Frame`` s with instance images).
+
+    Args:
+        sim: a simulator with ``objects()`` (``SimObject`` s) and ``object_points(id, n, seed)``.
+        frames: observations to pick the views from.
+        spacing: target point spacing (m).
+        min_points, max_points: bounds of the point count per object.
+        include_structural: also take floors, walls and ceilings.
+        seed: base seed of the point sampling (object k uses ``seed + k``).
+    """
+    if spacing <= 0:
+        raise ValueError(f"spacing must be > 0, got {spacing}")
+    specs, boxes = [], {}
+    for k, o in enumerate(sim.objects()):
+        if getattr(o, "structural", False) and not include_structural:
+            continue
+        sz = o.aabb.size
+        area = 2.0 * (sz[0] * sz[1] + sz[1] * sz[2] + sz[0] * sz[2])
+        n = int(np.clip(area / spacing**2, min_points, max_points))
+        specs.append((o.object_id, o.object_type, sim.object_points(o.object_id, n, seed + k)))
+        boxes[o.object_id] = o.aabb
+    return build_relation_objects(specs, frames, boxes)

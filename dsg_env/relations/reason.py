@@ -67,17 +67,20 @@ class GeometricConfig:
     """Thresholds of the geometric rules (metres and fractions; "footprint" = the box's xy rectangle).
 
     Attributes:
-        support_gap: ``on`` needs ``|subject bottom - object top| <= support_gap``; above/below need
-            a vertical gap larger than it ("not touching").
+        support_gap: vertical tolerance of a contact: ``on`` needs the subject's bottom within it of
+            the object's top face or of object points under the subject; ``above``/``below`` need a
+            vertical gap larger than it ("not touching").
         min_footprint_overlap: ``on``/``under``: fraction of the subject's footprint over the
             object's footprint; ``above``/``below``: overlap over the smaller footprint.
         min_contained: ``in``: fraction of the subject's box volume inside the object's box.
+        min_points: a point test (roof, walls, support, floor) holds with at least this many points.
+        shrink: the subject's footprint is shrunk by this fraction per side for the roof and floor
+            tests (legs or walls touching the subject's sides are neither).
+        min_probe: the footprint probes of the point tests (and the width of the wall sectors) are
+            at least this wide (m), centred on the subject, so small subjects still meet enough
+            points of a surface sampled every 1-2 cm.
         floor_tol: ``under``: the subject's bottom within this of the object's bottom (both stand
             on the same floor, the object reaching down around the subject: legs, sides).
-        roof_min_points: ``under``: at least this many object points above the subject's top,
-            within its footprint (the underside). Without them a contained subject is ``in``.
-        roof_shrink: the footprint used for the roof test is shrunk by this fraction per side
-            (table legs touching the subject's sides are not a roof).
         min_level_overlap: ``next to``: overlap of the two height intervals over the shorter one.
         max_side_gap: ``next to``: largest horizontal gap between the footprints.
         max_side_footprint_overlap: ``next to``: footprints may overlap at most this fraction of the
@@ -89,12 +92,13 @@ class GeometricConfig:
             that is (transitively) on/in C (an apple in a bowl on a table is not "on" the table).
     """
 
-    support_gap: float = 0.03
+    support_gap: float = 0.04
     min_footprint_overlap: float = 0.4
     min_contained: float = 0.5
+    min_points: int = 3
+    shrink: float = 0.1
+    min_probe: float = 0.08
     floor_tol: float = 0.04
-    roof_min_points: int = 3
-    roof_shrink: float = 0.1
     min_level_overlap: float = 0.5
     max_side_gap: float = 0.15
     max_side_footprint_overlap: float = 0.2
@@ -134,15 +138,20 @@ _EXPECTED_DIRECTION = {ON: {"below"}, UNDER: {"above"}, ABOVE: {"below"}, BELOW:
 class GeometricReasoner:
     """Deterministic relations from geometry (the offline default).
 
-    Rules for a pair, the smaller object (by box volume) tried as subject first, first match wins:
+    Rules for a pair, the smaller object (by box volume) tried as subject first, first match wins.
+    The point tests look at the object's points around the subject: a *roof* (points above the
+    subject over its footprint), a *floor* (points under it), *walls* (points on all four sides above
+    its support level) and a *support* (points at the height of its bottom, under it).
 
     1. ``under``: the subject's footprint lies under the object's (``min_footprint_overlap``), the
-       object has points above the subject's top within the (shrunk) footprint, reaches down to the
-       subject's level and both bottoms are within ``floor_tol`` (a box under a table).
-    2. ``in``: the subject's box is at least ``min_contained`` inside the object's box and the
-       subject is the smaller (an apple in a bowl).
-    3. ``on``: the subject's bottom face is within ``support_gap`` of the object's top face, its
-       centre is above that face, and its footprint overlaps the object's (a mug on a table).
+       object reaches down to the subject's level, both bottoms are within ``floor_tol``, there is a
+       roof and no floor (a box under a table).
+    2. ``in``: the subject's box is at least ``min_contained`` inside the object's box, the subject
+       is the smaller, and there is a roof or walls (an apple in a bowl, a book on a shelf level,
+       soap in a bathtub). Without them a contained subject rests on an open inner surface.
+    3. ``on``: the subject's footprint overlaps the object's and its bottom touches (within
+       ``support_gap``) the object's top face, its centre above it, or a support of the object's
+       points (a mug on a table, a pillow on a sofa's seat, a book on a bed).
     4. ``above`` / ``below``: footprints overlap, a vertical gap in ``(support_gap,
        max_vertical_gap]``; the smaller object is the subject (a shelf above a counter).
     5. ``next to``: height intervals overlap (``min_level_overlap``), footprints do not overlap much
@@ -161,6 +170,61 @@ class GeometricReasoner:
         self.config = config or GeometricConfig()
         self.failures: list[Failure] = []
 
+    # -- point tests: the object's points around the subject ----------------------------------
+    def _probe(self, s: RelationObject, shrink: float) -> tuple[np.ndarray, np.ndarray]:
+        """The subject's footprint shrunk by ``shrink`` per side, at least ``min_probe`` wide."""
+        half = np.maximum(s.box.size[:2] * (0.5 - shrink), self.config.min_probe / 2)
+        c = s.box.center[:2]
+        return c - half, c + half
+
+    def _in_footprint(self, s: RelationObject, o: RelationObject, shrink: float) -> np.ndarray:
+        lo, hi = self._probe(s, shrink)
+        p = o.points[:, :2]
+        return np.all((p >= lo) & (p <= hi), axis=1)
+
+    def _roof(self, s: RelationObject, o: RelationObject) -> bool:
+        """Object points above the subject's top, over its (shrunk) footprint: an underside, a shelf board."""
+        m = self._in_footprint(s, o, self.config.shrink) & (o.points[:, 2] >= s.box.max[2] - 1e-6)
+        return int(m.sum()) >= self.config.min_points
+
+    def _floor(self, s: RelationObject, o: RelationObject) -> bool:
+        """Object points under the subject's bottom (+ support_gap), over its (shrunk) footprint."""
+        m = self._in_footprint(s, o, self.config.shrink) & (o.points[:, 2] <= s.box.min[2] + self.config.support_gap)
+        return int(m.sum()) >= self.config.min_points
+
+    def _support(self, s: RelationObject, o: RelationObject) -> bool:
+        """Object points at the height of the subject's bottom, under its footprint (an inner surface).
+
+        The surface must be above the object's own bottom: two objects standing on the same floor
+        do not support each other.
+        """
+        c = self.config
+        if s.box.min[2] <= o.box.min[2] + c.support_gap:
+            return False
+        m = self._in_footprint(s, o, 0.0) & (np.abs(o.points[:, 2] - s.box.min[2]) <= c.support_gap)
+        return int(m.sum()) >= self.config.min_points
+
+    def _walled(self, s: RelationObject, o: RelationObject) -> bool:
+        """Object points on all four sides of the subject, above its support level (a basin, a bowl)."""
+        c = self.config
+        p = o.points
+        # Walls rise from the support level: look at the lower half of the subject's height (at
+        # least 2 x support_gap), so a table top reaching over a tucked-in chair is not a wall.
+        z0 = s.box.min[2] + c.support_gap
+        z1 = min(s.box.min[2] + max(2 * c.support_gap, 0.5 * s.box.size[2]), o.box.max[2])
+        band = (p[:, 2] > z0) & (p[:, 2] <= z1)
+        # Each side sector spans the subject's own width along the wall (not beyond, so the arms of
+        # an armchair are not taken for a front and a back wall).
+        lo, hi = self._probe(s, 0.0)
+        for ax in (0, 1):
+            other = 1 - ax
+            side = band & (p[:, other] >= lo[other]) & (p[:, other] <= hi[other])
+            if int((side & (p[:, ax] < s.box.min[ax])).sum()) < c.min_points:
+                return False
+            if int((side & (p[:, ax] > s.box.max[ax])).sum()) < c.min_points:
+                return False
+        return True
+
     # -- single rules (subject s, object o) ---------------------------------------------------
     def _under(self, s: RelationObject, o: RelationObject) -> float | None:
         c = self.config
@@ -169,24 +233,23 @@ class GeometricReasoner:
             return None
         if abs(s.box.min[2] - o.box.min[2]) > c.floor_tol:
             return None
-        shrink = s.box.size[:2] * c.roof_shrink
-        lo, hi = s.box.min[:2] + shrink, s.box.max[:2] - shrink
-        p = o.points
-        roof = np.all((p[:, :2] >= lo) & (p[:, :2] <= hi), axis=1) & (p[:, 2] >= s.box.max[2] - 1e-6)
-        return min(fp, 1.0) if int(roof.sum()) >= c.roof_min_points else None
+        return min(fp, 1.0) if self._roof(s, o) and not self._floor(s, o) else None
 
     def _in(self, s: RelationObject, o: RelationObject) -> float | None:
         if s.box.volume >= o.box.volume:
             return None
         f = _contained(s, o)
-        return f if f >= self.config.min_contained else None
+        if f < self.config.min_contained:
+            return None
+        return f if self._roof(s, o) or self._walled(s, o) else None
 
     def _on(self, s: RelationObject, o: RelationObject) -> float | None:
         c = self.config
-        if abs(s.box.min[2] - o.box.max[2]) > c.support_gap or s.box.center[2] <= o.box.max[2]:
-            return None
         fp = _frac(_footprint_overlap(s, o), _area(s))
-        return min(fp, 1.0) if fp >= c.min_footprint_overlap else None
+        if fp < c.min_footprint_overlap:
+            return None
+        top_face = abs(s.box.min[2] - o.box.max[2]) <= c.support_gap and s.box.center[2] > o.box.max[2]
+        return min(fp, 1.0) if top_face or self._support(s, o) else None
 
     def decide(self, a: RelationObject, b: RelationObject) -> tuple[str, str, str, float] | None:
         """``(subject_id, predicate, object_id, score)`` for two objects, or ``None``."""

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from relations_helpers import IDS, request_images, request_text, tabletop_objects
 
-from dsg_env.relations.describe import STRUCTURE_SYSTEM, VLMDescriber
+from dsg_env.relations.describe import STRUCTURE_SYSTEM, VLMDescriber, context_box, mask_box
 from dsg_env.relations.llm_client import ChatClient, LLMConfig
 from dsg_env.relations.objects import RelationObject, select_best_views
 from dsg_env.relations.reason import SYSTEM_PROMPT, LLMReasoner, LLMReasonerConfig, reason_relations
@@ -213,3 +213,34 @@ def test_same_labels_must_be_named_by_id(offline_reasoner):
                                                                                           "Chair|2")
     with pytest.raises(AnswerError, match="neither"):
         offline_reasoner.parse(answer("Chair", "next to", "Chair|2"), a, b)
+
+
+def test_vlm_describer_crops_retries_and_falls_back(chat_server, tmp_path):
+    objects = with_views(tabletop_objects())
+    mug = next(o for o in objects if o.object_id == IDS["mug"])
+    client = _client(chat_server, tmp_path / "cache")
+    describer = VLMDescriber(client)
+    obj_crop, ctx_crop = describer.crops(mug.view)
+    r0, r1, c0, c1 = context_box(mask_box(mug.view.mask), 2.5, mug.view.shape)
+    assert obj_crop.shape == (30, 60, 3) and ctx_crop.shape == (r1 - r0, c1 - c0, 3)
+    assert (r1 - r0, c1 - c0) == (63, 115)  # 2.5 x (30, 60) = (75, 150), clipped at the bottom and left
+    answers = {"structure": ['{"category": "mug"', "category: mug"]}  # malformed twice
+
+    def respond(req, headers):
+        if req["messages"][0]["content"] == STRUCTURE_SYSTEM:
+            return (200, answers["structure"].pop(0))
+        return (200, "A red ceramic mug." if "greyed out" in request_text(req) else "On a wooden table.")
+
+    chat_server.responder = respond
+    d = describer.describe(mug)
+    assert (d.object_text, d.context_text) == ("A red ceramic mug.", "On a wooden table.")
+    assert d.category == "Mug" and d.visual_context == "On a wooden table."  # the fallback
+    (fail,) = describer.failures
+    assert fail.stage == "describe" and "structured answer" in fail.reason
+    # The retry carried the bad answer and the error back to the model.
+    last = chat_server.requests[-1]["messages"]
+    assert last[-2] == {"role": "assistant", "content": '{"category": "mug"'} and "invalid" in last[-1]["content"]
+    # An unreachable VLM gives a box-only description and a recorded failure.
+    chat_server.responder = lambda req, h: (500, "down")
+    d2 = describer.describe(next(o for o in objects if o.object_id == IDS["bowl"]))
+    assert "request failed" in d2.context_text and describer.failures[-1].reason.startswith("http:")
