@@ -30,6 +30,25 @@ def mask_iou_matrix(det_masks: np.ndarray, obj_masks: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)  # Eq. 1
 
 
+def point_overlap_matrix(det_points: list[np.ndarray], obj_points: list[np.ndarray], radius: float) -> np.ndarray:
+    """ConceptGraphs' geometric similarity: fraction of a detection's 3D points within ``radius`` of an
+    object's points (FAISS nearest neighbour), ``[D, M]``."""
+    import faiss
+
+    out = np.zeros((len(det_points), len(obj_points)))
+    for j, op in enumerate(obj_points):
+        if len(op) == 0:
+            continue
+        index = faiss.IndexFlatL2(3)
+        index.add(np.ascontiguousarray(op, dtype=np.float32))
+        for i, dp in enumerate(det_points):
+            if len(dp) == 0:
+                continue
+            d2, _ = index.search(np.ascontiguousarray(dp, dtype=np.float32), 1)
+            out[i, j] = float((d2[:, 0] <= radius * radius).mean())
+    return out
+
+
 def semantic_similarity(det_feats: np.ndarray, obj_feats: np.ndarray) -> np.ndarray:
     """``[D, F]`` x ``[M, F]`` unit features -> ``[D, M]`` in [0, 1] (Eq. 2)."""
     if len(det_feats) == 0 or len(obj_feats) == 0:
@@ -44,6 +63,7 @@ def associate(
     obj_feats: np.ndarray,
     object_ids: list[int],
     config: AssociationConfig,
+    s_geometry: np.ndarray | None = None,
 ) -> AssociationResult:
     """Greedy one-to-one association by descending ``s = s_geometry + s_semantic`` (Eq. 3).
 
@@ -54,8 +74,10 @@ def associate(
         obj_feats: ``[M, F]`` unit map-object features.
         object_ids: the ``M`` map object ids.
         config: thresholds.
+        s_geometry: a precomputed ``[D, M]`` geometric similarity replacing the mask IoU (the
+            ConceptGraphs baseline passes its 3D point overlap here).
     """
-    s_geo = mask_iou_matrix(det_masks, obj_masks)
+    s_geo = mask_iou_matrix(det_masks, obj_masks) if s_geometry is None else s_geometry
     s_sem = semantic_similarity(det_feats, obj_feats)
     score = s_geo + s_sem  # Eq. 3
     matches: list[int | None] = [None] * len(det_masks)

@@ -19,6 +19,8 @@ class AssociationConfig:
 
     score_threshold: float = 1.3
     min_geometry: float = 0.15
+    mode: str = "mask"  # "mask": rendered-mask IoU (DSG, Eq. 1); "points": 3D point overlap (ConceptGraphs)
+    point_radius: float = 0.025  # ConceptGraphs: a point overlaps when within 2.5 cm
     rendered_mask_threshold: float = 0.5  # a pixel belongs to an object's rendered mask above this weight
 
 

@@ -43,6 +43,7 @@ class MapObject:
     state: str = "stable"
     best_view: BestView | None = None
     source_ids: Counter = field(default_factory=Counter)  # GT ids of oracle detections (debugging only)
+    cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
 
     @property
     def label(self) -> str:

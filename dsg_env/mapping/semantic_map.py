@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project
-from dsg_env.mapping.association import AssociationResult, associate
+from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
 from dsg_env.mapping.objects import BestView, MapObject
@@ -246,7 +246,15 @@ class SemanticGaussianMap:
         if len(vis) and obj_feats.shape[1] != feats.shape[1] and len(detections):
             raise ValueError(f"frame {frame.index}: detection features have {feats.shape[1]} dims, "
                              f"map features {obj_feats.shape[1]}; use one detector per map")
-        res = associate(masks, feats, obj_masks, obj_feats, vis, cfg.association)
+        s_geo, det_pts = None, None
+        if cfg.association.mode == "points":
+            det_pts = [backproject(f.depth, f.K, f.T_wc, mask=mk) for mk in masks]
+            clouds = [self.objects_by_id[o].cloud for o in vis]
+            s_geo = point_overlap_matrix(det_pts, [c if c is not None else np.zeros((0, 3)) for c in clouds],
+                                         cfg.association.point_radius)
+        elif cfg.association.mode != "mask":
+            raise ValueError(f"unknown association mode {cfg.association.mode!r} (mask | points)")
+        res = associate(masks, feats, obj_masks, obj_feats, vis, cfg.association, s_geometry=s_geo)
         rep.association = res
 
         # 2. bookkeeping and seeding
@@ -267,6 +275,8 @@ class SemanticGaussianMap:
                 seed = m & unmapped
             if d.source_id:
                 self.objects_by_id[oid].source_ids[d.source_id] += 1
+            if det_pts is not None:
+                self._grow_cloud(self.objects_by_id[oid], det_pts[i])
             labels[m] = oid
             self._seed(f, seed, oid, cfg.seeding.object_stride)
         for i in order:  # best views once every detection of the frame is labelled
@@ -289,6 +299,14 @@ class SemanticGaussianMap:
         o.label_votes[d.label] += d.score
         self.objects_by_id[oid] = o
         return oid
+
+    def _grow_cloud(self, o: MapObject, pts: np.ndarray) -> None:
+        """Accumulate detection points, voxel-downsampled at the overlap radius (open3d)."""
+        import open3d as o3d
+
+        allp = pts if o.cloud is None else np.concatenate([o.cloud, pts])
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(allp))
+        o.cloud = np.asarray(pc.voxel_down_sample(self.config.association.point_radius).points)
 
     def _update_best_view(self, oid: int, f: Frame, mask: np.ndarray, labels: np.ndarray) -> None:
         o = self.objects_by_id[oid]
