@@ -1,0 +1,58 @@
+"""Thresholds and guards of change detection, with the paper's defaults."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class CurrentViewConfig:
+    """Current-view comparison (paper Eq. 5-6) and its guards.
+
+    Guards (DynamicGSG's, in the same spirit; each skips the object for this frame, it keeps its state):
+      - ``min_in_frustum``: at least this fraction of the object's Gaussian means project into the
+        image in front of the camera (a half-seen object cannot be judged);
+      - ``min_mask_fraction``: the rendered object mask covers at least this fraction of the image
+        (DynamicGSG's 2000 px at 640x480 = 0.0065, scaled to any image size);
+      - ``occlusion``: on more than ``max_occluded`` of the mask pixels the observed depth is nearer
+        than the rendered object depth by more than ``occlusion_margin`` metres: something stands in
+        front of the object, so a low SSIM says nothing about it. (A missing object shows the
+        opposite: the observed surface lies *behind* where the object was.)
+      - ``trust_matched``: an object associated with a detection in this frame is Stable: the
+        detector sees it where the map has it.
+    """
+
+    tau_high: float = 0.9  # paper: tau_high
+    tau_low: float = 0.3  # paper: tau_low
+    min_in_frustum: float = 0.5
+    min_mask_fraction: float = 2000 / (640 * 480)
+    occlusion_margin: float = 0.1
+    max_occluded: float = 0.5
+    trust_matched: bool = True
+    mask_threshold: float = 0.5
+
+
+@dataclass
+class OptimalViewConfig:
+    """Optimal-viewpoint search (paper Eq. 7-14) and the validity of the virtual pose."""
+
+    alpha: float = 1.0  # weight of L_vis (Eq. 7)
+    delta: float = 0.1  # sigmoid temperature of the visibility score (Eq. 11)
+    iterations: int = 30
+    lr_translation: float = 0.05
+    lr_rotation: float = 0.05
+    render_scale: float = 0.5  # L_vis is rendered at this fraction of the map resolution (speed)
+    min_height: float = 0.3  # camera height range (metres above the floor, z up)
+    max_height: float = 2.2
+    max_pitch_deg: float = 70.0  # up vector sane: |pitch| limited and roll removed after each step
+    min_clearance: float = 0.25  # metres from the nearest mapped Gaussian (free space, not in a wall)
+    max_travel: float = 2.0  # metres from the current camera
+
+
+@dataclass
+class ChangeConfig:
+    current: CurrentViewConfig = field(default_factory=CurrentViewConfig)
+    optimal: OptimalViewConfig = field(default_factory=OptimalViewConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

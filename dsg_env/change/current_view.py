@@ -1,0 +1,85 @@
+"""Current-view comparison: SSIM between the optimised map's render and the observation (Eqs. 5-6)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dsg_env.change.config import CurrentViewConfig
+from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.mapping.render import MapRender
+from dsg_env.splat.ssim import ssim
+
+
+@dataclass
+class ViewCheck:
+    """The verdict on one object from one view. ``state`` is None when a guard skipped it."""
+
+    obj_id: int
+    score: float | None
+    state: str | None
+    reason: str
+    mask_pixels: int = 0
+
+
+def classify(lam: float, cfg: CurrentViewConfig) -> str:
+    """Eq. 6: Stable if lambda >= tau_high, Missing if lambda <= tau_low, else Uncertain."""
+    if lam >= cfg.tau_high:
+        return STABLE
+    if lam <= cfg.tau_low:
+        return MISSING
+    return UNCERTAIN
+
+
+def masked_rgb_ssim(a: torch.Tensor, b: torch.Tensor, mask: np.ndarray | torch.Tensor) -> float:
+    """``1/3 sum_c SSIM(a^(c), b^(c))`` over the mask pixels (Eq. 5 and Eq. 14)."""
+    m = torch.as_tensor(mask, dtype=torch.bool, device=a.device)
+    return float(ssim(a.float(), b.float(), mask=m))  # mean over RGB of the masked per-channel SSIM
+
+
+def current_view_check(
+    render: MapRender,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    in_frustum: dict[int, float],
+    matched: set[int],
+    cfg: CurrentViewConfig,
+) -> dict[int, ViewCheck]:
+    """Judge every object of ``render`` against the observation.
+
+    Args:
+        render: the map rendered at the frame's pose with one channel per candidate object.
+        rgb: ``[H, W, 3]`` uint8 observation at the render's size.
+        depth: ``[H, W]`` observed depth (0 invalid).
+        in_frustum: object id -> fraction of its Gaussians inside the frustum.
+        matched: ids associated with a detection in this frame.
+        cfg: thresholds and guards.
+    """
+    H, W = depth.shape
+    obs = torch.as_tensor(rgb, dtype=torch.float32) / 255.0
+    masks = render.object_masks(cfg.mask_threshold)
+    rdepth = render.expected_depth.detach().cpu().numpy()
+    out: dict[int, ViewCheck] = {}
+    for k, oid in enumerate(render.object_ids):
+        m = masks[k]
+        n = int(m.sum())
+        if in_frustum.get(oid, 0.0) < cfg.min_in_frustum:
+            out[oid] = ViewCheck(oid, None, None, f"only {in_frustum.get(oid, 0.0):.0%} in frustum", n)
+            continue
+        if n < cfg.min_mask_fraction * H * W:
+            out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n)
+            continue
+        if cfg.trust_matched and oid in matched:
+            out[oid] = ViewCheck(oid, None, STABLE, "associated with a detection in this frame", n)
+            continue
+        valid = m & (depth > 0)
+        if valid.any():
+            nearer = (depth[valid] < rdepth[valid] - cfg.occlusion_margin).mean()
+            if nearer > cfg.max_occluded:
+                out[oid] = ViewCheck(oid, None, None, f"occluded on {nearer:.0%} of its mask", n)
+                continue
+        lam = masked_rgb_ssim(render.rgb.detach(), obs, m)  # Eq. 5
+        out[oid] = ViewCheck(oid, lam, classify(lam, cfg), "current view", n)  # Eq. 6
+    return out

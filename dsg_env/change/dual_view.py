@@ -1,0 +1,92 @@
+"""DSG's dual-view decision: current-view SSIM after optimisation, then the optimal viewpoint (Eq. 14)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dsg_env.change.config import ChangeConfig
+from dsg_env.change.current_view import ViewCheck, current_view_check, masked_rgb_ssim
+from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.change.viewpoint_search import ViewpointResult, render_mask_of, search_viewpoint
+from dsg_env.mapping.gaussians import GaussianStore
+from dsg_env.mapping.semantic_map import SemanticGaussianMap
+
+
+@dataclass
+class ChangeReport:
+    """Change-detection outcome of one keyframe."""
+
+    keyframe: int
+    checks: dict[int, ViewCheck] = field(default_factory=dict)
+    optimal: dict[int, float] = field(default_factory=dict)  # uncertain object -> lambda* (Eq. 14)
+    viewpoint: ViewpointResult | None = None
+    missing: list[int] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int], cfg: ChangeConfig,
+                       skip: set[int] | frozenset = frozenset()) -> dict[int, ViewCheck]:
+    """Render the map at the keyframe and judge every visible object by Eqs. 5-6."""
+    kf = m.keyframes[kf_index]
+    W, H = m.config.width, m.config.height
+    vis = [o for o in m.visible_objects(kf.K, kf.T_wc, W, H) if o not in skip]
+    if not vis:
+        return {}
+    r = m.render(kf.K, kf.T_wc, W, H, object_ids=vis)
+    frac = {o: m.in_frustum_fraction(o, kf.K, kf.T_wc, W, H) for o in vis}
+    return current_view_check(r, kf.rgb, kf.depth, frac, matched, cfg.current)
+
+
+def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,
+                       cfg: ChangeConfig, floor_z: float = 0.0) -> tuple[dict[int, float], ViewpointResult | None]:
+    """Search (R*, t*) for the uncertain objects, then compare historical vs current renders (Eq. 14)."""
+    kf = m.keyframes[kf_index]
+    W, H = m.config.width, m.config.height
+    present = [o for o in uncertain if bool((historical.obj_ids == o).any())]
+    if not present:
+        return {o: float("nan") for o in uncertain}, None
+    vp = search_viewpoint(historical, present, kf.K, W, H, kf.T_wc, cfg.optimal, floor_z, m.config.backend)
+    before = m.render(kf.K, vp.T_wc, W, H, store=historical)
+    after = m.render(kf.K, vp.T_wc, W, H)
+    out = {}
+    for o in present:
+        mask = render_mask_of(historical, o, kf.K, W, H, vp.T_wc, m.config.backend)
+        out[o] = masked_rgb_ssim(before.rgb, after.rgb, mask) if mask.any() else float("nan")  # Eq. 14
+    return out, vp
+
+
+def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, matched: set[int],
+                     cfg: ChangeConfig, use_optimal_view: bool = True, remove: bool = True,
+                     skip: set[int] | frozenset = frozenset(), floor_z: float = 0.0) -> ChangeReport:
+    """Change detection for the newest keyframe of an already optimised map; removes Missing objects.
+
+    ``use_optimal_view=False`` is the paper's single-view ablation (Uncertain counts as Stable);
+    ``remove=False`` the "w/o Remove Object" ablation (states are recorded, nothing is culled).
+    """
+    kfi = len(m.keyframes) - 1
+    rep = ChangeReport(keyframe=m.keyframes[kfi].index)
+    t0 = time.perf_counter()
+    rep.checks = current_view_stage(m, kfi, matched, cfg, skip)
+    rep.seconds["current_view"] = time.perf_counter() - t0
+    missing = [o for o, c in rep.checks.items() if c.state == MISSING]
+    uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
+    if uncertain and use_optimal_view and historical is not None:
+        t1 = time.perf_counter()
+        rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z)
+        rep.seconds["optimal_view"] = time.perf_counter() - t1
+        for o, lam in rep.optimal.items():
+            if np.isfinite(lam) and lam < cfg.current.tau_low:
+                missing.append(o)
+    for o in missing:
+        if o in m.objects_by_id:
+            m.objects_by_id[o].state = MISSING
+            if remove:
+                m.remove_object(o, reason="missing (dual-view)" if o in rep.optimal else "missing (current view)")
+    rep.missing = missing
+    for o, c in rep.checks.items():
+        if c.state in (STABLE, UNCERTAIN) and o in m.objects_by_id and m.objects_by_id[o].state != "appeared":
+            m.objects_by_id[o].state = STABLE
+    return rep

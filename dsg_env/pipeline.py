@@ -1,0 +1,221 @@
+"""DSG: frames -> semantic Gaussian map -> change detection -> relations -> SceneGraph.
+
+``DSG(config)`` is the one object users drive::
+
+    dsg = DSG(DSGConfig(method="dsg"))
+    for frame in stage1: dsg.update(frame)
+    dsg.begin_stage()                      # a revisit: the historical map is the map as it stood
+    for frame in stage2: dsg.update(frame)
+    graph = dsg.scene_graph()
+
+Every method runs on the same perception and map code and differs only in its update rule
+(:data:`METHODS`):
+
+- ``dsg``: optimise, then current-view SSIM (Eqs. 5-6), then the optimal viewpoint for the
+  uncertain objects (Eqs. 7-14); Missing objects are removed.
+- ``dsg-single``: current view only (Uncertain counts as Stable).
+- ``dsg-noremove``: states are computed but no object is culled (Gaussian pruning only).
+- ``dynamicgsg``: render *before* optimising, SSIM < 0.15 removes (its public code's guards).
+- ``conceptgraphs``: a static map; association by 3D point overlap (2.5 cm, FAISS) + semantics.
+
+Change detection runs on revisits (stage >= 1), where a historical map exists.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dsg_env import __version__
+from dsg_env.change.config import ChangeConfig
+from dsg_env.change.dual_view import ChangeReport, dual_view_update
+from dsg_env.change.dynamicgsg import DynamicGSGConfig, dynamicgsg_update
+from dsg_env.geometry import Frame
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.mapping import MapConfig, SemanticGaussianMap
+from dsg_env.mapping.gaussians import GaussianStore
+from dsg_env.perception import make_detector
+from dsg_env.relations.describe import RuleDescriber
+from dsg_env.relations.objects import RelationObject, View
+from dsg_env.relations.reason import GeometricReasoner, RelationConfig, reason_relations
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """How a method updates the map; everything else is shared."""
+
+    name: str
+    change: str  # "dual" | "dynamicgsg" | "none"
+    optimal_view: bool = True
+    remove: bool = True
+    association: str = "mask"
+    description: str = ""
+
+
+METHODS: dict[str, MethodSpec] = {
+    "dsg": MethodSpec("dsg", "dual", True, True, "mask", "DSG, dual-view remove (full)"),
+    "dsg-single": MethodSpec("dsg-single", "dual", False, True, "mask", "DSG w/ single-view remove"),
+    "dsg-noremove": MethodSpec("dsg-noremove", "dual", True, False, "mask", "DSG w/o remove object"),
+    "dynamicgsg": MethodSpec("dynamicgsg", "dynamicgsg", False, True, "mask", "DynamicGSG-like baseline"),
+    "conceptgraphs": MethodSpec("conceptgraphs", "none", False, False, "points", "ConceptGraphs-like baseline"),
+}
+
+
+@dataclass
+class DSGConfig:
+    """Full configuration of a run; recorded next to every result."""
+
+    method: str = "dsg"
+    perception: str = "oracle"  # oracle | oracle-noisy | foundation
+    map: MapConfig = field(default_factory=MapConfig)
+    change: ChangeConfig = field(default_factory=ChangeConfig)
+    dynamicgsg: DynamicGSGConfig = field(default_factory=DynamicGSGConfig)
+    relations: RelationConfig = field(default_factory=RelationConfig)
+    visual_context: bool = True  # the paper's "w/ visual context" (descriptions given to the reasoner)
+    floor_z: float = 0.0
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class UpdateReport:
+    keyframe: int
+    stage: int
+    n_detections: int = 0
+    matched: int = 0
+    created: int = 0
+    skipped: str | None = None
+    removed: list[int] = field(default_factory=list)
+    change: ChangeReport | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+class DSG:
+    """The dynamic scene graph builder (see the module docstring)."""
+
+    def __init__(self, config: DSGConfig | None = None, detector=None, reasoner=None, describer=None):
+        self.config = config or DSGConfig()
+        if self.config.method not in METHODS:
+            raise ValueError(f"unknown method {self.config.method!r}; choose one of {sorted(METHODS)}")
+        self.spec = METHODS[self.config.method]
+        self.config.map.association.mode = self.spec.association
+        self.map = SemanticGaussianMap(self.config.map)
+        self.detector = detector if detector is not None else make_detector(self.config.perception)
+        self.reasoner = reasoner if reasoner is not None else GeometricReasoner()
+        self.describer = describer if describer is not None else RuleDescriber()
+        self.historical: GaussianStore | None = None
+        self.reports: list[UpdateReport] = []
+        self.timings: Counter = Counter()
+        self.n_frames: Counter = Counter()
+        self.last_relation_report = None
+
+    @property
+    def stage(self) -> int:
+        return self.map.stage
+
+    def begin_stage(self) -> None:
+        """Mark a revisit: snapshot the map as the historical map of the optimal-view comparison."""
+        self.map.begin_stage()
+        self.historical = self.map.store.clone()
+
+    def update(self, frame: Frame, detections=None) -> UpdateReport:
+        """Association, optimisation and change detection for one keyframe."""
+        t0 = time.perf_counter()
+        dets = self.detector.detect(frame) if detections is None else detections
+        t1 = time.perf_counter()
+        rep = UpdateReport(keyframe=frame.index, stage=self.stage, n_detections=len(dets))
+        rep.seconds["perception"] = t1 - t0
+        ir = self.map.integrate(frame, dets)
+        rep.seconds["integrate"] = ir.seconds
+        if ir.skipped:
+            rep.skipped = ir.skipped
+            self.reports.append(rep)
+            return rep
+        rep.matched, rep.created = len(ir.matched), len(ir.created)
+        created = set(ir.created.values())
+        matched = set(ir.matched.values())
+        revisit = self.stage >= 1
+        before = set(self.map.objects_by_id)
+        if self.spec.change == "dynamicgsg" and revisit:
+            t = time.perf_counter()
+            dynamicgsg_update(self.map, self.config.dynamicgsg, remove=self.spec.remove, skip=created)
+            rep.seconds["change"] = time.perf_counter() - t
+        t = time.perf_counter()
+        self.map.optimize()
+        self.map.prune()
+        rep.seconds["optimize"] = time.perf_counter() - t
+        if self.spec.change == "dual" and revisit:
+            t = time.perf_counter()
+            rep.change = dual_view_update(self.map, self.historical, matched, self.config.change,
+                                          use_optimal_view=self.spec.optimal_view, remove=self.spec.remove,
+                                          skip=created, floor_z=self.config.floor_z)
+            rep.seconds["change"] = time.perf_counter() - t
+            rep.seconds.update({f"change.{k}": v for k, v in rep.change.seconds.items()})
+        rep.removed = sorted(before - set(self.map.objects_by_id))
+        rep.seconds["total"] = time.perf_counter() - t0
+        for k, v in rep.seconds.items():
+            self.timings[k] += v
+        self.n_frames[self.stage] += 1
+        self.reports.append(rep)
+        return rep
+
+    # ------------------------------------------------------------------------------------------
+    def node_id(self, obj_id: int) -> str:
+        return f"{self.map.objects_by_id[obj_id].label}_{obj_id}"
+
+    def relation_objects(self, min_points: int = 5) -> list[RelationObject]:
+        """The map's objects as the relation stage sees them (points, box, best view)."""
+        out = []
+        names = {oid: (self.node_id(oid), o.label) for oid, o in self.map.objects_by_id.items()}
+        for info in self.map.objects():
+            if len(info.points) < min_points:
+                continue
+            o = self.map.objects_by_id[info.obj_id]
+            view = None
+            bv = o.best_view
+            if bv is not None and bv.mask.any():
+                view = View(bv.rgb, bv.mask, bv.labels_image.astype(np.int32),
+                            {k: v for k, v in names.items() if k in np.unique(bv.labels_image)},
+                            instance_id=info.obj_id, frame_index=bv.keyframe)
+            out.append(RelationObject(names[info.obj_id][0], info.label, info.points, info.box, view))
+        return out
+
+    def scene_graph(self, relations: bool = True) -> SceneGraph:
+        """The current scene graph G = (V, E): map objects with states, edges from the reasoner."""
+        g = SceneGraph(name=f"dsg:{self.config.method}", meta={"method": self.config.method,
+                                                              "stage": self.stage,
+                                                              "perception": getattr(self.detector, "name", "?")})
+        for info in self.map.objects():
+            if info.box is None:
+                continue
+            g.add_node(self.node_id(info.obj_id), info.label, state=info.state, box=info.box,
+                       n_obs=info.n_obs, first_seen=info.first_seen, last_seen=info.last_seen,
+                       feature=info.feature, attrs={"n_gaussians": info.n_gaussians, "map_id": info.obj_id})
+        if relations:
+            objs = [o for o in self.relation_objects() if o.object_id in g]
+            describer = self.describer if self.config.visual_context else None
+            rels, report = reason_relations(objs, self.reasoner, describer, self.config.relations)
+            self.last_relation_report = report
+            for r in rels:
+                g.add_edge(r.subject, r.predicate, r.object, confidence=r.confidence, source=r.source)
+        return g
+
+    def points_by_node(self) -> dict[str, np.ndarray]:
+        return {self.node_id(i.obj_id): i.points for i in self.map.objects()}
+
+    def run_info(self) -> dict:
+        """Configuration and backends, recorded next to results."""
+        return {
+            "package_version": __version__,
+            "method": self.config.method,
+            "config": self.config.to_dict(),
+            "perception": getattr(self.detector, "name", type(self.detector).__name__),
+            "rasterizer_backend": self.map.backend_used,
+            "reasoner": getattr(self.reasoner, "name", type(self.reasoner).__name__),
+            "describer": getattr(self.describer, "name", None) if self.config.visual_context else None,
+        }
