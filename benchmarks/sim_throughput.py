@@ -1,0 +1,127 @@
+"""Benchmark: steps/s of ``BuiltinSimulator.step()`` including RGB-D + instance rendering.
+
+One process, one scene of each room kind (kitchen, living room, bedroom, bathroom), at 224x224
+and 300x300. Each step is one action from a fixed seeded mix (MoveAhead 40%, RotateLeft/Right 30%,
+LookUp/LookDown 30%; failed moves and horizon-limit failures still render, as in AI2-THOR). Scene
+generation, compilation and numba compile/cache load are excluded (warm-up steps first). The
+table also splits the mean step time into ray casting / shading / the rest, and prints a digest of
+all rendered frames, so a renderer speed-up can be checked to leave outputs byte-identical
+(same digest before and after).
+
+Target: >= 150 steps/s at 224x224 on 2 cores.
+
+Run: ``python benchmarks/sim_throughput.py [--steps 300] [--sizes 224x224,300x300] [--threads 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import statistics
+import time
+
+import numpy as np
+
+from dsg_env.sim.builtin import renderer as rmod
+from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
+
+SCENES = {"kitchen": "FloorPlan1", "living_room": "FloorPlan201", "bedroom": "FloorPlan301",
+          "bathroom": "FloorPlan401"}
+ACTIONS = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown")
+PROBS = (0.4, 0.15, 0.15, 0.15, 0.15)
+TARGET_224 = 150.0
+
+
+def action_sequence(n: int, seed: int = 0) -> list[str]:
+    rng = np.random.default_rng(seed)
+    return [ACTIONS[i] for i in rng.choice(len(ACTIONS), size=n, p=PROBS)]
+
+
+class _Timer:
+    """Accumulates wall time of a wrapped callable (to split a step into its parts)."""
+
+    def __init__(self, fn):
+        self.fn, self.total = fn, 0.0
+
+    def __call__(self, *a, **k):
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*a, **k)
+        finally:
+            self.total += time.perf_counter() - t0
+
+
+class _Caster:
+    """Stands in for the open3d RaycastingScene, timing ``cast_rays``."""
+
+    def __init__(self, inner, timed_cast):
+        self._inner, self.cast_rays = inner, timed_cast
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
+def run_scene(scene: str, width: int, height: int, steps: int, threads: int, digest) -> dict:
+    sim = BuiltinSimulator(BuiltinConfig(width=width, height=height, nthreads=threads), scene=scene)
+    for a in action_sequence(10, seed=99):  # warm-up: compile cache, allocator, ray-caster BVH
+        sim.step(a)
+    sim.reset(scene)
+    seq = action_sequence(steps, seed=1)
+    cs = sim._compiled_scene()
+    cast = _Timer(cs.raycaster.cast_rays)
+    cs.raycaster = _Caster(cs.raycaster, cast)  # open3d methods are read-only: wrap the object
+    shade = _Timer(sim.renderer._shade)
+    sim.renderer._shade = shade
+    times, n_ok = [], 0
+    t_all = time.perf_counter()
+    for a in seq:
+        t0 = time.perf_counter()
+        r = sim.step(a)
+        times.append(time.perf_counter() - t0)
+        n_ok += r.success
+        f = r.frame
+        digest.update(f.rgb.tobytes())
+        digest.update(f.depth.tobytes())
+        digest.update(f.instance.tobytes())
+    wall = time.perf_counter() - t_all
+    step_s = sum(times)
+    return {"sps": steps / step_s, "median_ms": statistics.median(times) * 1e3, "ok": n_ok / steps,
+            "cast_ms": cast.total / steps * 1e3, "shade_ms": shade.total / steps * 1e3,
+            "step_ms": step_s / steps * 1e3, "wall": wall}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--sizes", default="224x224,300x300")
+    ap.add_argument("--threads", type=int, default=0, help="open3d ray-casting threads (0 = all cores)")
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    rmod.textures()
+    print(f"textures: {time.perf_counter() - t0:.2f} s; cores={os.cpu_count()} "
+          f"load average={' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"{'size':>8} {'kind':>12} {'steps/s':>8} {'target':>7} {'ratio':>6} {'med ms':>7} "
+          f"{'cast ms':>8} {'shade ms':>9} {'other ms':>9} {'ok':>5}")
+    digest = hashlib.sha256()
+    for size in args.sizes.split(","):
+        width, height = (int(s) for s in size.split("x"))
+        # the 150 steps/s target is stated at 224x224; other sizes scale it by the pixel count
+        target = TARGET_224 * (224 * 224) / (width * height)
+        per = []
+        for kind, scene in SCENES.items():
+            r = run_scene(scene, width, height, args.steps, args.threads, digest)
+            per.append(r["sps"])
+            other = r["step_ms"] - r["cast_ms"] - r["shade_ms"]
+            print(f"{size:>8} {kind:>12} {r['sps']:>8.1f} {target:>7.0f} {r['sps'] / target:>6.2f} "
+                  f"{r['median_ms']:>7.2f} {r['cast_ms']:>8.2f} {r['shade_ms']:>9.2f} {other:>9.2f} "
+                  f"{r['ok']:>5.2f}", flush=True)
+        hm = len(per) / sum(1.0 / s for s in per)
+        print(f"{size:>8} {'all (hmean)':>12} {hm:>8.1f} {target:>7.0f} {hm / target:>6.2f}")
+    print(f"frames digest (sha256 of all rgb/depth/instance): {digest.hexdigest()[:16]}; "
+          f"load average after={' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("target: >= 150 steps/s at 224x224 on 2 cores (300x300 row: same per-pixel rate, 150*224^2/300^2)")
+
+
+if __name__ == "__main__":
+    main()
