@@ -1,0 +1,381 @@
+"""``DynamicSceneEnv``: a room whose objects move, seen through RGB-D, a pose and a scene graph.
+
+## Description
+
+Each episode: (1) a room is loaded (a FloorPlan name, or one drawn from a room kind); (2) a
+*walkthrough*: a fixed coverage tour teleports a camera through viewpoints spread over the
+reachable grid (four headings each, looking ``walkthrough_horizon`` degrees down) and the graph
+source builds its prior scene graph from it (DSG-family sources map the rendered frames, then
+``begin_stage()``; ``stale`` keeps the ground truth of this moment); (3) a *relocation event*
+moves up to ``num_moved`` movable objects (``sim.relocate``), optionally again at the steps in
+``events``; (4) the agent acts from a random reachable start, and the graph is kept up to date
+from the agent's own frames every ``graph_every`` steps. The task hooks (:meth:`_task_reset`,
+:meth:`_task_step`) set the goal, reward and success; this base class alone has none (reward 0,
+``Stop`` terminates).
+
+## Action Space
+
+``Discrete(6)``: 0 MoveAhead (0.25 m), 1 RotateLeft (30 deg), 2 RotateRight (30 deg), 3 LookUp
+(30 deg), 4 LookDown (30 deg), 5 Stop.
+
+## Observation Space
+
+``Dict``: ``rgb`` uint8 ``[H, W, 3]``; ``depth`` float32 ``[H, W, 1]`` metres (0 invalid, clipped at
+``max_depth``); ``pose`` float32 ``[6]`` = (x, y, z of the camera, cos yaw, sin yaw, horizon in
+radians, positive looking down); ``goal`` ``Discrete(len(categories))`` (the target category
+index; 0 for tasks without one); and the :class:`~dsg_env.graph.encode.GraphEncoder` arrays
+``node_feats [MAX_N, F]``, ``node_mask [MAX_N]``, ``edge_index [MAX_E, 2]``, ``edge_type [MAX_E]``,
+``edge_mask [MAX_E]`` of the current graph in the camera frame. ``info["scene_graph"]`` is the
+:class:`~dsg_env.graph.scene_graph.SceneGraph` itself.
+
+## Rewards
+
+Task-defined (0 here).
+
+## Termination
+
+``Stop`` terminates; ``max_steps`` truncates.
+
+## Registered Configurations
+
+See ``tasks/__init__.py`` (``DSG/ObjectSearch-v0``, ``DSG/MovedObjectSearch-v0``, ``DSG/ChangeQuery-v0``
+and their room-kind variants); importing ``tasks`` registers them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
+from dsg_env.envs.navigation import NavGrid
+from dsg_env.geometry import Frame, yaw_pitch_pose
+from dsg_env.graph.encode import GraphEncoder
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.sim.base import scene_kind
+from dsg_env.sim.builtin import catalogue as cat
+from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
+
+__all__ = ["ACTIONS", "CATEGORIES", "DynamicSceneEnv", "EnvConfig"]
+
+ACTIONS: tuple[str, ...] = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", "LookDown", "Stop")
+STOP = ACTIONS.index("Stop")
+#: Every object category of the built-in catalogue (sorted): the goal index and the node one-hot.
+CATEGORIES: tuple[str, ...] = tuple(sorted(cat.CATALOGUE))
+_KIND_BASE = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
+
+
+@dataclass
+class EnvConfig:
+    """Settings of :class:`DynamicSceneEnv`.
+
+    Attributes:
+        scene: a FloorPlan name (``"FloorPlan1"``), a room kind (``"kitchen"``, ``"living_room"``,
+            ``"bedroom"``, ``"bathroom"``: a FloorPlan of that kind is drawn per episode) or ``"any"``.
+        random_layout: False: the FloorPlan's canonical layout; True: a seeded layout per episode.
+        graph_source: ``oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` | ``dynamicgsg`` |
+            ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
+        graph_every: update the graph from every k-th agent frame.
+        width, height, fov: observation size and vertical field of view (degrees).
+        max_steps: truncation.
+        num_moved: objects relocated after the walkthrough (None: uniform in [1, 10], Dyn-THOR).
+        events: agent steps after which a further relocation of ``event_moved`` objects happens.
+        event_moved: objects per extra event.
+        random_start: start at a random reachable grid position and heading (else the simulator's).
+        walkthrough_spacing: viewpoints of the walkthrough cover the reachable grid at this radius (m).
+        walkthrough_horizon: camera pitch of the walkthrough (degrees, positive looks down).
+        max_nodes, max_edges: graph encoding slots.
+        max_depth: depth clip (m).
+        dsg: settings of DSG-family sources (mapping resolution, relations).
+        info_graph: put the SceneGraph into ``info["scene_graph"]``.
+    """
+
+    scene: str = "kitchen"
+    random_layout: bool = False
+    graph_source: str = "dsg"
+    graph_every: int = 5
+    width: int = 96
+    height: int = 96
+    fov: float = 90.0
+    max_steps: int = 500
+    num_moved: int | None = 3
+    events: tuple[int, ...] = ()
+    event_moved: int = 1
+    random_start: bool = True
+    walkthrough_spacing: float = 1.5
+    walkthrough_horizon: float = 30.0
+    max_nodes: int = 64
+    max_edges: int = 128
+    max_depth: float = 10.0
+    dsg: DSGSourceConfig = field(default_factory=DSGSourceConfig)
+    info_graph: bool = True
+
+    def validate(self) -> EnvConfig:
+        s = str(self.scene)
+        if s not in _KIND_BASE and s != "any":
+            scene_kind(s)  # raises naming the bad scene
+        if int(self.graph_every) < 1:
+            raise ValueError(f"graph_every must be >= 1, got {self.graph_every}")
+        if int(self.max_steps) < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if self.num_moved is not None and int(self.num_moved) < 0:
+            raise ValueError(f"num_moved must be >= 0 or None, got {self.num_moved}")
+        if any(int(e) < 1 for e in self.events):
+            raise ValueError(f"events must be agent steps >= 1, got {self.events}")
+        if self.walkthrough_spacing <= 0:
+            raise ValueError(f"walkthrough_spacing must be positive, got {self.walkthrough_spacing}")
+        return self
+
+
+def _config_from(config: EnvConfig | None, overrides: dict) -> EnvConfig:
+    cfg = config or EnvConfig()
+    names = {f.name for f in fields(EnvConfig)}
+    bad = set(overrides) - names
+    if bad:
+        raise TypeError(f"unknown DynamicSceneEnv option(s) {sorted(bad)}; known: {sorted(names)}")
+    if isinstance(overrides.get("dsg"), dict):
+        overrides = {**overrides, "dsg": DSGSourceConfig(**overrides["dsg"])}
+    if "events" in overrides:
+        overrides = {**overrides, "events": tuple(int(e) for e in overrides["events"])}
+    return replace(cfg, **overrides).validate()
+
+
+class DynamicSceneEnv(gym.Env):
+    """A changing room with a scene graph in the observation (see the module docstring).
+
+    Args:
+        config: :class:`EnvConfig`; keyword arguments override its fields
+            (``DynamicSceneEnv(scene="FloorPlan1", graph_source="oracle")``).
+        render_mode: None or ``"rgb_array"`` (frame beside a top-down map).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides):
+        self.config = _config_from(config, overrides)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.render_mode = render_mode
+        c = self.config
+        self.categories = CATEGORIES
+        self.sim = BuiltinSimulator(BuiltinConfig(width=int(c.width), height=int(c.height), fov=float(c.fov),
+                                                  rotate_step=30.0, horizon_step=30.0))
+        self.grid_size = self.sim.config.grid_size
+        self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
+        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
+        H, W = int(c.height), int(c.width)
+        self.action_space = spaces.Discrete(len(ACTIONS))
+        self.observation_space = spaces.Dict({
+            "rgb": spaces.Box(0, 255, shape=(H, W, 3), dtype=np.uint8),
+            "depth": spaces.Box(0.0, float(c.max_depth), shape=(H, W, 1), dtype=np.float32),
+            "pose": spaces.Box(-100.0, 100.0, shape=(6,), dtype=np.float32),
+            "goal": spaces.Discrete(len(self.categories)),
+            **self.encoder.observation_space().spaces,
+        })
+        self.goal_index = 0
+        self.nav: NavGrid | None = None
+        self.step_count = 0
+        self._frame: Frame | None = None
+
+    # -- seeding helpers (all randomness from self.np_random) --------------------------------
+    def _rand_int(self, low: int, high: int) -> int:
+        """Uniform integer in ``[low, high)``."""
+        return int(self.np_random.integers(low, high))
+
+    def _rand_elem(self, seq):
+        return seq[self._rand_int(0, len(seq))]
+
+    def _rand_seed(self) -> int:
+        return self._rand_int(0, 2**31 - 1)
+
+    # -- episode -----------------------------------------------------------------------------
+    def _choose_scene(self) -> str:
+        s = str(self.config.scene)
+        if s == "any":
+            s = self._rand_elem(tuple(_KIND_BASE))
+        if s in _KIND_BASE:
+            return f"FloorPlan{_KIND_BASE[s] + self._rand_int(1, 31)}"
+        return s
+
+    def walkthrough_poses(self) -> list[np.ndarray]:
+        """``T_wc`` poses of the walkthrough tour: farthest-point viewpoints covering the reachable
+        grid at ``walkthrough_spacing``, visited nearest-neighbour first, ending at the agent start."""
+        xy = self.nav.xy
+        start = self.nav.nearest(self.sim.agent_xy)
+        chosen = [start]
+        d = np.linalg.norm(xy - xy[start], axis=1)
+        while d.max() > self.config.walkthrough_spacing:
+            k = int(np.argmax(d))
+            chosen.append(k)
+            d = np.minimum(d, np.linalg.norm(xy - xy[k], axis=1))
+        # nearest-neighbour tour from the start, then reversed so that it ends at the start
+        tour, rest = [start], set(chosen[1:])
+        while rest:
+            last = xy[tour[-1]]
+            k = min(rest, key=lambda i: (float(np.linalg.norm(xy[i] - last)), i))
+            tour.append(k)
+            rest.remove(k)
+        z = self.sim.config.agent_height + self.sim.config.camera_height
+        poses = []
+        for k in tour[::-1]:
+            for yaw in (0.0, 90.0, 180.0, 270.0):
+                poses.append(yaw_pitch_pose([xy[k, 0], xy[k, 1], z], yaw, self.config.walkthrough_horizon))
+        return poses
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        c = self.config
+        self.scene_name = self._choose_scene()
+        self.sim.reset(self.scene_name, self._rand_seed() if c.random_layout else None)
+        self.nav = NavGrid(self.sim.reachable_positions(), self.grid_size)
+        if c.random_start:
+            k = self._rand_int(0, len(self.nav))
+            r = self.sim.step("Teleport", position=self.nav.xy[k], yaw_deg=90.0 * self._rand_int(0, 4), horizon=0.0)
+            if not r.success:
+                raise RuntimeError(f"{self.scene_name}: teleport to a reachable start failed: {r.error_message}")
+        # walkthrough: prior graph
+        self.prior_objects = [o for o in self.sim.objects() if not o.structural]
+        frames = []
+        if self.source.renders_walkthrough:
+            for i, T in enumerate(self.walkthrough_poses()):
+                f = self.sim.render_pose(T)
+                f.index = i
+                frames.append(f)
+        self.source.start(self.sim, frames)
+        self.walkthrough_graph = self.source.graph().copy()
+        # relocation event
+        n = c.num_moved
+        self.relocations = self.sim.relocate(None if n is None else int(n), seed=self._rand_seed()) if n != 0 else []
+        self.moved_ids = [r.object_id for r in self.relocations]
+        self.sim.step("Pass")  # re-render the agent's view after the move
+        self.source.begin_episode(self.sim, self.moved_ids)
+        self.step_count = 0
+        self.path_length = 0.0
+        self.last_action_success = True
+        self.trajectory = [self._agent_state()]
+        self._frame = self.sim.frame()
+        self.source.observe(self.sim, self._frame)
+        self._graph = self.source.graph()
+        self.goal_index = 0
+        self._task_reset()
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self.nav is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be an int in [0, {len(ACTIONS)}), got {action!r}")
+        a = int(action)
+        name = ACTIONS[a]
+        self.step_count += 1
+        if name == "Stop":
+            self.last_action_success = True
+        else:
+            r = self.sim.step(name)
+            self.last_action_success = bool(r.success)
+            if name == "MoveAhead" and r.success:
+                self.path_length += self.grid_size
+        if self.step_count in self.config.events:
+            rel = self.sim.relocate(int(self.config.event_moved), seed=self._rand_seed())
+            self.relocations.extend(rel)
+            self.moved_ids = list(dict.fromkeys(self.moved_ids + [r.object_id for r in rel]))
+            self.sim.step("Pass")
+            self.source.set_moved(self.sim, self.moved_ids)
+            self._on_event(rel)
+        self._frame = self.sim.frame()
+        if name != "Stop" and self.step_count % self.config.graph_every == 0:
+            self.source.observe(self.sim, self._frame)
+            self._graph = self.source.graph()
+        self.trajectory.append(self._agent_state())
+        reward, terminated, extra = self._task_step(name)
+        terminated = bool(terminated or name == "Stop")
+        truncated = bool(not terminated and self.step_count >= self.config.max_steps)
+        info = self._info()
+        info.update(extra)
+        return self._obs(), float(reward), terminated, truncated, info
+
+    # -- task hooks (override in tasks/) -----------------------------------------------------
+    def _task_reset(self) -> None:
+        """Choose the goal (set ``self.goal_index``) after the relocation; nothing here."""
+
+    def _task_step(self, action_name: str) -> tuple[float, bool, dict]:
+        """``(reward, terminated, info extras)`` after an action; reward 0, never terminates here."""
+        return 0.0, False, {}
+
+    def _on_event(self, relocations) -> None:
+        """Called after an extra relocation event during the episode."""
+
+    # -- observation -------------------------------------------------------------------------
+    def _agent_state(self) -> tuple[float, float, float, float]:
+        return (float(self.sim.agent_xy[0]), float(self.sim.agent_xy[1]), float(self.sim.agent_yaw),
+                float(self.sim.horizon))
+
+    def pose_vector(self) -> np.ndarray:
+        T = self.sim.camera_pose()
+        yaw = np.deg2rad(self.sim.agent_yaw)
+        return np.array([T[0, 3], T[1, 3], T[2, 3], np.cos(yaw), np.sin(yaw), np.deg2rad(self.sim.horizon)],
+                        np.float32)
+
+    def _obs(self) -> dict:
+        f = self._frame
+        depth = np.clip(np.nan_to_num(f.depth, nan=0.0, posinf=0.0), 0.0, self.config.max_depth)
+        obs = {"rgb": f.rgb, "depth": depth.astype(np.float32)[..., None], "pose": self.pose_vector(),
+               "goal": int(self.goal_index)}
+        obs.update(self.encoder.encode(self._graph, f.T_wc))
+        return obs
+
+    def _info(self) -> dict:
+        info = {"scene": self.scene_name, "step": self.step_count, "last_action_success": self.last_action_success,
+                "moved_ids": list(self.moved_ids), "path_length": self.path_length,
+                "graph_source": self.config.graph_source}
+        if self.config.info_graph:
+            info["scene_graph"] = self._graph
+        return info
+
+    @property
+    def scene_graph(self) -> SceneGraph:
+        """The graph the agent sees now."""
+        return self._graph
+
+    @property
+    def goal_category(self) -> str:
+        return self.categories[self.goal_index]
+
+    # -- ground truth for evaluation ---------------------------------------------------------
+    def ground_truth_objects(self):
+        """:class:`~dsg_env.eval.nodes.GTObject` list of now: current objects (``appeared`` when
+        moved) plus the pre-relocation boxes of the moved objects as ``missing``."""
+        from dsg_env.eval.nodes import GTObject
+
+        moved = set(self.moved_ids)
+        out = [GTObject(o.object_id, o.object_type, o.aabb, "appeared" if o.object_id in moved else "stable")
+               for o in self.sim.objects() if not o.structural]
+        out += [GTObject(f"{o.object_id}#old", o.object_type, o.aabb, "missing")
+                for o in self.prior_objects if o.object_id in moved]
+        return out
+
+    def graph_accuracy(self, graph: SceneGraph | None = None) -> dict:
+        """Node precision / recall / F1 and MRR of ``graph`` (default: the agent's) against the
+        ground truth of now, with :func:`dsg_env.eval.nodes.evaluate_nodes` (boxes, exact labels)."""
+        from dsg_env.eval.nodes import evaluate_nodes, exact_label_similarity, pred_objects_from_graph
+
+        m = evaluate_nodes(pred_objects_from_graph(graph if graph is not None else self._graph),
+                           self.ground_truth_objects(), label_sim=exact_label_similarity)
+        return m.to_dict(details=False)
+
+    # -- rendering ---------------------------------------------------------------------------
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from dsg_env.envs.render import render_panel
+
+        return render_panel(self)
+
+    def close(self):
+        self.sim.close()
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)

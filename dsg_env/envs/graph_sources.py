@@ -1,0 +1,185 @@
+"""Where the agent's scene graph comes from (``graph_source``).
+
+- ``oracle``: the ground truth of the current scene, rebuilt from ``sim.objects()`` (see
+  :func:`ground_truth_graph`); relocated objects carry state ``appeared``.
+- ``dsg``, ``dsg-single``, ``dsg-noremove``, ``dynamicgsg``, ``conceptgraphs``: the live builder
+  :class:`dsg_env.pipeline.DSG` with that method, fed the walkthrough frames, then
+  ``begin_stage()``, then the agent's own frames (every ``graph_every``-th step).
+- ``stale``: the graph of the walkthrough (the ground truth before the relocation), never updated.
+- ``none``: an empty graph.
+
+Every source has the same three calls: ``start(sim, walkthrough_frames)`` (walkthrough, before the
+relocation), ``begin_episode(sim)`` (after the relocation), ``observe(sim, frame)`` (an agent frame),
+and ``graph()`` (the graph as it stands).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+from dsg_env.geometry import Frame
+from dsg_env.graph import vocab
+from dsg_env.graph.scene_graph import SceneGraph
+
+__all__ = ["DSG_SOURCES", "GRAPH_SOURCES", "GraphSource", "ground_truth_graph", "make_graph_source"]
+
+DSG_SOURCES = ("dsg", "dsg-single", "dsg-noremove", "dynamicgsg", "conceptgraphs")
+GRAPH_SOURCES = ("oracle", *DSG_SOURCES, "stale", "none")
+
+
+def ground_truth_graph(sim, moved_ids=(), name: str = "oracle") -> SceneGraph:
+    """The ground-truth graph of the simulator's current scene.
+
+    Nodes: every non-structural object (label = AI2-THOR type, box = its world AABB), state
+    ``appeared`` for ids in ``moved_ids`` and ``stable`` otherwise. Edges: ``in`` / ``on`` from each
+    object to its parent receptacle (when the parent is itself a node; the floor is not).
+    """
+    moved = set(moved_ids)
+    g = SceneGraph(name=name, meta={"source": name})
+    objs = [o for o in sim.objects() if not o.structural]
+    for o in objs:
+        g.add_node(o.object_id, o.object_type, state="appeared" if o.object_id in moved else "stable",
+                   box=o.aabb, n_obs=1)
+    for o in objs:
+        for p in o.parent_receptacles:
+            if p in g and p != o.object_id:
+                g.add_edge(o.object_id, vocab.IN if o.inside else vocab.ON, p, source="gt")
+    return g
+
+
+class GraphSource:
+    """Base: an empty graph that never changes (the ``none`` source)."""
+
+    name = "none"
+    renders_walkthrough = False  # whether start() needs the rendered walkthrough frames
+
+    def __init__(self):
+        self._graph = SceneGraph(name=self.name, meta={"source": self.name})
+
+    def start(self, sim, walkthrough_frames: list[Frame]) -> None:
+        self._graph = SceneGraph(name=self.name, meta={"source": self.name})
+
+    def begin_episode(self, sim, moved_ids=()) -> None:
+        pass
+
+    def set_moved(self, sim, moved_ids) -> None:
+        pass
+
+    def observe(self, sim, frame: Frame) -> None:
+        pass
+
+    def graph(self) -> SceneGraph:
+        return self._graph
+
+
+class OracleSource(GraphSource):
+    name = "oracle"
+
+    def begin_episode(self, sim, moved_ids=()) -> None:
+        self._moved = tuple(moved_ids)
+        self._version = _scene_version(sim)
+        self._graph = ground_truth_graph(sim, self._moved, self.name)
+
+    def set_moved(self, sim, moved_ids) -> None:
+        """A relocation event happened during the episode: the ground truth changes."""
+        self._moved = tuple(moved_ids)
+        self._version = None
+
+    def observe(self, sim, frame: Frame) -> None:
+        v = _scene_version(sim)
+        if v is None or v != self._version:  # objects only change with relocation events
+            self._version = v
+            self._graph = ground_truth_graph(sim, self._moved, self.name)
+
+
+def _scene_version(sim):
+    """The built-in simulator's scene version (bumped by every object change), None elsewhere."""
+    sc = getattr(sim, "scene", None)
+    return getattr(sc, "version", None)
+
+
+class StaleSource(GraphSource):
+    """The walkthrough's ground truth (before the relocation), frozen."""
+
+    name = "stale"
+
+    def start(self, sim, walkthrough_frames: list[Frame]) -> None:
+        self._graph = ground_truth_graph(sim, (), self.name)
+
+
+@dataclass
+class DSGSourceConfig:
+    """Settings of a live DSG-family source (small mapping resolution for the env).
+
+    Attributes:
+        map_width, map_height: mapping resolution (DSGConfig.map.width/height).
+        relations: run the relation reasoner when the graph is read (edges).
+        perception: DSG perception (``oracle`` | ``oracle-noisy`` | ``foundation``).
+        seed: DSGConfig.seed.
+    """
+
+    map_width: int = 80
+    map_height: int = 60
+    relations: bool = True
+    perception: str = "oracle"
+    seed: int = 0
+
+
+class DSGSource(GraphSource):
+    """A :class:`dsg_env.pipeline.DSG` builder of the given method."""
+
+    renders_walkthrough = True
+
+    def __init__(self, method: str, config: DSGSourceConfig | None = None):
+        from dsg_env.pipeline import METHODS
+
+        if method not in METHODS:
+            raise ValueError(f"unknown DSG method {method!r}; choose one of {sorted(METHODS)}")
+        self.name = method
+        self.config = config or DSGSourceConfig()
+        super().__init__()
+        self.dsg = None
+        self._index = 0
+
+    def _new(self):
+        from dsg_env.mapping import MapConfig
+        from dsg_env.pipeline import DSG, DSGConfig
+
+        c = self.config
+        cfg = DSGConfig(method=self.name, perception=c.perception, seed=c.seed,
+                        map=MapConfig(width=int(c.map_width), height=int(c.map_height), seed=c.seed))
+        return DSG(cfg)
+
+    def _feed(self, frame: Frame) -> None:
+        f = copy.copy(frame)
+        f.index = self._index  # keyframe indices increase across walkthrough and episode
+        self._index += 1
+        self.dsg.update(f)
+
+    def start(self, sim, walkthrough_frames: list[Frame]) -> None:
+        self.dsg = self._new()
+        self._index = 0
+        for f in walkthrough_frames:
+            self._feed(f)
+        self._graph = self.dsg.scene_graph(relations=self.config.relations)
+
+    def begin_episode(self, sim, moved_ids=()) -> None:
+        self.dsg.begin_stage()
+
+    def observe(self, sim, frame: Frame) -> None:
+        self._feed(frame)
+        self._graph = self.dsg.scene_graph(relations=self.config.relations)
+
+
+def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None) -> GraphSource:
+    """The source called ``name`` (one of :data:`GRAPH_SOURCES`)."""
+    if name == "oracle":
+        return OracleSource()
+    if name == "stale":
+        return StaleSource()
+    if name == "none":
+        return GraphSource()
+    if name in DSG_SOURCES:
+        return DSGSource(name, dsg_config)
+    raise ValueError(f"unknown graph_source {name!r}; choose one of {list(GRAPH_SOURCES)}")
