@@ -1,0 +1,163 @@
+"""Object search in a changing room: ``DSG/ObjectSearch-v0`` and ``DSG/MovedObjectSearch-v0``.
+
+## Description
+
+After the walkthrough and the relocation event of :class:`~dsg_env.envs.DynamicSceneEnv`, the agent
+is given a target *category* (``obs["goal"]`` indexes ``env.categories``) and must find any instance
+of it. ``ObjectSearch`` draws the category among the pickupable object types present in the room;
+``MovedObjectSearch`` draws it among the types of the objects that were just relocated (preferring
+types with a single instance in the room, so that the old location is a wrong answer).
+
+## Action Space / Observation Space
+
+Those of :class:`~dsg_env.envs.DynamicSceneEnv` (``Discrete(6)``, ``Dict`` with RGB-D, pose, goal
+and the padded scene graph).
+
+## Rewards
+
+Sparse by default: ``success_reward`` (1.0) when ``Stop`` succeeds, else 0. With
+``reward_shaping=True`` each step adds ``shaping_scale * (d_prev - d_now) - step_penalty``, where
+``d`` is the geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid node
+to the nearest node within ``success_distance`` of a target instance: a potential-based term, so
+the optimal policy does not change.
+
+## Termination
+
+``Stop`` terminates. It is a success (RoboTHOR's rule) when an instance of the target category is
+visible in the final frame (``SimObject.visible``: on screen, within the visibility distance) and
+within ``success_distance`` (1.0 m) of the agent, measured horizontally from the agent's position
+to the instance's box footprint. ``max_steps`` (500) truncates. ``info`` then has ``success``,
+``spl`` = S * l / max(l, p) (Anderson et al. 2018) with ``l`` the shortest path from the start to a
+success position (8-connected reachable grid, no corner cutting) and ``p`` the distance the agent
+moved, and ``shortest_path_length``.
+
+## Registered Configurations
+
+``DSG/ObjectSearch-v0`` (any room kind), ``DSG/ObjectSearch-{Kitchen,LivingRoom,Bedroom,Bathroom}-v0``,
+and the same for ``DSG/MovedObjectSearch``. The graph source is a ``make`` keyword:
+``gymnasium.make("DSG/ObjectSearch-v0", graph_source="oracle")``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dsg_env.envs.dynamic_scene import DynamicSceneEnv, EnvConfig
+from dsg_env.envs.navigation import box_distance_xy
+
+__all__ = ["MovedObjectSearchEnv", "ObjectSearchEnv", "spl"]
+
+
+def spl(success: bool, shortest: float, taken: float) -> float:
+    """Success weighted by path length for one episode: ``S * l / max(l, p)``."""
+    if not success:
+        return 0.0
+    if shortest <= 0:
+        return 1.0
+    return float(shortest / max(shortest, taken))
+
+
+class ObjectSearchEnv(DynamicSceneEnv):
+    """Find any instance of a target category (see the module docstring).
+
+    Args:
+        config: :class:`~dsg_env.envs.EnvConfig`; keyword arguments override its fields.
+        render_mode: None or ``"rgb_array"``.
+        success_distance: the RoboTHOR success radius (m).
+        success_reward: reward of a successful ``Stop``.
+        reward_shaping: add the geodesic-progress term and the step penalty.
+        shaping_scale: weight of the progress term (per metre).
+        step_penalty: subtracted each step when shaping.
+    """
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
+                 success_distance: float = 1.0, success_reward: float = 1.0, reward_shaping: bool = False,
+                 shaping_scale: float = 1.0, step_penalty: float = 0.01, **overrides):
+        super().__init__(config, render_mode=render_mode, **overrides)
+        if success_distance <= 0:
+            raise ValueError(f"success_distance must be positive, got {success_distance}")
+        self.success_distance = float(success_distance)
+        self.success_reward = float(success_reward)
+        self.reward_shaping = bool(reward_shaping)
+        self.shaping_scale = float(shaping_scale)
+        self.step_penalty = float(step_penalty)
+
+    # -- goal --------------------------------------------------------------------------------
+    def _candidate_categories(self) -> list[str]:
+        """Target categories to draw from (pickupable types present), sorted."""
+        return sorted({o.object_type for o in self.sim.objects() if not o.structural and o.pickupable})
+
+    def target_objects(self):
+        """Ground-truth instances of the goal category now."""
+        return [o for o in self.sim.objects() if not o.structural and o.object_type == self.goal_category]
+
+    def _goal_nodes(self, category: str) -> np.ndarray:
+        boxes = [o.aabb for o in self.sim.objects() if not o.structural and o.object_type == category]
+        return self.nav.nodes_near_boxes(boxes, self.success_distance)
+
+    def _task_reset(self) -> None:
+        cands = [c for c in self._candidate_categories() if len(self._goal_nodes(c))]
+        if not cands:  # fall back to any category with a reachable instance
+            cands = sorted({o.object_type for o in self.sim.objects() if not o.structural
+                            and len(self._goal_nodes(o.object_type))})
+        if not cands:
+            raise RuntimeError(f"{self.scene_name}: no object category is reachable within {self.success_distance} m")
+        self.goal_index = self.categories.index(self._rand_elem(cands))
+        self._update_distances()
+        self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
+        self._d_prev = self.shortest_path_length
+        self.success = False
+
+    def _update_distances(self) -> None:
+        self.goal_nodes = self._goal_nodes(self.goal_category)
+        self._dist = self.nav.distances_to(self.goal_nodes, diagonal=True)
+
+    def _on_event(self, relocations) -> None:
+        self._update_distances()  # the target may have moved; l stays the one of the start
+
+    def distance_to_goal(self) -> float:
+        """Geodesic distance (m) from the agent's nearest grid node to a success position."""
+        return float(self._dist[self.nav.nearest(self.sim.agent_xy)])
+
+    def is_success(self) -> bool:
+        """The RoboTHOR rule in the current state (see the module docstring)."""
+        a = self.sim.agent_xy
+        return any(o.visible and float(box_distance_xy(a, o.aabb)) <= self.success_distance + 1e-9
+                   for o in self.target_objects())
+
+    def _task_step(self, action_name: str) -> tuple[float, bool, dict]:
+        reward = 0.0
+        d = self.distance_to_goal()
+        if self.reward_shaping:
+            prev = self._d_prev if np.isfinite(self._d_prev) else d
+            reward += self.shaping_scale * ((prev - d) if np.isfinite(d) else 0.0) - self.step_penalty
+        self._d_prev = d
+        terminated = False
+        if action_name == "Stop":
+            self.success = self.is_success()
+            terminated = True
+            if self.success:
+                reward += self.success_reward
+        info = {"success": bool(self.success), "spl": spl(self.success, self.shortest_path_length, self.path_length),
+                "shortest_path_length": self.shortest_path_length, "distance_to_goal": d,
+                "goal_category": self.goal_category}
+        return reward, terminated, info
+
+    def _info(self) -> dict:
+        info = super()._info()
+        if hasattr(self, "shortest_path_length"):
+            info.update({"goal_category": self.goal_category, "shortest_path_length": self.shortest_path_length,
+                         "success": bool(self.success),
+                         "spl": spl(self.success, self.shortest_path_length, self.path_length)})
+        return info
+
+
+class MovedObjectSearchEnv(ObjectSearchEnv):
+    """Find a category whose instance was just relocated (see the module docstring)."""
+
+    def _candidate_categories(self) -> list[str]:
+        objs = [o for o in self.sim.objects() if not o.structural]
+        moved = sorted({o.object_type for o in objs if o.object_id in set(self.moved_ids)})
+        counts = {t: sum(o.object_type == t for o in objs) for t in moved}
+        unique = [t for t in moved if counts[t] == 1]
+        return unique or moved
