@@ -44,6 +44,7 @@ import numpy as np
 
 from dsg_env.envs.dynamic_scene import DynamicSceneEnv, EnvConfig
 from dsg_env.envs.navigation import box_distance_xy
+from dsg_env.geometry import yaw_pitch_pose
 
 __all__ = ["MovedObjectSearchEnv", "ObjectSearchEnv", "spl"]
 
@@ -92,18 +93,53 @@ class ObjectSearchEnv(DynamicSceneEnv):
         return [o for o in self.sim.objects() if not o.structural and o.object_type == self.goal_category]
 
     def _goal_nodes(self, category: str) -> np.ndarray:
-        boxes = [o.aabb for o in self.sim.objects() if not o.structural and o.object_type == category]
-        return self.nav.nodes_near_boxes(boxes, self.success_distance)
+        """Grid nodes from which an instance of ``category`` satisfies the success rule.
+
+        A node within ``success_distance`` of an instance's box counts when a camera there, turned
+        to the instance (nearest 30-degree heading and pitch), sees it: at least one pixel of its
+        instance id and within the simulator's visibility distance (objects inside low shelves,
+        basins or behind furniture are not seen from everywhere).
+        """
+        sim = self.sim
+        z = sim.config.agent_height + sim.config.camera_height
+        vis = sim.config.visibility_distance
+        ok = set()
+        for o in sim.objects():
+            if o.structural or o.object_type != category:
+                continue
+            c = o.aabb.center
+            reach = 0.5 * float(np.max(o.aabb.size)) + vis
+            for k in self.nav.nodes_near_boxes([o.aabb], self.success_distance):
+                if int(k) in ok:
+                    continue
+                xy = self.nav.xy[k]
+                dxy = c[:2] - xy
+                if float(np.linalg.norm(np.append(dxy, c[2] - z))) > reach:
+                    continue
+                yaw = round(float(np.rad2deg(np.arctan2(dxy[1], dxy[0]))) / 30.0) * 30.0
+                pitch = float(np.clip(round(np.rad2deg(np.arctan2(z - c[2], max(np.linalg.norm(dxy), 1e-3))) / 30.0)
+                                      * 30.0, sim.config.min_horizon, sim.config.max_horizon))
+                f = sim.render_pose(yaw_pitch_pose([xy[0], xy[1], z], yaw, pitch), want_rgb=False)
+                if np.any(f.instance == o.instance_id):
+                    ok.add(int(k))
+        return np.array(sorted(ok), dtype=np.int64)
 
     def _task_reset(self) -> None:
-        cands = [c for c in self._candidate_categories() if len(self._goal_nodes(c))]
-        if not cands:  # fall back to any category with a reachable instance
-            cands = sorted({o.object_type for o in self.sim.objects() if not o.structural
-                            and len(self._goal_nodes(o.object_type))})
-        if not cands:
-            raise RuntimeError(f"{self.scene_name}: no object category is reachable within {self.success_distance} m")
-        self.goal_index = self.categories.index(self._rand_elem(cands))
-        self._update_distances()
+        # draw categories in a random order until one can be seen from a success position
+        order = self._candidate_categories()
+        order = [order[i] for i in self.np_random.permutation(len(order))]
+        rest = sorted({o.object_type for o in self.sim.objects() if not o.structural} - set(order))
+        order += [rest[i] for i in self.np_random.permutation(len(rest))]  # fallback: any category
+        for cat_name in order:
+            goals = self._goal_nodes(cat_name)
+            if len(goals):
+                break
+        else:
+            raise RuntimeError(f"{self.scene_name}: no object can be seen within {self.success_distance} m "
+                               "of a reachable position")
+        self.goal_index = self.categories.index(cat_name)
+        self.goal_nodes = goals
+        self._dist = self.nav.distances_to(goals, diagonal=True)
         self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
         self._d_prev = self.shortest_path_length
         self.success = False
