@@ -1,6 +1,6 @@
 """Ray-casting renderer of built-in scenes (open3d ``RaycastingScene``): RGB, planar depth, instances.
 
-All shading is vectorised numpy over the hit pixels with per-triangle attributes precomputed
+Hit processing and shading are numba kernels over the pixels with per-triangle attributes precomputed
 when the scene is compiled: base colour, texture kind, a texture frame that moves with its object
 (so textures stick to objects when they are relocated), flat normals and instance id. Textures
 (wood grain, fabric weave, tiles, value noise, brushed metal, paper lines, plaster) are periodic
@@ -209,6 +209,7 @@ class Renderer:
         self._dirs_c = np.stack([(cols - self.K[0, 2]) / self.K[0, 0], (rows - self.K[1, 2]) / self.K[1, 1],
                                  np.ones_like(cols)], -1).reshape(-1, 3).astype(np.float32)
         self._rays = np.empty((H * W, 6), np.float32)
+        self._dirs = np.empty((H * W, 3), np.float32)
         self._tex = textures()
         d1 = np.array([0.35, -0.25, 0.9], np.float32)
         d2 = np.array([-0.5, 0.6, 0.4], np.float32)
@@ -232,20 +233,24 @@ class Renderer:
         H, W = int(c.height), int(c.width)
         T = np.asarray(T_wc, dtype=np.float32)
         R, t = T[:3, :3], T[:3, 3]
-        dirs = self._dirs_c @ R.T
+        dirs = self._rotate_dirs(R)
         self._rays[:, :3] = t
         self._rays[:, 3:] = dirs
-        ans = cs.raycaster.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=int(c.nthreads))
-        th = ans["t_hit"].numpy()
-        prim = ans["primitive_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(th) & (th < c.far)
-        tri = np.where(hit, prim, cs.n_triangles)
-        depth = np.where(hit, th, 0.0).astype(np.float32)
-        inst = cs.instance[tri]
-        rgb = None
+        n_pix = H * W
+        depth = np.empty(n_pix, np.float32)
+        inst = np.empty(n_pix, np.int32)
+        rgb = np.empty((n_pix, 3), np.uint8) if want_rgb else None
+        origin = np.ascontiguousarray(t)
+        th, prim = self._cast(cs)
+        tri = np.empty(n_pix, np.int64)
+        _post_kernel(th, prim, np.float32(c.far), cs.n_triangles, cs.instance, tri, depth, inst)
         if want_rgb:
-            rgb = self._shade(cs, tri, hit, th, dirs, t)
+            shadow = np.ones(n_pix, np.float32)
+            if c.shadows:
+                shadow = self._shadow(cs, tri, tri != cs.n_triangles, th, dirs, t)
+            self._shade_into(cs, tri, depth, dirs, origin, shadow, rgb)
         if c.depth_noise_std > 0 or c.depth_dropout > 0:
+            hit = tri != cs.n_triangles
             rng = rng if rng is not None else np.random.default_rng(0)
             if c.depth_noise_std > 0:
                 depth = depth * (1.0 + c.depth_noise_std * rng.standard_normal(depth.shape).astype(np.float32))
@@ -253,35 +258,68 @@ class Renderer:
             if c.depth_dropout > 0:
                 depth[rng.random(depth.shape) < c.depth_dropout] = 0.0
         out_rgb = None if rgb is None else rgb.reshape(H, W, 3)
-        return out_rgb, depth.reshape(H, W), inst.reshape(H, W).astype(np.int32)
+        return out_rgb, depth.reshape(H, W), inst.reshape(H, W)
 
-    def _shade(self, cs: CompiledScene, tri, hit, th, dirs, origin):
-        c = self.config
-        n_pix = len(tri)
-        shadow = np.ones(n_pix, np.float32)
-        if c.shadows:
-            idx = np.nonzero(hit)[0]
-            p = origin + dirs[idx] * th[idx, None]
-            n = cs.normal[tri[idx]]
-            flip = np.einsum("ij,ij->i", n, dirs[idx]) > 0
-            n = np.where(flip[:, None], -n, n)
-            L = cs.light - p
-            dist = np.linalg.norm(L, axis=1)
-            sr = np.concatenate([p + n * 2e-3, L / (dist[:, None] + 1e-9)], axis=1).astype(np.float32)
-            s_ans = cs.raycaster.cast_rays(o3d.core.Tensor(sr), nthreads=int(c.nthreads))
-            blocked = s_ans["t_hit"].numpy() < dist - 0.05
-            shadow[idx[blocked]] = 0.25
-        out = np.empty((n_pix, 3), np.uint8)
-        _shade_kernel(tri.astype(np.int64), np.where(hit, th, 0.0).astype(np.float32), dirs,
-                      np.asarray(origin, np.float32), cs.normal, cs.color, cs.texture, cs.tex_u, cs.tex_v, cs.tex_o,
-                      self._tex, cs.light, self._dl, self._dw, np.float32(c.ambient), shadow, cs.n_triangles, out)
+    def _rotate_dirs(self, R: np.ndarray) -> np.ndarray:
+        """Camera ray directions in the world frame (``dirs_c @ R^T``), into a reused buffer.
+
+        Row blocks keep OpenBLAS on its single-threaded path: its threaded sgemm for this
+        ``[HW, 3] x [3, 3]`` product was ~50x slower on shared cores; the result is bitwise the same.
+        """
+        out = self._dirs
+        RT = np.ascontiguousarray(R.T)
+        for a in range(0, len(out), _DIR_BLOCK):
+            np.matmul(self._dirs_c[a:a + _DIR_BLOCK], RT, out=out[a:a + _DIR_BLOCK])
         return out
+
+    def _cast(self, cs: CompiledScene):
+        ans = cs.raycaster.cast_rays(o3d.core.Tensor.from_numpy(self._rays), nthreads=int(self.config.nthreads))
+        return ans["t_hit"].numpy(), ans["primitive_ids"].numpy()
+
+    def _shadow(self, cs: CompiledScene, tri, hit, th, dirs, origin) -> np.ndarray:
+        """Per-pixel point-light visibility: 0.25 where a shadow ray towards the ceiling light is blocked."""
+        c = self.config
+        shadow = np.ones(len(tri), np.float32)
+        idx = np.nonzero(hit)[0]
+        p = origin + dirs[idx] * th[idx, None]
+        n = cs.normal[tri[idx]]
+        flip = np.einsum("ij,ij->i", n, dirs[idx]) > 0
+        n = np.where(flip[:, None], -n, n)
+        L = cs.light - p
+        dist = np.linalg.norm(L, axis=1)
+        sr = np.concatenate([p + n * 2e-3, L / (dist[:, None] + 1e-9)], axis=1).astype(np.float32)
+        s_ans = cs.raycaster.cast_rays(o3d.core.Tensor(sr), nthreads=int(c.nthreads))
+        blocked = s_ans["t_hit"].numpy() < dist - 0.05
+        shadow[idx[blocked]] = 0.25
+        return shadow
+
+    def _shade_into(self, cs: CompiledScene, tri, th, dirs, origin, shadow, out):
+        _shade_kernel(tri, th, dirs, origin, cs.normal, cs.color, cs.texture, cs.tex_u, cs.tex_v, cs.tex_o,
+                      self._tex, cs.light, self._dl, self._dw, np.float32(self.config.ambient), shadow,
+                      cs.n_triangles, out)
+
+
+_DIR_BLOCK = 16384
+
+
+@numba.njit(cache=True, nogil=True)
+def _post_kernel(th, prim, far, miss, instance, tri, depth, inst):  # pragma: no cover - compiled
+    """Hit test (finite and nearer than ``far``), triangle index (``miss`` for none), planar depth, instance."""
+    for i in range(th.shape[0]):
+        t = th[i]
+        if np.isfinite(t) and t < far:
+            tri[i] = prim[i]
+            depth[i] = t
+        else:
+            tri[i] = miss
+            depth[i] = 0.0
+        inst[i] = instance[tri[i]]
 
 
 @numba.njit(cache=True, fastmath=True, nogil=True)
 def _shade_kernel(tri, th, dirs, origin, normal, color, texture, tex_u, tex_v, tex_o, tex, light, dl, dw, ambient,
                   shadow, miss, out):  # pragma: no cover - compiled
-    """Per-pixel Lambert shading with procedural texture lookup (see ``Renderer._shade``)."""
+    """Per-pixel Lambert shading with procedural texture lookup (see ``Renderer.render``)."""
     res = tex.shape[1]
     for i in range(tri.shape[0]):
         t = tri[i]

@@ -9,6 +9,7 @@ heading; a move whose swept disc would touch furniture or a wall fails with
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -39,6 +40,10 @@ class BuiltinConfig:
         camera_height: camera above the agent position (m).
         visibility_distance: AI2-THOR's ``visible`` distance (m).
         render: RenderConfig overrides (shadows, noise, threads).
+        render_cache: how many recent renders to keep, keyed by the exact camera pose (and scene
+            version); a step that returns to a cached pose (failed move, rotating back) copies the
+            stored frame instead of ray casting. Outputs are identical; 0 turns it off. Not used with
+            depth noise/dropout (each render draws fresh noise).
     """
 
     width: int = 300
@@ -57,6 +62,7 @@ class BuiltinConfig:
     depth_noise_std: float = 0.0
     depth_dropout: float = 0.0
     nthreads: int = 0
+    render_cache: int = 16
 
     def validate(self) -> BuiltinConfig:
         if int(self.width) <= 0 or int(self.height) <= 0:
@@ -67,6 +73,8 @@ class BuiltinConfig:
             raise ValueError(f"gridSize must be positive, got {self.grid_size}")
         if self.rotate_step <= 0 or self.horizon_step <= 0:
             raise ValueError("rotateStepDegrees and the horizon step must be positive")
+        if int(self.render_cache) < 0:
+            raise ValueError(f"render_cache must be >= 0, got {self.render_cache}")
         return self
 
     def render_config(self) -> RenderConfig:
@@ -136,6 +144,10 @@ class BuiltinSimulator(Simulator):
         self._step_count = 0
         self._noise_rng = np.random.default_rng(0)
         self.last_relocations: list[reloc.Relocation] = []
+        self._cache: OrderedDict[tuple, tuple] = OrderedDict()
+        self._cache_cs: CompiledScene | None = None
+        self.render_cache_hits = 0
+        self.render_cache_misses = 0
         if scene is not None:
             self.reset(scene, seed)
 
@@ -279,12 +291,33 @@ class BuiltinSimulator(Simulator):
     def render_pose(self, T_wc: np.ndarray, want_rgb: bool = True) -> Frame:
         """Render an arbitrary camera pose (does not move the agent)."""
         cs = self._compiled_scene()
-        rgb, depth, inst = self.renderer.render(cs, T_wc, self._noise_rng, want_rgb=want_rgb)
+        rgb, depth, inst = self._render_arrays(cs, T_wc, want_rgb)
         if rgb is None:
             rgb = np.zeros(depth.shape + (3,), np.uint8)
         ids = {o.instance_id: o.object_id for o in self.scene.objects if o.enabled}
         return Frame(rgb=rgb, depth=depth, K=self.renderer.K.copy(), T_wc=np.asarray(T_wc, np.float64), index=0,
                      instance=inst, instance_ids=ids, meta={"scene": self.scene_name, "kind": self.scene.kind})
+
+    def _render_arrays(self, cs: CompiledScene, T_wc, want_rgb: bool):
+        c = self.config
+        size = int(c.render_cache)
+        if size == 0 or c.depth_noise_std > 0 or c.depth_dropout > 0:
+            return self.renderer.render(cs, T_wc, self._noise_rng, want_rgb=want_rgb)
+        if self._cache_cs is not cs:  # scene recompiled (objects moved, added, removed)
+            self._cache.clear()
+            self._cache_cs = cs
+        key = (np.asarray(T_wc, np.float64).tobytes(), bool(want_rgb))
+        hit = self._cache.get(key)
+        if hit is None:
+            self.render_cache_misses += 1
+            hit = self.renderer.render(cs, T_wc, self._noise_rng, want_rgb=want_rgb)
+            self._cache[key] = hit
+            while len(self._cache) > size:
+                self._cache.popitem(last=False)
+        else:
+            self.render_cache_hits += 1
+            self._cache.move_to_end(key)
+        return tuple(None if a is None else a.copy() for a in hit)  # callers may write into frames
 
     def _render(self) -> Frame:
         f = self.render_pose(self.camera_pose())
