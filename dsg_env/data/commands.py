@@ -1,0 +1,74 @@
+"""``dsg data ...`` commands: generate the Dyn-THOR benchmark, print dataset statistics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("data", help="datasets: generate Dyn-THOR, dataset statistics")
+    sub = p.add_subparsers(dest="data_command", metavar="DATA_COMMAND")
+    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])
+
+    g = sub.add_parser("dynthor", help="generate (or resume) the Dyn-THOR benchmark on the built-in simulator")
+    g.add_argument("--out", required=True, type=Path, help="output folder (resumes when it holds a partial run)")
+    g.add_argument("--preset", choices=["full", "small", "realistic"], default="full",
+                   help="full: 20 sequences, ~80 keyframes per stage, 640x480 (default); small: 4 sequences, "
+                        "20 keyframes per stage, 160x120; realistic: full with stage-2 nuisances")
+    g.add_argument("--small", action="store_true", help="shorthand for --preset small")
+    g.add_argument("--realistic", action="store_true",
+                   help="stage-2 nuisances: lighting, exposure, white balance, depth noise/holes, pose noise, blur")
+    g.add_argument("--split", choices=["test", "train"], default="test",
+                   help="seed range: test = 0-19 (scenes 1-5 of each kind), train = 20-119 (scenes 6-30)")
+    g.add_argument("--seeds", default=None, help="explicit seed range A:B (overrides --split)")
+    g.add_argument("--num-sequences", type=int, default=None,
+                   help="first N seeds of the split (default: the preset's, 20 full / 4 small)")
+    g.add_argument("--keyframes", type=int, default=None, help="keyframes per stage (default: the preset's)")
+    g.add_argument("--seed", type=int, default=0, help="base seed mixed into every sequence (default 0)")
+    g.add_argument("--workers", type=int, default=1, help="parallel sequence workers (processes)")
+    g.add_argument("--no-fsync", action="store_true", help="skip fsync before each rename (faster, less crash safe)")
+    g.add_argument("--quiet", action="store_true", help="no progress bars")
+    g.set_defaults(func=cmd_dynthor)
+
+    s = sub.add_parser("stats", help="print statistics of a generated Dyn-THOR folder")
+    s.add_argument("dir", type=Path, help="dataset folder (holds manifest.json)")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.set_defaults(func=cmd_stats)
+
+
+def cmd_dynthor(args) -> int:
+    from dsg_env.data.dynthor import generate_dataset, preset_config, split_seeds
+
+    preset = "small" if args.small else args.preset
+    over = {"seed": int(args.seed), "fsync": not args.no_fsync}
+    if args.realistic:
+        over["realistic"] = True
+    if args.keyframes is not None:
+        over["trajectory"] = {"keyframes": int(args.keyframes)}
+    if args.num_sequences is not None:
+        over["num_sequences"] = int(args.num_sequences)
+    try:
+        cfg = preset_config(preset, **over)
+        seeds = split_seeds(args.split, args.seeds, cfg.num_sequences)
+    except ValueError as e:
+        raise SystemExit(f"dsg data dynthor: {e}") from e
+    res = generate_dataset(args.out, cfg, seeds=seeds, workers=args.workers, progress=not args.quiet)
+    gen = res["generated"]
+    for r in gen:
+        print(f"{r['name']}: {r['relocated']} relocated, {r['keyframes']} keyframes/stage, "
+              f"{r['total_s']:.1f} s, {r['bytes'] / 1e6:.1f} MB")
+    print(f"{args.out}: {len(gen)} generated, {len(res['skipped'])} already complete (skipped)")
+    return 0
+
+
+def cmd_stats(args) -> int:
+    from dsg_env.data.dynthor import dataset_stats, format_stats
+    from dsg_env.data.io import DataError
+
+    try:
+        st = dataset_stats(args.dir)
+    except (DataError, FileNotFoundError) as e:
+        raise SystemExit(f"dsg data stats: {e}") from e
+    print(json.dumps(st, indent=1, default=str) if args.json else format_stats(st))
+    return 0

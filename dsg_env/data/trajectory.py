@@ -1,0 +1,537 @@
+"""Camera trajectories for Dyn-THOR: a tour of the room that looks at every target, then keyframes.
+
+The planner sees the room through its reachable agent positions (a grid, AI2-THOR's
+``GetReachablePositions``) and one open3d ``RaycastingScene`` per scene state (stage 1 = original
+layout, stage 2 = after relocation). Targets are point sets sampled on object surfaces:
+
+- ``place``: a relocated object's old place (its points in stage 1) or new place (stage 2). Its
+  points must be unoccluded in **both** states, so the same view sees the object in the stage
+  where it is there and the empty spot in the other one; it needs ``need`` keyframes.
+- ``receptacle``: a furniture receptacle (stage 1), needs one keyframe.
+- ``object``: any other small object (stage 1), covered when the budget allows.
+
+Steps:
+
+1. **Visibility from the grid**: for every reachable position whose horizontal distance to a
+   target's centre is within ``view_distance``, one ray per target point tells whether the point
+   is unoccluded from the camera (ray-cast hit distance >= point distance - tolerance).
+2. **Candidate visits**: per target, the ``candidates_per_target`` positions with the best score
+   (unoccluded fraction times a preference for ``ideal_distance``); a visit looks at the target's
+   centre (yaw, and the pitch that centres it: look-down views of table tops and shelves) and
+   sweeps ``frames_per_visit`` keyframes over ``[-sweep_deg, +sweep_deg]`` of yaw.
+3. **Greedy cover**: a frame covers a target when at least ``min_point_fraction`` of the target's
+   points are unoccluded and inside the image and they span at least ``min_extent_px`` pixels.
+   Visits are picked greedily by the weighted number of still-needed target keyframes they cover,
+   until every target is covered or the visit budget (``keyframes`` minus ``min_transit_fraction``
+   of them) is spent.
+4. **Tour**: nearest-neighbour order of the visits from the agent's start by grid path length
+   (8-connected grid, no corner cutting) improved by 2-opt, connected by the shortest grid paths.
+5. **Dense path and keyframes**: the agent walks each path heading along the motion (pitch
+   ``transit_horizon``), turns in place in steps of at most ``rotate_step_deg`` towards each visit
+   and back. Every visit frame is a keyframe; the remaining keyframes are spread evenly over the
+   rest of the path by accumulated motion (metres + ``rotation_weight`` x radians), as a keyframe
+   selector on a continuous recording would.
+6. **Check**: the keyframes are ray-cast against every target; a place seen in fewer than
+   ``need`` keyframes gets another visit (step 3 with a higher need) before the planner gives up
+   and reports it in :attr:`Trajectory.unmet`.
+
+Everything is deterministic (no randomness is needed; ties break by index).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import networkx as nx
+import numpy as np
+import open3d as o3d
+
+from dsg_env.geometry import project, yaw_pitch_pose
+
+__all__ = ["KeyPose", "Trajectory", "TrajectoryConfig", "TrajectoryPlanner", "ViewTarget"]
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Settings of the trajectory planner (see the module docstring for the steps).
+
+    Attributes:
+        keyframes: keyframes per stage.
+        frames_per_visit: keyframes of one visit (a yaw sweep centred on the target).
+        sweep_deg: half-width of the sweep.
+        min_transit_fraction: share of the keyframes kept for the walk between visits.
+        view_distance: horizontal camera-to-target distance range of a visit (m).
+        ideal_distance: preferred viewing distance (m).
+        points_per_target: surface points per target.
+        min_point_fraction: covered: unoccluded, in-image fraction of the target's points.
+        min_extent_px: covered: pixel span of those points.
+        candidates_per_target: candidate visit positions per target.
+        transit_horizon: camera pitch while walking (degrees, positive down).
+        rotate_step_deg, horizon_step_deg: largest turn / pitch change between path poses.
+        horizon_limits: allowed pitch range (AI2-THOR: [-30, 60]).
+        rotation_weight: metres per radian in the motion measure of keyframe spacing.
+        occlusion_tol: metres (plus 1 % of the distance) a ray may stop short of a point.
+        weights: greedy weight of a needed keyframe per target kind.
+        max_rounds: extra planning rounds for places seen too rarely.
+    """
+
+    keyframes: int = 80
+    frames_per_visit: int = 3
+    sweep_deg: float = 20.0
+    min_transit_fraction: float = 0.2
+    view_distance: tuple[float, float] = (0.5, 2.5)
+    ideal_distance: float = 1.2
+    points_per_target: int = 48
+    min_point_fraction: float = 0.15
+    min_extent_px: float = 4.0
+    candidates_per_target: int = 8
+    transit_horizon: float = 15.0
+    rotate_step_deg: float = 30.0
+    horizon_step_deg: float = 30.0
+    horizon_limits: tuple[float, float] = (-30.0, 60.0)
+    rotation_weight: float = 0.3
+    occlusion_tol: float = 0.03
+    weights: dict = field(default_factory=lambda: {"place": 100.0, "receptacle": 5.0, "object": 1.0})
+    max_rounds: int = 3
+
+    def validate(self) -> TrajectoryConfig:
+        if int(self.keyframes) < 2:
+            raise ValueError(f"keyframes must be >= 2, got {self.keyframes}")
+        if int(self.frames_per_visit) < 1:
+            raise ValueError(f"frames_per_visit must be >= 1, got {self.frames_per_visit}")
+        if not (0.0 <= self.min_transit_fraction < 1.0):
+            raise ValueError(f"min_transit_fraction must be in [0, 1), got {self.min_transit_fraction}")
+        lo, hi = self.view_distance
+        if not (0.0 < lo < hi):
+            raise ValueError(f"view_distance must be (lo, hi) with 0 < lo < hi, got {self.view_distance}")
+        if self.rotate_step_deg <= 0 or self.horizon_step_deg <= 0:
+            raise ValueError("rotate_step_deg and horizon_step_deg must be positive")
+        return self
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["view_distance"] = list(self.view_distance)
+        d["horizon_limits"] = list(self.horizon_limits)
+        return d
+
+
+@dataclass
+class ViewTarget:
+    """Something the trajectory must look at.
+
+    Attributes:
+        name: unique name (``"old:<objectId>"``, ``"receptacle:<objectId>"`` ...).
+        kind: ``"place"``, ``"receptacle"`` or ``"object"``.
+        points: ``[n, 3]`` world points on it.
+        states: indices of the scene states in which the points must be unoccluded.
+        need: keyframes that must cover it.
+    """
+
+    name: str
+    kind: str
+    points: np.ndarray
+    states: tuple[int, ...] = (0,)
+    need: int = 1
+
+    @property
+    def center(self) -> np.ndarray:
+        return (self.points.min(0) + self.points.max(0)) / 2
+
+
+@dataclass(frozen=True)
+class KeyPose:
+    """One keyframe pose: agent base ``position`` [3], ``yaw_deg`` (world, about +z, 0 = +x),
+    ``horizon_deg`` (pitch, positive down), ``kind`` (``view`` / ``transit`` / ``turn``) and the
+    visit ``target`` name for view frames."""
+
+    position: tuple[float, float, float]
+    yaw_deg: float
+    horizon_deg: float
+    kind: str
+    target: str | None = None
+
+    def T_wc(self, camera_height: float) -> np.ndarray:
+        cam = np.asarray(self.position, np.float64) + np.array([0.0, 0.0, camera_height])
+        return yaw_pitch_pose(cam, self.yaw_deg, self.horizon_deg)
+
+    def to_dict(self) -> dict:
+        return {"position": list(self.position), "yaw_deg": self.yaw_deg, "horizon_deg": self.horizon_deg,
+                "kind": self.kind, "target": self.target}
+
+
+@dataclass
+class Trajectory:
+    """A planned trajectory.
+
+    Attributes:
+        keyframes: the keyframe poses, in path order.
+        visits: ``(position index, target name)`` of each visit, in tour order.
+        predicted: target name -> number of keyframes predicted to cover it (ray casting).
+        unmet: target names (places) covered by fewer than their ``need`` keyframes.
+        path_length: metres walked.
+        dense_poses: number of poses on the dense path the keyframes were taken from.
+    """
+
+    keyframes: list[KeyPose]
+    visits: list[tuple[int, str]]
+    predicted: dict[str, int]
+    unmet: list[str]
+    path_length: float
+    dense_poses: int
+
+
+def _wrap(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+class TrajectoryPlanner:
+    """Plans a covering trajectory over reachable positions (see the module docstring).
+
+    Args:
+        reachable: ``[N, 3]`` agent base positions (a regular grid of spacing ``grid``).
+        grid: grid spacing (m).
+        camera_height: camera above the agent base (m).
+        K: ``[3, 3]`` intrinsics; width, height: image size.
+        scenes: one open3d ``RaycastingScene`` per scene state.
+        start: ``[2]`` or ``[3]`` agent start position (the nearest grid position is used).
+        config: :class:`TrajectoryConfig`.
+    """
+
+    def __init__(self, reachable: np.ndarray, grid: float, camera_height: float, K: np.ndarray, width: int,
+                 height: int, scenes: list, start=None, config: TrajectoryConfig | None = None):
+        self.config = (config or TrajectoryConfig()).validate()
+        self.pos = np.asarray(reachable, np.float64)
+        if self.pos.ndim != 2 or self.pos.shape[1] != 3 or len(self.pos) == 0:
+            raise ValueError(f"reachable positions must be a non-empty [N, 3] array, got {self.pos.shape}")
+        self.grid = float(grid)
+        self.cam_h = float(camera_height)
+        self.cams = self.pos + np.array([0.0, 0.0, self.cam_h])
+        self.K = np.asarray(K, np.float64)
+        self.W, self.H = int(width), int(height)
+        self.scenes = list(scenes)
+        s = self.pos[len(self.pos) // 2, :2] if start is None else np.asarray(start, np.float64)[:2]
+        self.start = int(np.argmin(np.linalg.norm(self.pos[:, :2] - s, axis=1)))
+        self.graph = self._grid_graph()
+
+    # -- geometry helpers -----------------------------------------------------------------------
+    def _grid_graph(self) -> nx.Graph:
+        g = nx.Graph()
+        g.add_nodes_from(range(len(self.pos)))
+        key = {tuple(np.rint(p[:2] / self.grid).astype(int)): i for i, p in enumerate(self.pos)}
+        for (a, b), i in key.items():
+            for da, db in ((1, 0), (0, 1), (1, 1), (1, -1)):
+                j = key.get((a + da, b + db))
+                if j is None:
+                    continue
+                if da and db and ((a + da, b) not in key or (a, b + db) not in key):
+                    continue  # no corner cutting
+                g.add_edge(i, j, weight=self.grid * (2 ** 0.5 if da and db else 1.0))
+        return g
+
+    def _unoccluded(self, state: int, origins: np.ndarray, points: np.ndarray) -> np.ndarray:
+        d = points - origins
+        dist = np.linalg.norm(d, axis=1)
+        dirs = d / np.maximum(dist, 1e-9)[:, None]
+        rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+        t = self.scenes[state].cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return t >= dist - (self.config.occlusion_tol + 0.01 * dist)
+
+    def orient(self, cam: np.ndarray, target: np.ndarray) -> tuple[float, float]:
+        """Yaw and pitch (degrees) that centre ``target`` from camera position ``cam`` (pitch clipped)."""
+        d = np.asarray(target, np.float64) - cam
+        yaw = float(np.rad2deg(np.arctan2(d[1], d[0]))) % 360.0
+        hor = float(np.rad2deg(np.arctan2(-d[2], np.linalg.norm(d[:2]))))
+        lo, hi = self.config.horizon_limits
+        return round(yaw, 3), round(float(np.clip(hor, lo, hi)), 3)
+
+    def _frame_yaws(self, yaw: float) -> list[float]:
+        f, s = int(self.config.frames_per_visit), float(self.config.sweep_deg)
+        offs = [0.0] if f == 1 else list(np.linspace(-s, s, f))
+        return [round((yaw + o) % 360.0, 3) for o in offs]
+
+    def _covers(self, T_wc: np.ndarray, pts: np.ndarray, tid: np.ndarray, unocc: np.ndarray, n_t: int) -> np.ndarray:
+        """``[n_t]`` bool: targets covered by one frame, given the per-point unoccluded mask."""
+        uv, z = project(pts, self.K, T_wc)
+        inside = (z > 0.05) & np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] < self.W) \
+            & (uv[:, 1] >= 0) & (uv[:, 1] < self.H)
+        ok = inside & unocc
+        cnt = np.bincount(tid[ok], minlength=n_t)
+        tot = np.bincount(tid, minlength=n_t)
+        frac = cnt / np.maximum(tot, 1)
+        ext = np.zeros(n_t)
+        if ok.any():
+            u, v, t = uv[ok, 0], uv[ok, 1], tid[ok]
+            for k in np.unique(t):
+                m = t == k
+                ext[k] = max(u[m].max() - u[m].min(), v[m].max() - v[m].min())
+        return (frac >= self.config.min_point_fraction) & (ext >= self.config.min_extent_px)
+
+    # -- planning -------------------------------------------------------------------------------
+    def plan(self, targets: list[ViewTarget], extra_need: dict[str, int] | None = None) -> Trajectory:
+        """Plan a trajectory covering ``targets``; ``extra_need`` raises the need of named targets
+        (the generator uses it when rendered images saw a place less often than predicted)."""
+        cfg = self.config
+        names = [t.name for t in targets]
+        if len(set(names)) != len(names):
+            raise ValueError("target names must be unique")
+        extra = dict(extra_need or {})
+        need = np.array([t.need + extra.get(t.name, 0) for t in targets], np.int64)
+        traj = None
+        for _ in range(max(1, cfg.max_rounds)):
+            traj = self._plan_once(targets, need)
+            short = [i for i, t in enumerate(targets) if t.kind == "place" and traj.predicted[t.name] < need[i]]
+            if not short:
+                break
+            for i in short:
+                need[i] += need[i] - traj.predicted[targets[i].name]
+        traj.unmet = [t.name for t in targets if t.kind == "place"
+                      and traj.predicted[t.name] < t.need + extra.get(t.name, 0)]
+        return traj
+
+    def _visibility(self, targets: list[ViewTarget]):
+        cfg = self.config
+        lo, hi = cfg.view_distance
+        vis, dist = [], []
+        for t in targets:
+            c = t.center
+            d = np.linalg.norm(self.cams[:, :2] - c[None, :2], axis=1)
+            m = np.zeros((len(self.cams), len(t.points)), bool)
+            near = np.nonzero((d >= lo) & (d <= hi))[0]
+            if len(near):
+                o = np.repeat(self.cams[near], len(t.points), axis=0)
+                p = np.tile(t.points, (len(near), 1))
+                ok = np.ones(len(o), bool)
+                for s in t.states:
+                    ok &= self._unoccluded(s, o, p)
+                m[near] = ok.reshape(len(near), len(t.points))
+            vis.append(m)
+            dist.append(d)
+        return vis, dist
+
+    def _plan_once(self, targets: list[ViewTarget], need: np.ndarray) -> Trajectory:
+        cfg = self.config
+        n_t = len(targets)
+        pts = np.concatenate([t.points for t in targets]) if targets else np.zeros((0, 3))
+        tid = np.concatenate([np.full(len(t.points), i) for i, t in enumerate(targets)]) if targets \
+            else np.zeros(0, np.int64)
+        vis, dist = self._visibility(targets)
+        vis_all = np.concatenate(vis, axis=1) if targets else np.zeros((len(self.pos), 0), bool)
+        # candidate visits: (position, target, yaws, horizon) and the frames' coverage
+        cands = []
+        for i, t in enumerate(targets):
+            frac = vis[i].mean(axis=1)
+            score = frac * np.exp(-(((dist[i] - cfg.ideal_distance) / 0.6) ** 2))
+            score[frac < cfg.min_point_fraction] = 0.0
+            order = np.argsort(-score, kind="stable")[: cfg.candidates_per_target]
+            for p in order:
+                if score[p] <= 0:
+                    break
+                yaw, hor = self.orient(self.cams[p], t.center)
+                frames = [(y, hor) for y in self._frame_yaws(yaw)]
+                cov = np.stack([self._covers(yaw_pitch_pose(self.cams[p], y, h), pts, tid, vis_all[p], n_t)
+                                for y, h in frames])
+                cands.append((int(p), i, frames, cov))
+        K = int(cfg.keyframes)
+        budget = K - int(np.ceil(cfg.min_transit_fraction * K))
+        if int(need[[i for i, t in enumerate(targets) if t.kind == "place"]].sum() if n_t else 0) > budget:
+            budget = K  # places first: the walk may shrink to nothing
+        weights = np.array([cfg.weights.get(t.kind, 1.0) for t in targets])
+        remaining = need.astype(np.float64).copy()
+        chosen, used = [], 0
+        taken = set()
+        while cands and used + cfg.frames_per_visit <= budget:
+            best, best_gain = -1, 0.0
+            for k, (_p, _i, _frames, cov) in enumerate(cands):
+                if k in taken:
+                    continue
+                gain = float((weights * np.minimum(remaining, cov.sum(0))).sum())
+                if gain > best_gain + 1e-9:
+                    best, best_gain = k, gain
+            if best < 0:
+                break
+            taken.add(best)
+            chosen.append(cands[best])
+            remaining = np.maximum(0.0, remaining - cands[best][3].sum(0))
+            used += len(cands[best][2])
+        order = self._tour([c[0] for c in chosen])
+        chosen = [chosen[k] for k in order]
+        dense, length = self._dense_path(chosen, targets)
+        keys = self._select(dense, K, lambda d: self._content(d, targets, pts, tid))
+        predicted = self._predict(keys, targets, pts, tid)
+        return Trajectory(keyframes=keys, visits=[(c[0], targets[c[1]].name) for c in chosen],
+                          predicted={t.name: int(predicted[i]) for i, t in enumerate(targets)},
+                          unmet=[], path_length=round(float(length), 4), dense_poses=len(dense))
+
+    def _tour(self, nodes: list[int]) -> list[int]:
+        """Visit order (indices into ``nodes``): nearest neighbour from the start, then 2-opt."""
+        if not nodes:
+            return []
+        srcs = sorted(set(nodes) | {self.start})
+        dmap = {s: nx.single_source_dijkstra_path_length(self.graph, s, weight="weight") for s in srcs}
+
+        def d(a, b):
+            return dmap[a].get(b, 1e6)
+
+        left = list(range(len(nodes)))
+        order, cur = [], self.start
+        while left:
+            k = min(left, key=lambda j: (d(cur, nodes[j]), j))
+            order.append(k)
+            left.remove(k)
+            cur = nodes[k]
+
+        def cost(o):
+            seq = [self.start] + [nodes[k] for k in o]
+            return sum(d(a, b) for a, b in zip(seq[:-1], seq[1:]))
+
+        improved, best = True, cost(order)
+        while improved and len(order) > 2:
+            improved = False
+            for i in range(len(order) - 1):
+                for j in range(i + 1, len(order)):
+                    cand = order[:i] + order[i:j + 1][::-1] + order[j + 1:]
+                    c = cost(cand)
+                    if c < best - 1e-9:
+                        order, best, improved = cand, c, True
+        return order
+
+    def _turn(self, out: list, xy, yaw0, hor0, yaw1, hor1, kind="turn"):
+        """Append in-place turn poses from (yaw0, hor0) towards (yaw1, hor1), excluding the end pose."""
+        dy = _wrap(yaw1 - yaw0)
+        dh = hor1 - hor0
+        n = int(np.ceil(max(abs(dy) / self.config.rotate_step_deg, abs(dh) / self.config.horizon_step_deg) - 1e-9))
+        for k in range(1, n):
+            f = k / n
+            out.append((float(xy[0]), float(xy[1]), round((yaw0 + f * dy) % 360.0, 3), round(hor0 + f * dh, 3),
+                        kind, None))
+
+    def _dense_path(self, chosen, targets):
+        cfg = self.config
+        th = float(cfg.transit_horizon)
+        out: list[tuple] = []
+        cur = self.start
+        first_node = chosen[0][0] if chosen else self.start
+        path0 = nx.shortest_path(self.graph, self.start, first_node, weight="weight") if chosen else [self.start]
+        if len(path0) > 1:
+            d = self.pos[path0[1], :2] - self.pos[path0[0], :2]
+            yaw = float(np.rad2deg(np.arctan2(d[1], d[0]))) % 360.0
+        elif chosen:
+            yaw = chosen[0][2][0][0]
+        else:
+            yaw = 0.0
+        hor = th
+        xy = self.pos[cur, :2]
+        out.append((float(xy[0]), float(xy[1]), round(yaw, 3), hor, "transit", None))
+        length = 0.0
+        for p, i, frames, _cov in chosen:
+            path = nx.shortest_path(self.graph, cur, p, weight="weight")
+            for a, b in zip(path[:-1], path[1:]):
+                d = self.pos[b, :2] - self.pos[a, :2]
+                hdg = float(np.rad2deg(np.arctan2(d[1], d[0]))) % 360.0
+                self._turn(out, self.pos[a, :2], yaw, hor, hdg, th)
+                if abs(_wrap(hdg - yaw)) > 1e-6 or abs(hor - th) > 1e-6:
+                    out.append((float(self.pos[a, 0]), float(self.pos[a, 1]), round(hdg, 3), th, "turn", None))
+                yaw, hor = hdg, th
+                out.append((float(self.pos[b, 0]), float(self.pos[b, 1]), round(yaw, 3), hor, "transit", None))
+                length += float(np.linalg.norm(d))
+            xy = self.pos[p, :2]
+            for y, h in frames:
+                self._turn(out, xy, yaw, hor, y, h)
+                out.append((float(xy[0]), float(xy[1]), y, h, "view", targets[i].name))
+                yaw, hor = y, h
+            cur = p
+        return out, length
+
+    def _content(self, dense: list[tuple], targets, pts, tid) -> np.ndarray:
+        """``[len(dense)]`` number of targets each dense pose covers (stage-1 occlusion)."""
+        keys = [self._keypose(d) for d in dense]
+        one = [ViewTarget(t.name, t.kind, t.points, (0,), t.need) for t in targets]
+        return self._predict(keys, one, pts, tid, per_frame=True).sum(axis=1)
+
+    def _select(self, dense: list[tuple], K: int, content=None) -> list[KeyPose]:
+        """All view poses plus evenly spaced (by motion) other poses, ``K`` in total, in path order.
+
+        ``content(dense) -> [n]`` counts the targets each pose sees; poses that see none (a blank
+        wall while turning) are used only when there are not enough others."""
+        cfg = self.config
+        dense = list(dense)
+        view_idx = [k for k, d in enumerate(dense) if d[4] == "view"]
+        R = K - len(view_idx)
+        if R < 0:  # more visit frames than keyframes: keep the first K visit frames (the plan was over budget)
+            keep = set(view_idx[:K])
+            return [self._keypose(d) for k, d in enumerate(dense) if k in keep]
+
+        def motion(a, b):
+            return (float(np.hypot(b[0] - a[0], b[1] - a[1])) + cfg.rotation_weight
+                    * (np.deg2rad(abs(_wrap(b[2] - a[2]))) + np.deg2rad(abs(b[3] - a[3]))))
+
+        # densify until there are enough non-view poses
+        while sum(1 for d in dense if d[4] != "view") < R:
+            gaps = [motion(dense[k], dense[k + 1]) for k in range(len(dense) - 1)]
+            if not gaps or max(gaps) <= 1e-9:
+                # a single pose: repeat it (degenerate room); keeps the keyframe count exact
+                dense.append(dense[-1][:4] + ("transit", None))
+                continue
+            k = int(np.argmax(gaps))
+            a, b = dense[k], dense[k + 1]
+            mid = ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, round((a[2] + _wrap(b[2] - a[2]) / 2) % 360.0, 3),
+                   round((a[3] + b[3]) / 2, 3), "transit", None)
+            dense.insert(k + 1, mid)
+        s = np.concatenate([[0.0], np.cumsum([motion(dense[k], dense[k + 1]) for k in range(len(dense) - 1)])])
+        free = [k for k, d in enumerate(dense) if d[4] != "view"]
+        if content is not None and R > 0:
+            c = np.asarray(content(dense))
+            rich = [k for k in free if c[k] > 0]
+            if len(rich) >= R:
+                free = rich
+        chosen = set()
+        if R > 0:
+            fs = s[free]
+            targets = (np.arange(R) + 0.5) / R * (s[-1] if s[-1] > 0 else 1.0)
+            avail = np.ones(len(free), bool)
+            for u in targets:
+                cand = np.nonzero(avail)[0]
+                j = cand[int(np.argmin(np.abs(fs[cand] - u)))]
+                avail[j] = False
+                chosen.add(free[j])
+        keep = chosen | set(k for k, d in enumerate(dense) if d[4] == "view")
+        return [self._keypose(d) for k, d in enumerate(dense) if k in keep]
+
+    def _keypose(self, d) -> KeyPose:
+        z = float(self.pos[0, 2])
+        return KeyPose((round(float(d[0]), 4), round(float(d[1]), 4), z), float(d[2]), float(d[3]), d[4], d[5])
+
+    def _predict(self, keys: list[KeyPose], targets: list[ViewTarget], pts, tid, per_frame: bool = False):
+        """Keyframes covering each target ``[n_t]`` (or ``[n_keys, n_t]`` bool with ``per_frame``),
+        by ray casting from each keyframe camera."""
+        n_t = len(targets)
+        counts = np.zeros(n_t, np.int64)
+        rows = []
+        if not n_t:
+            return np.zeros((len(keys), 0), bool) if per_frame else counts
+        states = [t.states for t in targets]
+        for kp in keys:
+            T = kp.T_wc(self.cam_h)
+            cam = T[:3, 3]
+            uv, z = project(pts, self.K, T)
+            inside = (z > 0.05) & np.isfinite(uv[:, 0]) & (uv[:, 0] >= 0) & (uv[:, 0] < self.W) \
+                & (uv[:, 1] >= 0) & (uv[:, 1] < self.H)
+            unocc = np.zeros(len(pts), bool)
+            idx = np.nonzero(inside)[0]
+            if len(idx):
+                ok = np.ones(len(idx), bool)
+                for s in sorted({s for st in states for s in st}):
+                    need_s = np.array([s in states[t] for t in tid[idx]])
+                    if need_s.any():
+                        sub = idx[need_s]
+                        r = self._unoccluded(s, np.repeat(cam[None], len(sub), 0), pts[sub])
+                        okk = np.ones(len(idx), bool)
+                        okk[need_s] = r
+                        ok &= okk
+                unocc[idx] = ok
+            cov = self._covers(T, pts, tid, unocc, n_t)
+            counts += cov
+            rows.append(cov)
+        if per_frame:
+            return np.array(rows, bool).reshape(len(keys), n_t)
+        return counts
