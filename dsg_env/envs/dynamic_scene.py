@@ -322,7 +322,7 @@ class DynamicSceneEnv(gym.Env):
     def _obs(self) -> dict:
         f = self._frame
         depth = np.clip(np.nan_to_num(f.depth, nan=0.0, posinf=0.0), 0.0, self.config.max_depth)
-        obs = {"rgb": f.rgb, "depth": depth.astype(np.float32)[..., None], "pose": self.pose_vector(),
+        obs = {"rgb": f.rgb.copy(), "depth": depth.astype(np.float32)[..., None], "pose": self.pose_vector(),
                "goal": int(self.goal_index)}
         obs.update(self.encoder.encode(self._graph, f.T_wc))
         return obs

@@ -1,0 +1,88 @@
+"""``dsg agents ...``: evaluate and train agents (loaded by ``dsg_env.cli`` through the
+``dsg_env.commands`` entry-point group, so ``dsg_env`` never imports ``agents``).
+
+::
+
+    dsg agents eval --task DSG/MovedObjectSearch-v0 --graph-sources oracle,dsg,dynamicgsg,stale,none \\
+        --episodes 30 [--agent planner|random|ppo --model runs/ppo/model.zip] [--workers 2] [--out results/agents]
+    dsg agents train --task DSG/ObjectSearch-Kitchen-v0 --graph-source oracle --steps 100000 --log-dir runs/ppo
+"""
+
+from __future__ import annotations
+
+import json
+
+__all__ = ["add_parser"]
+
+
+def _kv(items) -> dict:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise SystemExit(f"--env option must be KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
+
+
+def _eval(args) -> int:
+    from agents.evaluate import evaluate_sources, format_table, write_report
+    from dsg_env.envs.graph_sources import GRAPH_SOURCES
+
+    sources = [s.strip() for s in args.graph_sources.split(",") if s.strip()]
+    bad = [s for s in sources if s not in GRAPH_SOURCES]
+    if bad:
+        raise SystemExit(f"unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
+    env_kwargs = _kv(args.env)
+    if args.graph_every is not None:
+        env_kwargs["graph_every"] = args.graph_every
+    rep = evaluate_sources(args.task, sources, args.episodes, agent=args.agent, seed=args.seed, workers=args.workers,
+                           model_path=args.model, env_kwargs=env_kwargs)
+    print(format_table(rep))
+    js, png = write_report(rep, args.out)
+    print(f"wrote {js} and {png}")
+    return 0
+
+
+def _train(args) -> int:
+    from agents.ppo import evaluate_model, train
+
+    model = train(args.task, args.steps, graph_source=args.graph_source, n_envs=args.n_envs, seed=args.seed,
+                  log_dir=args.log_dir, vec=args.vec, **_kv(args.env))
+    print(f"saved {args.log_dir}/model.zip")
+    if args.eval_episodes > 0:
+        print(json.dumps(evaluate_model(model, args.task, args.eval_episodes, graph_source=args.graph_source,
+                                        **_kv(args.env)), indent=2))
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("agents", help="evaluate / train agents on the DSG tasks")
+    sub = p.add_subparsers(dest="agents_command", metavar="SUBCOMMAND")
+    e = sub.add_parser("eval", help="success / SPL per graph source beside graph accuracy (JSON + PNG)")
+    e.add_argument("--task", default="DSG/MovedObjectSearch-v0")
+    e.add_argument("--graph-sources", default="oracle,stale,none")
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--agent", default="planner", choices=["planner", "random", "ppo"])
+    e.add_argument("--model", default=None, help="model.zip for --agent ppo")
+    e.add_argument("--workers", type=int, default=1)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--graph-every", type=int, default=None)
+    e.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="extra env options (JSON values)")
+    e.add_argument("--out", default="results/agents")
+    e.set_defaults(func=_eval)
+    t = sub.add_parser("train", help="train SB3 PPO with the scene-graph extractor")
+    t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0")
+    t.add_argument("--graph-source", default="oracle")
+    t.add_argument("--steps", type=int, default=100_000)
+    t.add_argument("--n-envs", type=int, default=1)
+    t.add_argument("--vec", default="dummy", choices=["dummy", "subproc"])
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--log-dir", default="runs/ppo")
+    t.add_argument("--eval-episodes", type=int, default=5)
+    t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
+    t.set_defaults(func=_train)
+    p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

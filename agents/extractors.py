@@ -1,0 +1,124 @@
+"""SB3 features extractors for the DSG observation ``Dict``.
+
+:class:`SceneGraphExtractor` reads the padded graph arrays of
+:class:`~dsg_env.graph.encode.GraphEncoder` (``node_feats``, ``node_mask``, ``edge_index``,
+``edge_type``, ``edge_mask``), the ``goal`` (one-hot after SB3's preprocessing), the ``pose`` and the
+``depth`` image:
+
+1. node input = node features + "is the goal category" (the node's category one-hot dotted with the
+   goal one-hot), through an MLP;
+2. ``rounds`` of masked message passing: a message per edge ``W [h_src ; e_type]`` summed into its
+   object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
+3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
+4. a small CNN on depth (metres / ``max_depth``), and the pose and goal as they are;
+5. all concatenated and projected to ``features_dim``.
+
+``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
+Every layer is sized from the observation space.
+"""
+
+from __future__ import annotations
+
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import nn
+
+from dsg_env.graph import vocab
+
+__all__ = ["SceneGraphExtractor"]
+
+_GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask")
+
+
+class SceneGraphExtractor(BaseFeaturesExtractor):
+    """Graph message passing + depth CNN (see the module docstring).
+
+    Args:
+        observation_space: the env's ``Dict`` space (graph keys, ``goal`` Discrete; ``pose`` and
+            ``depth`` used when present).
+        features_dim: output size.
+        hidden: node embedding size.
+        rounds: message-passing rounds.
+        cnn_channels: channels of the three depth convolutions.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
+                 cnn_channels: tuple[int, int, int] = (16, 32, 32)):
+        super().__init__(observation_space, features_dim)
+        sp = observation_space.spaces
+        missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
+        if missing:
+            raise KeyError(f"SceneGraphExtractor needs observation keys {missing}; got {list(sp)}")
+        if not isinstance(sp["goal"], spaces.Discrete):
+            raise TypeError(f"observation 'goal' must be Discrete, got {sp['goal']}")
+        self.n_goal = int(sp["goal"].n)
+        feat_dim = int(sp["node_feats"].shape[-1])
+        if feat_dim < self.n_goal:
+            raise ValueError(f"node_feats has {feat_dim} features, fewer than the {self.n_goal} goal categories")
+        self.n_edge_types = int(sp["edge_type"].high.max()) + 1 if sp["edge_type"].high.size else len(vocab.PREDICATES)
+        self.rounds = int(rounds)
+        self.node_in = nn.Sequential(nn.Linear(feat_dim + 1, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
+        self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
+        self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU()) for _ in range(self.rounds)])
+        self.query = nn.Linear(self.n_goal, hidden)
+        out = 3 * hidden + self.n_goal
+        self.has_pose = "pose" in sp
+        if self.has_pose:
+            out += int(sp["pose"].shape[0])
+        self.has_depth = "depth" in sp
+        if self.has_depth:
+            d = sp["depth"]
+            self.max_depth = float(d.high.max()) if d.high.size and float(d.high.max()) < 1e6 else 10.0
+            c1, c2, c3 = cnn_channels
+            self.cnn = nn.Sequential(
+                nn.Conv2d(1, c1, 8, stride=4), nn.ReLU(),
+                nn.Conv2d(c1, c2, 4, stride=2), nn.ReLU(),
+                nn.Conv2d(c2, c3, 3, stride=1), nn.ReLU(), nn.Flatten())
+            with torch.no_grad():
+                n = self.cnn(torch.zeros(1, 1, d.shape[0], d.shape[1])).shape[1]
+            self.cnn_out = nn.Sequential(nn.Linear(n, hidden), nn.ReLU())
+            out += hidden
+        self.head = nn.Sequential(nn.Linear(out, features_dim), nn.ReLU())
+
+    def graph_features(self, obs: dict) -> torch.Tensor:
+        """``[B, 3 hidden]`` pooled graph features (mean, max, goal attention)."""
+        x = obs["node_feats"].float()
+        mask = obs["node_mask"].float()
+        B, N, _ = x.shape
+        goal = obs["goal"].float().reshape(B, -1)  # SB3's one-hot may carry a singleton axis
+        is_goal = (x[..., : self.n_goal] * goal[:, None, :]).sum(-1, keepdim=True)
+        h = self.node_in(torch.cat([x, is_goal], -1)) * mask[..., None]
+        ei = obs["edge_index"].long().clamp(0, N - 1)
+        et = obs["edge_type"].long().clamp(0, self.n_edge_types - 1)
+        em = obs["edge_mask"].float()
+        offs = (torch.arange(B, device=x.device) * N)[:, None]
+        src = (ei[..., 0] + offs).reshape(-1)
+        dst = (ei[..., 1] + offs).reshape(-1)
+        e = self.edge_emb(et).reshape(B * ei.shape[1], -1)
+        for r in range(self.rounds):
+            flat = h.reshape(B * N, -1)
+            m = self.msg[r](torch.cat([flat[src], e], -1)) * em.reshape(-1, 1)
+            agg = torch.zeros_like(flat).index_add_(0, dst, m).reshape(B, N, -1)
+            h = (h + self.upd[r](torch.cat([h, agg], -1))) * mask[..., None]
+        cnt = mask.sum(1, keepdim=True).clamp(min=1.0)
+        mean = h.sum(1) / cnt
+        mx = torch.where(mask[..., None] > 0, h, torch.full_like(h, -1e4)).max(1).values
+        mx = torch.where(mask.sum(1, keepdim=True) > 0, mx, torch.zeros_like(mx))
+        q = self.query(goal)
+        logits = (h * q[:, None, :]).sum(-1) / h.shape[-1] ** 0.5
+        logits = logits.masked_fill(mask <= 0, -1e4)
+        att = torch.softmax(logits, dim=1) * (mask.sum(1, keepdim=True) > 0)
+        pooled = (att[..., None] * h).sum(1)
+        return torch.cat([mean, mx, pooled], -1)
+
+    def forward(self, obs: dict) -> torch.Tensor:
+        B = obs["node_feats"].shape[0]
+        parts = [self.graph_features(obs), obs["goal"].float().reshape(B, -1)]
+        if self.has_pose:
+            parts.append(obs["pose"].float())
+        if self.has_depth:
+            d = obs["depth"].float().permute(0, 3, 1, 2) / self.max_depth
+            parts.append(self.cnn_out(self.cnn(d)))
+        return self.head(torch.cat(parts, -1))
