@@ -23,7 +23,8 @@ Steps:
    points are unoccluded and inside the image and they span at least ``min_extent_px`` pixels.
    Visits are picked greedily by the weighted number of still-needed target keyframes they cover,
    until every target is covered or the visit budget (``keyframes`` minus ``min_transit_fraction``
-   of them) is spent.
+   of them) is spent; while budget is left, further rounds (``cover_rounds``) ask for every
+   target again, so the budget buys more, closer and more varied views.
 4. **Tour**: nearest-neighbour order of the visits from the agent's start by grid path length
    (8-connected grid, no corner cutting) improved by 2-opt, connected by the shortest grid paths.
 5. **Dense path and keyframes**: the agent walks each path heading along the motion (pitch
@@ -73,6 +74,8 @@ class TrajectoryConfig:
         occlusion_tol: metres (plus 1 % of the distance) a ray may stop short of a point.
         weights: greedy weight of a needed keyframe per target kind.
         max_rounds: extra planning rounds for places seen too rarely.
+        cover_rounds: once every target is covered, the greedy starts another round (all needs
+            again) while the visit budget lasts, up to this many rounds in all.
     """
 
     keyframes: int = 80
@@ -93,6 +96,7 @@ class TrajectoryConfig:
     occlusion_tol: float = 0.03
     weights: dict = field(default_factory=lambda: {"place": 100.0, "receptacle": 5.0, "object": 1.0})
     max_rounds: int = 3
+    cover_rounds: int = 3
 
     def validate(self) -> TrajectoryConfig:
         if int(self.keyframes) < 2:
@@ -337,7 +341,7 @@ class TrajectoryPlanner:
             budget = K  # places first: the walk may shrink to nothing
         weights = np.array([cfg.weights.get(t.kind, 1.0) for t in targets])
         remaining = need.astype(np.float64).copy()
-        chosen, used = [], 0
+        chosen, used, rounds = [], 0, 1
         taken = set()
         while cands and used + cfg.frames_per_visit <= budget:
             best, best_gain = -1, 0.0
@@ -348,7 +352,11 @@ class TrajectoryPlanner:
                 if gain > best_gain + 1e-9:
                     best, best_gain = k, gain
             if best < 0:
-                break
+                if rounds >= cfg.cover_rounds:
+                    break
+                rounds += 1  # everything covered: spend the budget on another round of views
+                remaining = remaining + need
+                continue
             taken.add(best)
             chosen.append(cands[best])
             remaining = np.maximum(0.0, remaining - cands[best][3].sum(0))
