@@ -130,6 +130,14 @@ class DSG:
         t1 = time.perf_counter()
         rep = UpdateReport(keyframe=frame.index, stage=self.stage, n_detections=len(dets))
         rep.seconds["perception"] = t1 - t0
+        revisit = self.stage >= 1
+        before = set(self.map.objects_by_id)
+        if self.spec.change == "dynamicgsg" and revisit and self.map.check_frame(frame) is None:
+            t = time.perf_counter()  # DynamicGSG judges the incoming frame on the map before integrating it
+            checks = dynamicgsg_update(self.map, frame, self.config.dynamicgsg, remove=self.spec.remove)
+            rep.change = ChangeReport(keyframe=frame.index, checks=checks,
+                                      missing=[o for o, c in checks.items() if c.state == "missing"])
+            rep.seconds["change"] = time.perf_counter() - t
         ir = self.map.integrate(frame, dets)
         rep.seconds["integrate"] = ir.seconds
         if ir.skipped:
@@ -139,12 +147,6 @@ class DSG:
         rep.matched, rep.created = len(ir.matched), len(ir.created)
         created = set(ir.created.values())
         matched = set(ir.matched.values())
-        revisit = self.stage >= 1
-        before = set(self.map.objects_by_id)
-        if self.spec.change == "dynamicgsg" and revisit:
-            t = time.perf_counter()
-            dynamicgsg_update(self.map, self.config.dynamicgsg, remove=self.spec.remove, skip=created)
-            rep.seconds["change"] = time.perf_counter() - t
         t = time.perf_counter()
         self.map.optimize()
         self.map.prune()
@@ -153,7 +155,7 @@ class DSG:
             t = time.perf_counter()
             rep.change = dual_view_update(self.map, self.historical, matched, self.config.change,
                                           use_optimal_view=self.spec.optimal_view, remove=self.spec.remove,
-                                          skip=created, floor_z=self.config.floor_z)
+                                          skip=created | self._this_stage(), floor_z=self.config.floor_z)
             rep.seconds["change"] = time.perf_counter() - t
             rep.seconds.update({f"change.{k}": v for k, v in rep.change.seconds.items()})
         rep.removed = sorted(before - set(self.map.objects_by_id))
@@ -163,6 +165,11 @@ class DSG:
         self.n_frames[self.stage] += 1
         self.reports.append(rep)
         return rep
+
+    def _this_stage(self) -> set[int]:
+        """Objects created during the current stage: they are not in the historical map, so they are
+        Appeared and not judged against it (a one-frame-old reconstruction would fail any SSIM test)."""
+        return {o for o, ob in self.map.objects_by_id.items() if ob.stage_created >= self.stage}
 
     # ------------------------------------------------------------------------------------------
     def node_id(self, obj_id: int) -> str:

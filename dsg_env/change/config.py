@@ -36,7 +36,9 @@ class CurrentViewConfig:
 class OptimalViewConfig:
     """Optimal-viewpoint search (paper Eq. 7-14) and the validity of the virtual pose."""
 
-    alpha: float = 1.0  # weight of L_vis (Eq. 7)
+    # weight of L_vis (Eq. 7). The paper gives no value. With 1.0 the frustum term wins and the camera backs
+    # off (box test: coverage 0.035 -> 0.024, mask 253 -> 143 px); 10 keeps it close (0.035 -> 0.078, 517 px).
+    alpha: float = 10.0
     delta: float = 0.1  # sigmoid temperature of the visibility score (Eq. 11)
     iterations: int = 30
     lr_translation: float = 0.05

@@ -1,5 +1,9 @@
 """DynamicGSG's change rule (the baseline): render *before* optimising, one SSIM threshold.
 
+The new frame is judged against the map as it stood before the frame was integrated (no new
+Gaussians seeded from it, no optimisation with it), as DynamicGSG compares the existing map's
+render with the incoming observation.
+
 As in its public code: an object is removed when the SSIM between its rendered region and the
 observation falls below 0.15, skipping objects with under 50% of their Gaussians in the frustum,
 a visible/full rendered mask-area ratio under 0.5 (occluded or truncated), or a mask under 2000 px at
@@ -16,9 +20,10 @@ import torch
 
 from dsg_env.change.current_view import ViewCheck, masked_rgb_ssim
 from dsg_env.change.states import MISSING, STABLE
+from dsg_env.geometry import Frame
 from dsg_env.mapping.gaussians import BACKGROUND_ID
 from dsg_env.mapping.render import render_gaussians
-from dsg_env.mapping.semantic_map import SemanticGaussianMap
+from dsg_env.mapping.semantic_map import SemanticGaussianMap, resize_frame
 
 
 @dataclass
@@ -30,11 +35,11 @@ class DynamicGSGConfig:
     box_scale: float = 1.05
 
 
-def dynamicgsg_update(m: SemanticGaussianMap, cfg: DynamicGSGConfig, remove: bool = True,
+def dynamicgsg_update(m: SemanticGaussianMap, frame: Frame, cfg: DynamicGSGConfig, remove: bool = True,
                       skip: set[int] | frozenset = frozenset()) -> dict[int, ViewCheck]:
-    """Judge and remove objects at the newest keyframe, on the map as it is (not yet optimised)."""
-    kf = m.keyframes[-1]
+    """Judge and remove objects seen by ``frame`` on the map as it is (before integrating the frame)."""
     W, H = m.config.width, m.config.height
+    kf = resize_frame(frame, W, H)
     vis = [o for o in m.visible_objects(kf.K, kf.T_wc, W, H) if o not in skip]
     if not vis:
         return {}

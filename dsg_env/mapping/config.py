@@ -69,7 +69,7 @@ class MapConfig:
     height: int = 120
     device: str = "cpu"
     backend: str = "auto"  # rasterizer backend: auto | torch | cpu | gsplat
-    max_pose_jump: float = 3.0  # metres between consecutive keyframes before a frame is rejected
+    max_pose_jump: float = 6.0  # metres between consecutive keyframes of a stage before a frame is rejected
     association: AssociationConfig = field(default_factory=AssociationConfig)
     seeding: SeedingConfig = field(default_factory=SeedingConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)

@@ -117,6 +117,7 @@ class SemanticGaussianMap:
         self.store = GaussianStore.empty(self.config.device)
         self.objects_by_id: dict[int, MapObject] = {}
         self.keyframes: list[Keyframe] = []
+        self._stage_start = 0  # first keyframe of the current stage
         self.removed: list[dict] = []  # history of removed objects (change detection records why)
         self.stage = 0
         self._next_id = 1
@@ -190,6 +191,7 @@ class SemanticGaussianMap:
     def begin_stage(self) -> None:
         """Mark a revisit: objects created from now on belong to the next stage."""
         self.stage += 1
+        self._stage_start = len(self.keyframes)  # the pose-jump guard restarts: a revisit may begin anywhere
 
     def update(self, frame: Frame, detections: list[Detection]) -> IntegrateReport:
         """Associate + seed, then optimise the window and prune (the whole mapping step)."""
@@ -199,7 +201,8 @@ class SemanticGaussianMap:
             self.prune()
         return rep
 
-    def _check_frame(self, frame: Frame) -> str | None:
+    def check_frame(self, frame: Frame) -> str | None:
+        """Why ``frame`` cannot be integrated (invalid, no depth, pose jump), or None."""
         try:
             frame.validate()
         except ValueError as e:
@@ -207,7 +210,7 @@ class SemanticGaussianMap:
         valid = np.isfinite(frame.depth) & (frame.depth > 0)
         if not valid.any():
             return f"frame {frame.index}: no valid depth (zero or invalid everywhere)"
-        if self.keyframes:
+        if len(self.keyframes) > self._stage_start:
             jump = float(np.linalg.norm(np.asarray(frame.T_wc)[:3, 3] - self.keyframes[-1].T_wc[:3, 3]))
             if jump > self.config.max_pose_jump:
                 return (f"frame {frame.index}: camera moved {jump:.2f} m since the last keyframe "
@@ -219,7 +222,7 @@ class SemanticGaussianMap:
         t0 = time.perf_counter()
         cfg = self.config
         rep = IntegrateReport(keyframe=frame.index)
-        reason = self._check_frame(frame)
+        reason = self.check_frame(frame)
         if reason is None:
             try:
                 validate_detections(detections, frame)

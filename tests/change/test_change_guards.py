@@ -1,0 +1,91 @@
+"""Unchanged objects seen badly (half out of frame, grazing, occluded) are not removed."""
+
+import numpy as np
+import pytest
+import torch
+
+from dsg_env.change.config import ChangeConfig, CurrentViewConfig
+from dsg_env.change.current_view import classify, masked_rgb_ssim
+from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.geometry import look_at
+from dsg_env.mapping import MapConfig
+from dsg_env.pipeline import DSGConfig
+
+from ..mapping.conftest import H, W
+from .conftest import BoxDetector, BoxScene, poses, run_stages
+
+
+def _cfg(method="dsg", **cur):
+    # trust_matched=False: the SSIM test decides even for objects the detector sees, so the guards are exercised
+    return DSGConfig(method=method, map=MapConfig(width=W, height=H),
+                     change=ChangeConfig(current=CurrentViewConfig(trust_matched=False, **cur)))
+
+
+def test_classify_eq6_thresholds():
+    c = CurrentViewConfig()
+    assert classify(0.95, c) == STABLE and classify(0.9, c) == STABLE
+    assert classify(0.5, c) == UNCERTAIN and classify(0.3, c) == MISSING and classify(0.1, c) == MISSING
+
+
+def test_masked_ssim_is_one_on_identical_regions_and_ignores_outside():
+    rng = np.random.default_rng(0)
+    a = torch.as_tensor(rng.random((40, 40, 3)), dtype=torch.float32)
+    b = a.clone()
+    mask = np.zeros((40, 40), bool)
+    mask[10:30, 10:30] = True
+    b[:5] = 0.0  # changes outside the mask (and its 11x11 window reach) do not count
+    assert masked_rgb_ssim(a, b, mask) == pytest.approx(1.0, abs=1e-4)
+    assert masked_rgb_ssim(a, 1.0 - a, mask) < 0.1
+
+
+def _labels_removed(d):
+    return [r["label"] for r in d.map.removed]
+
+
+def test_half_out_of_frame_object_is_skipped_not_removed():
+    sc = BoxScene()
+    s1 = [sc.render(T, i) for i, T in enumerate(poses(3))]
+    # the box sits at the image's right border: part of its Gaussians are outside
+    T = look_at([0.6, -0.3, 1.0], [2.0, 1.8, 0.2])
+    s2 = [sc.render(T, 10)]
+    assert (s2[0].instance == 1)[:, -1].any()  # cut by the right border
+    d, reps = run_stages(_cfg(), s1, s2, BoxDetector())
+    box = next(o for o, lab in ((o, d.map.objects_by_id[o].label) for o in d.map.objects_by_id) if lab == "Box")
+    check = reps[0].change.checks[box]
+    # either the frustum guard skips it, or it is judged and the optimal view clears it
+    assert check.state in (None, STABLE, UNCERTAIN)
+    if check.state is None:
+        assert "frustum" in check.reason
+    if check.state == UNCERTAIN:
+        assert reps[0].change.optimal[box] > CurrentViewConfig().tau_low
+    assert "Box" not in _labels_removed(d)
+
+
+def test_grazing_view_of_unchanged_objects_removes_nothing():
+    sc = BoxScene()
+    s1 = [sc.render(T, i) for i, T in enumerate(poses(3))]
+    s2 = [sc.render(look_at([1.0 + 0.1 * k, -1.6, 1.0], [2.0, -0.3, 0.2]), 10 + k) for k in range(2)]  # ~60 deg off
+    d, reps = run_stages(_cfg(), s1, s2, BoxDetector())
+    judged = [c for r in reps for c in r.change.checks.values() if c.score is not None]
+    assert judged  # the view is judged (not only skipped by guards) ...
+    assert _labels_removed(d) == []  # ... and nothing unchanged is culled
+
+
+def test_object_occluded_by_an_unmapped_occluder_is_not_removed():
+    sc = BoxScene()
+    s1 = [sc.render(T, i) for i, T in enumerate(poses(3))]
+    # a crate appears between the camera and the box in stage 2; the detector misses it
+    sc.boxes[3] = ([1.2, -0.55, 0.0], [0.15, 0.5, 0.6], (60, 160, 70))
+    sc.build()
+    f = sc.render(poses(3)[1], 10)
+    assert (f.instance == 3).sum() > 0.5 * (s1[1].instance == 1).sum()
+
+    class Missing3(BoxDetector):
+        def detect(self, frame):
+            return [d for d in super().detect(frame) if d.label != "Crate"]
+
+    d, reps = run_stages(_cfg(), s1, [f], Missing3())
+    assert "Box" not in _labels_removed(d)
+    box = next(o for o in d.map.objects_by_id if d.map.objects_by_id[o].label == "Box")
+    c = reps[0].change.checks.get(box)
+    assert c is None or c.state != MISSING
