@@ -16,6 +16,7 @@ Arithmetic inside the kernels is float64. Kernels are compiled once per machine 
 from __future__ import annotations
 
 import math
+import os
 
 import numba as nb
 import numpy as np
@@ -23,6 +24,15 @@ import torch
 from torch import Tensor
 
 from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection, depth_order, pixel_bboxes
+
+# numba tries TBB first; open3d (imported by the simulator and mapping) loads an older libtbb
+# (TBB_INTERFACE_VERSION 12050 < 12060) into the process, so that attempt fails with a NumbaWarning
+# before numba falls back. Ask for OpenMP, then numba's own workqueue, before the prange kernels
+# below first run (the layer is chosen at the first parallel launch). Each prange iteration writes
+# its own outputs, so the layer does not change results. NUMBA_THREADING_LAYER(_PRIORITY) set in the
+# environment still wins.
+if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.environ):
+    nb.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 __all__ = ["rasterize_cpu", "warmup"]
 
