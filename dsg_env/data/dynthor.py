@@ -121,6 +121,7 @@ KINDS: tuple[str, ...] = ("kitchen", "living_room", "bedroom", "bathroom")
 _KIND_BASE = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
 SPLITS = {"test": (0, 20), "train": (20, 120)}
 OLD_SUFFIX = "#old"
+_RUNTIME_FIELDS = ("threads", "fsync")  # settings that do not change the files (left out of the manifest)
 
 
 class GenerationError(RuntimeError):
@@ -231,7 +232,7 @@ class DynThorConfig:
     def sha(self) -> str:
         """Digest of the settings that change the generated files (``threads``/``fsync`` do not)."""
         d = self.to_dict()
-        for k in ("threads", "fsync", "num_sequences", "preset"):
+        for k in _RUNTIME_FIELDS + ("num_sequences", "preset"):
             d.pop(k, None)
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -646,7 +647,8 @@ def _manifest(cfg: DynThorConfig, seeds: list[int]) -> dict:
         seqs.append({"name": sequence_name(s), "seed": int(s), "scene": scene, "kind": kind, "layout_seed": layout,
                      "split": split_of(s)})
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "package": "dsg-env", "package_version": __version__,
-            "preset": cfg.preset, "config": cfg.to_dict(), "config_sha": cfg.sha(), "seeds": list(seeds),
+            "preset": cfg.preset, "config": {k: v for k, v in cfg.to_dict().items() if k not in _RUNTIME_FIELDS},
+            "config_sha": cfg.sha(), "seeds": list(seeds),
             "splits": {k: list(v) for k, v in SPLITS.items()}, "sequences": seqs, "vocab": vocab.as_dict()}
 
 
@@ -907,10 +909,10 @@ class DynThorSequence:
         return dict(self._instances)
 
     def _stage(self, stage: str | int) -> str:
-        if isinstance(stage, int) and not isinstance(stage, bool):
-            if not 0 <= stage < len(self.stages):
+        if isinstance(stage, (int, np.integer)) and not isinstance(stage, bool):
+            if not -len(self.stages) <= int(stage) < len(self.stages):
                 raise IndexError(f"stage index {stage} out of range for {self.stages}")
-            return self.stages[stage]
+            return self.stages[int(stage)]
         if stage not in self.stages:
             raise KeyError(f"unknown stage {stage!r}; stages: {self.stages}")
         return str(stage)
@@ -975,11 +977,11 @@ class DynThorSequence:
     # -- ground truth -----------------------------------------------------------------------------
     def objects(self, stage: str | int = -1) -> list[DynThorObject]:
         """GT objects of a stage (default: the last), sorted by id; stage 2 holds the ``#old`` twins."""
-        s = self.stages[stage] if isinstance(stage, int) and stage < 0 else self._stage(stage)
+        s = self._stage(stage)
         return list(self._objects[s])
 
     def relations(self, stage: str | int = -1) -> list[tuple[str, str, str]]:
-        s = self.stages[stage] if isinstance(stage, int) and stage < 0 else self._stage(stage)
+        s = self._stage(stage)
         return [(t[0], vocab.check_predicate(t[1]), t[2]) for t in self._ann["relations"][s]]
 
     def gt_graph(self, stage: str | int = -1, observed_only: bool = False) -> SceneGraph:
@@ -994,7 +996,7 @@ class DynThorSequence:
             observed_only: keep only objects seen in at least one keyframe of the stage (``n_views``;
                 for a ``missing`` twin: its empty place seen); relations between kept objects only.
         """
-        s = self.stages[stage] if isinstance(stage, int) and stage < 0 else self._stage(stage)
+        s = self._stage(stage)
         g = SceneGraph(name=f"dynthor:{self.name}:{s}",
                        meta={"dataset": "dynthor", "sequence": self.name, "scene": self.scene, "stage": s})
         upto = self.stages[: self.stages.index(s) + 1]
