@@ -1,0 +1,170 @@
+"""Planner, random agent, graph extractor, PPO, vector envs, evaluation and the CLI."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import tasks  # noqa: F401
+from agents.evaluate import evaluate_sources, run_episodes
+from agents.planner import GraphPlannerAgent
+from agents.random_agent import RandomAgent
+
+CHEAP = {"width": 64, "height": 64}
+
+
+def _episode(env, agent, seed):
+    obs, info = env.reset(seed=seed)
+    agent.reset(obs, info)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(agent.act(obs, info))
+        done = term or trunc
+    return info
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_planner_reaches_a_static_target_with_the_oracle(seed):
+    env = gym.make("DSG/ObjectSearch-v0", graph_source="oracle", graph_every=1, scene="FloorPlan1", num_moved=0,
+                   **CHEAP)
+    info = _episode(env, GraphPlannerAgent(env), seed)
+    assert info["success"] and info["spl"] > 0.5
+    assert info["step"] < 100
+
+
+def test_stale_graph_hurts_the_planner_on_moved_targets():
+    seeds = range(8)
+    res = {s: [_episode(e, GraphPlannerAgent(e), k)["success"]
+               for e in [gym.make("DSG/MovedObjectSearch-Kitchen-v0", graph_source=s, graph_every=1, **CHEAP)]
+               for k in seeds] for s in ("oracle", "stale")}
+    assert np.mean(res["oracle"]) >= 0.75
+    assert np.mean(res["oracle"]) > np.mean(res["stale"])
+
+
+def test_planner_explores_without_a_graph():
+    env = gym.make("DSG/ObjectSearch-Bathroom-v0", graph_source="none", max_steps=80, **CHEAP)
+    agent = GraphPlannerAgent(env)
+    info = _episode(env, agent, 0)
+    assert info["step"] == 80 and not info["success"]
+    assert len(agent.visited_views) >= 2  # it walked between viewpoints
+    xy = np.array([t[:2] for t in env.unwrapped.trajectory])
+    assert np.ptp(xy, axis=0).max() > 0.5
+
+
+def test_random_agent_is_seeded():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="none", max_steps=20, **CHEAP)
+    a = [RandomAgent(env.action_space, seed=3).act() for _ in range(1)]
+    r1, r2 = RandomAgent(env.action_space, seed=3), RandomAgent(env.action_space, seed=3)
+    assert [r1.act() for _ in range(30)] == [r2.act() for _ in range(30)]
+    assert all(0 <= x < env.action_space.n for x in a)
+    with pytest.raises(ValueError, match="stop_prob"):
+        RandomAgent(env.action_space, stop_prob=2.0)
+
+
+def test_extractor_ignores_padding_and_sees_the_goal():
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    from agents.extractors import SceneGraphExtractor
+
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", **CHEAP)
+    obs, _ = env.reset(seed=0)
+    space = env.observation_space
+    torch.manual_seed(0)
+    ex = SceneGraphExtractor(space, features_dim=32)
+
+    def feats(o):
+        t = {k: torch.as_tensor(np.asarray(v))[None] for k, v in o.items()}
+        with torch.no_grad():
+            return ex(preprocess_obs(t, space))
+
+    base = feats(obs)
+    assert base.shape == (1, 32)
+    n = int(obs["node_mask"].sum())
+    assert n < len(obs["node_mask"])
+    noisy = dict(obs)
+    noisy["node_feats"] = obs["node_feats"].copy()
+    noisy["node_feats"][n:] = 5.0  # padded slots must not matter
+    assert torch.allclose(base, feats(noisy), atol=1e-5)
+    other = dict(obs)
+    other["goal"] = (int(obs["goal"]) + 1) % space["goal"].n
+    assert not torch.allclose(base, feats(other))
+    cut = dict(obs)
+    cut["edge_mask"] = np.zeros_like(obs["edge_mask"])
+    assert not torch.allclose(base, feats(cut))  # edges carry messages
+
+
+def test_ppo_learns_saves_and_loads(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from agents.ppo import PPOAgent, train
+
+    model = train("DSG/ObjectSearch-Kitchen-v0", 128, graph_source="oracle", log_dir=str(tmp_path), progress=False,
+                  scene="FloorPlan1", max_steps=40, ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1},
+                  **CHEAP)
+    assert (tmp_path / "model.zip").exists() and (tmp_path / "progress.csv").exists()
+    if importlib.util.find_spec("tensorboard"):
+        assert list(tmp_path.glob("events.out.tfevents.*"))
+    loaded = PPO.load(tmp_path / "model.zip", device="cpu")
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", scene="FloorPlan1", max_steps=40, **CHEAP)
+    obs, _ = env.reset(seed=0)
+    agent = PPOAgent(loaded)
+    keys = list(loaded.observation_space.spaces)
+    a1, _ = model.predict({k: obs[k] for k in keys}, deterministic=True)
+    assert agent.act(obs) == int(a1)
+
+
+@pytest.mark.slow
+def test_subproc_and_async_vector_envs():
+    from agents.ppo import make_vec_env
+
+    venv = make_vec_env("DSG/ObjectSearch-Bathroom-v0", n_envs=2, vec="subproc", graph_source="oracle", **CHEAP)
+    obs = venv.reset()
+    assert obs["node_feats"].shape[0] == 2
+    obs, r, done, infos = venv.step(np.array([0, 1]))
+    assert r.shape == (2,)
+    venv.close()
+    envs = gym.make_vec("DSG/ObjectSearch-Bathroom-v0", num_envs=2, vectorization_mode="async",
+                        graph_source="oracle", info_graph=False, **CHEAP)
+    obs, _ = envs.reset(seed=0)
+    assert obs["rgb"].shape == (2, 64, 64, 3)
+    envs.step(np.array([0, 1]))
+    envs.close()
+
+
+def test_evaluation_report_and_cli(tmp_path):
+    rep = evaluate_sources("DSG/MovedObjectSearch-Bathroom-v0", ["oracle", "none"], 2, progress=False,
+                           env_kwargs={"max_steps": 60, **CHEAP})
+    s = rep["summary"]
+    assert s["oracle"]["node_f1"] == 1.0 and s["none"]["node_f1"] == 0.0
+    assert s["none"]["success"] == 0.0 and s["none"]["length"] == 60
+    recs = run_episodes("DSG/MovedObjectSearch-Bathroom-v0", "oracle", [0, 1], env_kwargs={"max_steps": 60, **CHEAP})
+    assert [r["success"] for r in recs] == [r["success"] for r in rep["episodes_detail"]["oracle"]]
+
+    from dsg_env.cli import main
+
+    out = tmp_path / "eval"
+    rc = main(["agents", "eval", "--task", "DSG/ObjectSearch-Bathroom-v0", "--graph-sources", "oracle,stale",
+               "--episodes", "2", "--out", str(out), "--env", "max_steps=60", "width=64", "height=64"])
+    assert rc == 0
+    data = json.loads((out / "agents_eval.json").read_text())
+    assert set(data["summary"]) == {"oracle", "stale"} and (out / "agents_eval.png").stat().st_size > 1000
+    with pytest.raises(SystemExit, match="magic"):
+        main(["agents", "eval", "--graph-sources", "magic"])
+
+
+def test_rllib_helper_needs_ray():
+    from agents.rllib import register_rllib_envs
+
+    try:
+        from ray import tune  # noqa: F401
+    except ImportError:
+        with pytest.raises(ImportError, match="distributed"):
+            register_rllib_envs()
+        return
+    assert "DSG/ObjectSearch-v0" in register_rllib_envs()  # pragma: no cover - ray is an optional extra
