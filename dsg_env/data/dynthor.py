@@ -62,7 +62,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -244,7 +244,7 @@ def _small() -> DynThorConfig:
                                                      min_transit_fraction=0.15, min_extent_px=2.0))
 
 
-PRESETS: dict[str, callable] = {
+PRESETS: dict[str, Callable[[], DynThorConfig]] = {
     "full": lambda: DynThorConfig(),
     "small": _small,
     "realistic": lambda: DynThorConfig(preset="realistic", realistic=True),
@@ -660,7 +660,11 @@ def is_complete(root: Path, cfg: DynThorConfig) -> bool:
         d = read_json(p, "done marker")
     except DataError:
         return False
-    return isinstance(d, dict) and d.get("config_sha") == cfg.sha()
+    if not isinstance(d, dict) or d.get("config_sha") != cfg.sha():
+        return False
+    # every file the generation wrote is still there (a deleted frame makes the sequence redo)
+    n = sum(1 for f in root.rglob("*") if f.is_file() and f.name != "done.json" and not f.name.endswith(".tmp"))
+    return n == int(d.get("files", -1))
 
 
 def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None,

@@ -263,11 +263,12 @@ class TrajectoryPlanner:
         tot = np.bincount(tid, minlength=n_t)
         frac = cnt / np.maximum(tot, 1)
         ext = np.zeros(n_t)
-        if ok.any():
+        if ok.any():  # pixel span per target (tid is sorted, so targets are contiguous runs)
             u, v, t = uv[ok, 0], uv[ok, 1], tid[ok]
-            for k in np.unique(t):
-                m = t == k
-                ext[k] = max(u[m].max() - u[m].min(), v[m].max() - v[m].min())
+            starts = np.concatenate([[0], np.nonzero(np.diff(t))[0] + 1])
+            span_u = np.maximum.reduceat(u, starts) - np.minimum.reduceat(u, starts)
+            span_v = np.maximum.reduceat(v, starts) - np.minimum.reduceat(v, starts)
+            ext[t[starts]] = np.maximum(span_u, span_v)
         return (frac >= self.config.min_point_fraction) & (ext >= self.config.min_extent_px)
 
     # -- planning -------------------------------------------------------------------------------
@@ -278,6 +279,13 @@ class TrajectoryPlanner:
         names = [t.name for t in targets]
         if len(set(names)) != len(names):
             raise ValueError("target names must be unique")
+        for t in targets:
+            if t.kind not in ("place", "receptacle", "object"):
+                raise ValueError(f"target {t.name!r}: kind must be place/receptacle/object, got {t.kind!r}")
+            if np.asarray(t.points).ndim != 2 or np.asarray(t.points).shape[1] != 3 or len(t.points) == 0:
+                raise ValueError(f"target {t.name!r}: points must be a non-empty [n, 3] array")
+            if any(not 0 <= s < len(self.scenes) for s in t.states):
+                raise ValueError(f"target {t.name!r}: states {t.states} must index the {len(self.scenes)} scenes")
         extra = dict(extra_need or {})
         need = np.array([t.need + extra.get(t.name, 0) for t in targets], np.int64)
         traj = None

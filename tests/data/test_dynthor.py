@@ -389,3 +389,47 @@ def test_gt_relation_rules():
     assert not any(t[0] == "Mug" and t[2] == "Table" and t[1] != "on" for t in rel)  # one relation per pair
     with pytest.raises(ValueError, match="duplicate"):
         gt_relations(objs + [objs[0]])
+
+
+# -- the trajectory planner on its own ---------------------------------------------------------
+def _planner(scene="FloorPlan401", K=15):
+    from dsg_env.data.trajectory import TrajectoryConfig, TrajectoryPlanner
+
+    sim = BuiltinSimulator(BuiltinConfig(width=160, height=120, nthreads=1), scene=scene)
+    cs = CompiledScene(sim.scene)
+    pl = TrajectoryPlanner(sim.reachable_positions(), sim.config.grid_size, sim.config.camera_height, sim.renderer.K,
+                           160, 120, [cs.raycaster], start=sim.agent_xy,
+                           config=TrajectoryConfig(keyframes=K, frames_per_visit=2))
+    return sim, pl
+
+
+def test_planner_covers_receptacles_with_exact_keyframes():
+    from dsg_env.data.trajectory import ViewTarget
+
+    sim, pl = _planner()
+    targets = [ViewTarget("receptacle:" + r, "receptacle", sim.object_points(r, 48), (0,), 1)
+               for r in sim.room_info().receptacles]
+    tr = pl.plan(targets)
+    assert len(tr.keyframes) == 15 and not tr.unmet
+    assert all(tr.predicted[t.name] >= 1 for t in targets)
+    assert {k.kind for k in tr.keyframes} >= {"view"}
+    for k in tr.keyframes:
+        check_rigid(k.T_wc(sim.config.camera_height))
+        assert sim.is_free(np.asarray(k.position[:2]))
+    # the same inputs give the same plan
+    assert pl.plan(targets).keyframes == tr.keyframes
+
+
+def test_planner_reports_a_place_it_cannot_see():
+    from dsg_env.data.trajectory import ViewTarget
+
+    sim, pl = _planner()
+    # points in the middle of a solid piece of furniture: every ray hits its surface first
+    big = max((o for o in sim.objects() if o.receptacle and not o.structural), key=lambda o: o.aabb.volume)
+    c = big.aabb.center
+    hidden = c + np.random.default_rng(0).uniform(-0.02, 0.02, (48, 3))
+    seen = ViewTarget("new:visible", "place", sim.object_points(big.object_id, 48), (0,), 2)
+    tr = pl.plan([ViewTarget("old:hidden", "place", hidden, (0,), 2), seen])
+    assert tr.unmet == ["old:hidden"] and tr.predicted["new:visible"] >= 2
+    with pytest.raises(ValueError, match="kind"):
+        pl.plan([ViewTarget("x", "room", hidden, (0,), 1)])
