@@ -433,3 +433,27 @@ def test_planner_reports_a_place_it_cannot_see():
     assert tr.unmet == ["old:hidden"] and tr.predicted["new:visible"] >= 2
     with pytest.raises(ValueError, match="kind"):
         pl.plan([ViewTarget("x", "room", hidden, (0,), 1)])
+
+
+def test_gt_graph_through_the_node_evaluation(dataset):
+    """A map that is the final GT scores P = R = 1, MRR = 0; one that keeps every old instance too
+    (a static-scene method) leaves every missing object residual (MRR = 1)."""
+    from dsg_env.eval.nodes import PredObject, evaluate_nodes, exact_label_similarity
+
+    seq = dataset[0]
+    gts = gt_objects_from_graph(seq.gt_graph())
+    final = [PredObject(g.id, g.label, box=g.box) for g in gts if g.state != "missing"]
+    m = evaluate_nodes(final, gts, label_sim=exact_label_similarity)
+    assert m.tp == m.n_gt == len(final) and m.n_residual == 0 and m.n_missing == len(seq.relocations)
+    stale = final + [PredObject(g.id, g.label, box=g.box) for g in gts if g.state == "missing"]
+    m2 = evaluate_nodes(stale, gts, label_sim=exact_label_similarity)
+    assert m2.tp == m2.n_gt and m2.n_residual == m2.n_missing
+
+
+def test_trajectory_covers_the_receptacles(dataset):
+    for seq in dataset:
+        recs = [o for o in seq.objects(0) if o.attrs.get("receptacle") and o.type not in ("Floor",)]
+        seen = [o for o in recs if o.n_views > 0]
+        assert len(seen) >= 0.9 * len(recs), (seq.name, [o.id for o in recs if o.n_views == 0])
+        objs = seq.objects(0)
+        assert sum(o.n_views > 0 for o in objs) >= 0.85 * len(objs)
