@@ -48,8 +48,13 @@ Object records (``annotations.json``, per stage): ``id`` (AI2-THOR objectId), ``
 ``instance_id``, ``state``, ``box`` ``{min, max}`` (world AABB, z up, metres), ``centroid``,
 ``parent``, ``inside``, flags, ``n_views`` (keyframes of that stage with ``>= min_pixels`` pixels of
 the object). In stage 2 a relocated object keeps its objectId with state ``appeared`` at its new box
-and a twin ``<objectId>#old`` with state ``missing`` and the old box (``twin`` links them), which is
-what :func:`dsg_env.eval.nodes.gt_objects_from_graph` expects of a last-stage GT graph. Structural
+and a twin ``<objectId>#old`` with state ``missing`` and the old box (``twin`` links them; its
+``n_views`` counts the stage-2 keyframes that see the emptied old place), which is what
+:func:`dsg_env.eval.nodes.gt_objects_from_graph` expects of a last-stage GT graph.
+
+``realistic``: stage 2 is rendered under changed lighting and exposure, with depth noise and holes,
+motion blur, and its recorded ``poses`` carry small noise (``poses_gt`` stay exact); stage 1 is
+byte-identical to the clean variant of the same seed. Structural
 surfaces (floor, walls, ceiling) are in ``instances`` but are not objects.
 
 The same config and seed give byte-identical files.
