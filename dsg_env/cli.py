@@ -12,7 +12,7 @@ COMMANDS: list[str] = [
     "dsg_env.sim.commands",
     "dsg_env.data.commands",
     "dsg_env.run_commands",
-    "dsg_env.eval.commands",
+    "dsg_env.bench.commands",
     "dsg_env.demo",
 ]
 

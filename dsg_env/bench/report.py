@@ -1,0 +1,144 @@
+"""Tables I and III, breakdowns, ``results.json``, a Markdown report and a figure from task records."""
+
+from __future__ import annotations
+
+import platform
+from collections import defaultdict
+from pathlib import Path
+
+from dsg_env.bench.runner import NOVISUAL, json_safe
+from dsg_env.data.io import write_json_atomic, write_text_atomic
+from dsg_env.eval.tables import breakdown_table, summarize, table1, table3
+
+
+def _per_scene(records: list[dict]) -> tuple[dict, dict]:
+    nodes: dict[str, dict] = defaultdict(dict)
+    edges: dict[str, dict] = defaultdict(dict)
+    for r in records:
+        nodes[r["sequence"]][r["method"]] = r["nodes"]
+        edges[r["sequence"]][r["method"]] = r["edges"]
+        if "edges_novisual" in r:
+            edges[r["sequence"]][NOVISUAL] = r["edges_novisual"]
+    return dict(nodes), dict(edges)
+
+
+def _timing(records: list[dict]) -> dict:
+    """Seconds per keyframe per method (mapping + change detection), and per component."""
+    acc: dict[str, dict] = {}
+    for r in records:
+        t = r["timing"]
+        a = acc.setdefault(r["method"], {"keyframes": 0, "mapping_s": 0.0, "relations_s": 0.0, "components_s": {}})
+        a["keyframes"] += t["keyframes"]
+        a["mapping_s"] += t["mapping_s"]
+        a["relations_s"] += t["relations_s"]
+        for k, v in t["components_s"].items():
+            a["components_s"][k] = a["components_s"].get(k, 0.0) + v
+    for a in acc.values():
+        n = max(1, a["keyframes"])
+        a["per_keyframe_s"] = a["mapping_s"] / n
+        a["components_per_keyframe_s"] = {k: v / n for k, v in a["components_s"].items()}
+    return acc
+
+
+def timing_table(timing: dict) -> str:
+    keys = ["perception", "integrate", "optimize", "change", "change.current_view", "change.optimal_view"]
+    head = "Method".ljust(16) + "s/keyframe".rjust(11) + "".join(k.split(".")[-1].rjust(14) for k in keys)
+    lines = [head, "-" * len(head)]
+    for m, a in timing.items():
+        c = a["components_per_keyframe_s"]
+        lines.append(m.ljust(16) + f"{a['per_keyframe_s']:11.3f}" + "".join(
+            (f"{c[k]:14.3f}" if k in c else "-".rjust(14)) for k in keys))
+    return "\n".join(lines)
+
+
+def build_report(result: dict) -> dict:
+    """Pool the records of :func:`dsg_env.bench.runner.run_benchmark` into tables and summaries."""
+    recs = result["records"]
+    nodes, edges = _per_scene(recs)
+    kind_of = {r["sequence"]: r["kind"] for r in recs}
+    t1 = summarize(nodes, "nodes")
+    t3 = summarize(edges, "edges")
+    by_kind_n = summarize(nodes, "nodes", group=kind_of.get)
+    by_kind_e = summarize(edges, "edges", group=kind_of.get)
+    timing = _timing(recs)
+    text = "\n\n".join([
+        table1(t1), table3(t3),
+        breakdown_table(by_kind_n, "nodes", key_header="Room kind", caption="Node metrics per room kind"),
+        breakdown_table(nodes, "nodes", key_header="Sequence", caption="Node metrics per sequence"),
+        breakdown_table(by_kind_e, "edges", key_header="Room kind", caption="Edge metrics per room kind"),
+        "Time per keyframe (mapping + change detection; seconds)\n" + timing_table(timing),
+    ])
+    md = "\n\n".join([
+        "# Dyn-THOR benchmark", _md_header(result),
+        table1(t1, fmt="markdown"), table3(t3, fmt="markdown"),
+        breakdown_table(by_kind_n, "nodes", key_header="Room kind", fmt="markdown"),
+        breakdown_table(nodes, "nodes", key_header="Sequence", fmt="markdown"),
+        breakdown_table(by_kind_e, "edges", key_header="Room kind", fmt="markdown"),
+        "## Time per keyframe (s)\n\n```\n" + timing_table(timing) + "\n```",
+        "![node metrics](node_metrics.png)",
+    ])
+    return {"table1": t1, "table3": t3, "nodes_per_sequence": nodes, "edges_per_sequence": edges,
+            "nodes_per_kind": by_kind_n, "edges_per_kind": by_kind_e, "timing": timing, "text": text,
+            "markdown": md}
+
+
+def _md_header(result: dict) -> str:
+    c = result["config"]
+    backends = sorted({(r["run_info"]["rasterizer_backend"] or "?", r["run_info"]["perception"],
+                        r["run_info"]["reasoner"], str(r["run_info"]["describer"])) for r in result["records"]})
+    return (f"- dataset: `{result['dataset']['root']}`\n- methods: {', '.join(c['methods'])}\n"
+            f"- perception: {c['perception']}; resolution {c['width']}x{c['height']}; stride {c['stride']}\n"
+            f"- backends (rasterizer, perception, reasoner, describer): {backends}\n"
+            f"- wall time of this run: {result['wall_s']:.1f} s; package {result['package_version']}; "
+            f"python {platform.python_version()}")
+
+
+def node_metrics_figure(t1: dict):
+    """Bar chart of P / R / F1 / MRR per method (percent)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from dsg_env.eval.tables import NODE_METHOD_NAMES, TABLE1_ORDER
+
+    methods = [m for m in TABLE1_ORDER if m in t1] + [m for m in t1 if m not in TABLE1_ORDER]
+    keys = [("precision", "P"), ("recall", "R"), ("f1", "F1"), ("mrr", "MRR")]
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    x = np.arange(len(methods))
+    w = 0.2
+    for i, (k, lab) in enumerate(keys):
+        vals = [100 * float(t1[m].get(k, float("nan"))) for m in methods]
+        ax.bar(x + (i - 1.5) * w, vals, w, label=lab)
+    ax.set_xticks(x, [NODE_METHOD_NAMES.get(m, m).replace(" (Full)", "").replace("Ours ", "DSG ") for m in methods],
+                  rotation=15, ha="right", fontsize=8)
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 100)
+    ax.legend(ncol=4, fontsize=8)
+    ax.set_title("Node-level metrics (higher is better; MRR lower is better)", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def write_report(result: dict, out: str | Path) -> dict:
+    """Write ``results.json`` (config, backends, records, tables), ``report.md`` and ``node_metrics.png``."""
+    out = Path(out)
+    rep = build_report(result)
+    slim = [{k: v for k, v in r.items() if not k.startswith("graph")} for r in result["records"]]
+    write_json_atomic(out / "results.json", json_safe({
+        "config": result["config"], "dataset": result["dataset"], "package_version": result["package_version"],
+        "wall_s": result["wall_s"], "table1": rep["table1"], "table3": rep["table3"],
+        "nodes_per_kind": rep["nodes_per_kind"], "edges_per_kind": rep["edges_per_kind"], "timing": rep["timing"],
+        "records": slim}))
+    write_text_atomic(out / "report.md", rep["markdown"] + "\n")
+    write_text_atomic(out / "tables.txt", rep["text"] + "\n")
+    fig = node_metrics_figure(rep["table1"])
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    from dsg_env.data.io import write_bytes_atomic
+
+    write_bytes_atomic(out / "node_metrics.png", buf.getvalue())
+    return rep

@@ -1,0 +1,320 @@
+"""The Dyn-THOR benchmark runner: every method on every sequence, evaluated, cached, resumable.
+
+One task = one (sequence, method): stage 1 then stage 2 on the same map (``DSG.begin_stage()``
+between them), then the final scene graph is evaluated against the last stage's ground truth:
+node P/R/F1/MRR (:mod:`dsg_env.eval.nodes`) and edge PE/Eval/CM/FM (:mod:`dsg_env.eval.edges`).
+For ``dsg`` the relations are reasoned a second time without visual context on the same map: the
+paper's Table III row "Ours w/o Visual Context" (method key ``dsg-novisual``), so the ablation
+differs from the full method in nothing but the descriptions.
+
+Ground truth is the sequence's last-stage graph restricted to objects seen in at least one keyframe
+of the stage (``observed_only``): a method cannot map what the camera never saw.
+
+Each finished task is written atomically to ``OUT/cache/<sequence>/<method>.json`` together with the
+hash of the configuration that produced it; a rerun with the same configuration skips it, so an
+interrupted run resumes where it stopped. Tasks run in this process, in ``--workers`` processes, or
+on a Ray cluster (``executor="ray"``, the ``distributed`` extra).
+
+This module sits above :mod:`dsg_env.pipeline` (it drives ``DSG``), which is why it is not in
+``eval/``: ``eval/`` holds the metrics, below the pipeline.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from dsg_env import __version__
+from dsg_env.data.dynthor import DynThorDataset, DynThorSequence
+from dsg_env.data.io import read_json, write_json_atomic
+from dsg_env.eval.config import EvalConfig
+from dsg_env.eval.edges import evaluate_edges
+from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
+from dsg_env.pipeline import DSG, METHODS, DSGConfig
+
+ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg")
+NOVISUAL = "dsg-novisual"
+
+
+@dataclass
+class BenchConfig:
+    """What a benchmark run does; recorded in ``results.json`` and hashed for the cache.
+
+    Attributes:
+        methods: method names of :data:`dsg_env.pipeline.METHODS`.
+        perception: ``oracle`` | ``oracle-noisy`` | ``foundation`` (every method gets the same).
+        novisual: also score ``dsg`` relations without visual context (Table III's ablation row).
+        stride: use every ``stride``-th keyframe of each stage.
+        width, height: mapping resolution (the CPU default 160x120).
+        map_iterations: optimisation iterations per keyframe (None: the map's default).
+        observed_only: ground truth restricted to objects seen in the stage.
+        sequences: sequence names to run (None: all of the dataset / split).
+        split: ``train`` | ``test`` | None (all).
+        seed: seed of every random choice (perception noise, the map).
+        eval: thresholds of the metrics (the paper's defaults).
+    """
+
+    methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
+    perception: str = "oracle"
+    novisual: bool = True
+    stride: int = 1
+    width: int = 160
+    height: int = 120
+    map_iterations: int | None = None
+    observed_only: bool = True
+    sequences: list[str] | None = None
+    split: str | None = None
+    seed: int = 0
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    def validate(self) -> BenchConfig:
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown:
+            raise ValueError(f"unknown method(s) {unknown}; choose from {sorted(METHODS)}")
+        if not self.methods:
+            raise ValueError("no methods to run")
+        if self.stride < 1:
+            raise ValueError(f"stride must be >= 1, got {self.stride}")
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def dsg_config(self, method: str) -> DSGConfig:
+        cfg = DSGConfig(method=method, perception=self.perception, seed=self.seed)
+        cfg.map.width, cfg.map.height, cfg.map.seed = self.width, self.height, self.seed
+        if self.map_iterations is not None:
+            cfg.map.optim.iterations = int(self.map_iterations)
+        return cfg
+
+    def task_hash(self, method: str) -> str:
+        """Hash of everything that determines one task's result (not the method list or the workers)."""
+        d = self.to_dict()
+        for k in ("methods", "sequences", "split"):
+            d.pop(k)
+        d["dsg"] = self.dsg_config(method).to_dict()
+        d["version"] = __version__
+        return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _edge_triples(graph) -> list[tuple[str, str, str]]:
+    return [tuple(t) for t in graph.edges()]
+
+
+def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchConfig) -> tuple[dict, dict, object]:
+    """Node and edge metrics of one final scene graph against the sequence's last stage."""
+    gt = seq.gt_graph(-1, observed_only=cfg.observed_only)
+    nm = evaluate_nodes(pred_objects_from_graph(pred_graph, points=points), gt_objects_from_graph(gt), cfg.eval)
+    em = evaluate_edges(_edge_triples(pred_graph), _edge_triples(gt), nm, cfg.eval)
+    return nm.to_dict(), em.to_dict(), nm
+
+
+def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = False) -> dict:
+    """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
+    import torch
+
+    if os.environ.get("DSG_BENCH_THREADS"):
+        torch.set_num_threads(int(os.environ["DSG_BENCH_THREADS"]))
+    seq = DynThorSequence(seq_root)
+    dsg = DSG(cfg.dsg_config(method))
+    t0 = time.perf_counter()
+    per_stage = []
+    for k, stage in enumerate(seq.stages):
+        if k:
+            dsg.begin_stage()
+        frames = seq.frames(stage, stride=cfg.stride)
+        if progress:
+            from tqdm.auto import tqdm
+
+            frames = tqdm(frames, total=-(-seq.num_keyframes(stage) // cfg.stride), leave=False,
+                          desc=f"{seq.name} {method} {stage}")
+        ts = time.perf_counter()
+        n = 0
+        for f in frames:
+            dsg.update(f)
+            n += 1
+        per_stage.append({"stage": stage, "keyframes": n, "seconds": time.perf_counter() - ts})
+    t_map = time.perf_counter() - t0
+    graph = dsg.scene_graph(relations=True)
+    rel_report = dsg.last_relation_report
+    t_rel = time.perf_counter() - t0 - t_map
+    points = dsg.points_by_node()
+    nodes, edges, nm = evaluate_graph(graph, points, seq, cfg)
+    record = {
+        "sequence": seq.name, "kind": seq.kind, "scene": seq.scene, "method": method,
+        "nodes": nodes, "edges": edges,
+        "changes": _change_summary(dsg),
+        "timing": {"mapping_s": t_map, "relations_s": t_rel, "stages": per_stage,
+                   "keyframes": sum(s["keyframes"] for s in per_stage),
+                   "per_keyframe_s": t_map / max(1, sum(s["keyframes"] for s in per_stage)),
+                   "components_s": dict(dsg.timings)},
+        "relations": {"n_candidates": rel_report.n_candidates, "n_relations": rel_report.n_relations,
+                      "predicates": dict(rel_report.predicates)} if rel_report else None,
+        "run_info": dsg.run_info(),
+        "graph": graph.to_json(),
+    }
+    if method == "dsg" and cfg.novisual:
+        dsg.config.visual_context = False
+        g2 = dsg.scene_graph(relations=True)
+        _, edges2, _ = evaluate_graph(g2, points, seq, cfg)
+        record["edges_novisual"] = edges2
+        record["graph_novisual"] = g2.to_json()
+    return record
+
+
+def _change_summary(dsg: DSG) -> dict:
+    """Removed objects and per-keyframe change-check counts of the run."""
+    checks: dict[str, int] = {}
+    for r in dsg.reports:
+        if r.change is None:
+            continue
+        for c in r.change.checks.values():
+            key = c.state or "skipped"
+            checks[key] = checks.get(key, 0) + 1
+        checks["optimal_view"] = checks.get("optimal_view", 0) + len(r.change.optimal)
+    return {"removed": [{k: v for k, v in r.items() if k != "box"} for r in dsg.map.removed], "checks": checks}
+
+
+# ------------------------------------------------------------------------------------------------
+def _cache_path(out: Path, seq_name: str, method: str) -> Path:
+    return out / "cache" / seq_name / f"{method}.json"
+
+
+def load_cached(out: Path, seq_name: str, method: str, cfg: BenchConfig) -> dict | None:
+    """The cached record of a task when it was produced by the same configuration, else None."""
+    p = _cache_path(out, seq_name, method)
+    if not p.exists():
+        return None
+    try:
+        rec = read_json(p, "cached benchmark result")
+    except Exception:  # a corrupt cache entry is recomputed, never trusted
+        return None
+    return rec if rec.get("config_hash") == cfg.task_hash(method) else None
+
+
+def json_safe(x):
+    """``x`` with NaN / inf floats as None (JSON has no NaN: a rate over an empty set is null)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
+
+
+def _worker(args):
+    seq_root, method, cfg = args
+    return run_task(seq_root, method, cfg)
+
+
+def run_benchmark(
+    data: str | os.PathLike,
+    out: str | os.PathLike,
+    config: BenchConfig | None = None,
+    workers: int = 1,
+    executor: str = "local",
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict:
+    """Run (or resume) every task; returns ``{"records": [...], "config": ..., ...}``.
+
+    Args:
+        data: a Dyn-THOR dataset folder (``manifest.json`` + sequences).
+        out: results folder (the cache lives in ``out/cache``).
+        config: what to run; :class:`BenchConfig` defaults when None.
+        workers: processes on this machine (``executor="local"``) or concurrent Ray tasks.
+        executor: ``"local"`` or ``"ray"``.
+    """
+    cfg = (config or BenchConfig()).validate()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ds = DynThorDataset(data)
+    seqs = ds.split(cfg.split) if cfg.split else list(ds)
+    if cfg.sequences:
+        names = set(cfg.sequences)
+        missing = names - {s.name for s in seqs}
+        if missing:
+            raise ValueError(f"sequences not in {data}: {sorted(missing)}")
+        seqs = [s for s in seqs if s.name in names]
+    if not seqs:
+        raise ValueError(f"no sequences to run in {data} (split={cfg.split!r})")
+    tasks, records = [], []
+    for s in seqs:
+        for m in cfg.methods:
+            rec = load_cached(out, s.name, m, cfg)
+            if rec is None:
+                tasks.append((str(s.root), m, cfg))
+            else:
+                records.append(rec)
+    say = log or (lambda s: None)
+    say(f"{len(records)} cached, {len(tasks)} to run ({len(seqs)} sequences x {len(cfg.methods)} methods)")
+
+    def done(rec):
+        rec = json_safe(rec)
+        rec["config_hash"] = cfg.task_hash(rec["method"])
+        write_json_atomic(_cache_path(out, rec["sequence"], rec["method"]), rec)
+        records.append(rec)
+
+    bar = None
+    if progress and tasks:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(tasks), desc="benchmark", unit="task")
+    t0 = time.perf_counter()
+    if executor == "ray":
+        for rec in _run_ray(tasks, workers):
+            done(rec)
+            bar and bar.update(1)
+    elif executor != "local":
+        raise ValueError(f"unknown executor {executor!r} (local | ray)")
+    elif workers <= 1:
+        for t in tasks:
+            if bar is not None:
+                bar.set_postfix_str(f"{Path(t[0]).name} {t[1]}")
+            done(run_task(*t, progress=progress))
+            bar and bar.update(1)
+    else:
+        env = {"DSG_BENCH_THREADS": str(max(1, (os.cpu_count() or 1) // workers))}
+        os.environ.update(env)
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futs = [pool.submit(_worker, t) for t in tasks]
+            for fu in as_completed(futs):
+                done(fu.result())
+                bar and bar.update(1)
+    if bar is not None:
+        bar.close()
+    order = {(s.name, m): i for i, (s, m) in enumerate((s, m) for s in seqs for m in cfg.methods)}
+    records.sort(key=lambda r: order.get((r["sequence"], r["method"]), 1 << 30))
+    return {"config": cfg.to_dict(), "records": records, "wall_s": time.perf_counter() - t0,
+            "dataset": {"root": str(Path(data).resolve()), "manifest": ds.manifest if hasattr(ds, "manifest") else None},
+            "package_version": __version__}
+
+
+def _run_ray(tasks: Sequence[tuple], workers: int):
+    """Spread tasks over Ray (a running cluster from ``RAY_ADDRESS``, else a local instance)."""
+    try:
+        import ray
+    except ImportError as e:  # pragma: no cover - depends on the optional extra
+        raise RuntimeError("executor='ray' needs Ray: pip install 'dsg-env[distributed]'") from e
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=os.environ.get("RAY_ADDRESS"), num_cpus=None if os.environ.get("RAY_ADDRESS") else workers,
+                 include_dashboard=False, log_to_driver=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(_worker)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()

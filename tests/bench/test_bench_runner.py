@@ -1,0 +1,91 @@
+"""The benchmark runner end to end on a tiny generated Dyn-THOR dataset: tables, cache, resume."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from dsg_env.bench import BenchConfig, run_benchmark, write_report
+from dsg_env.bench.runner import load_cached
+from dsg_env.cli import main
+from dsg_env.data.dynthor import generate_dataset, preset_config
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("bench") / "dynthor"
+    cfg = preset_config("small", min_relocated=1, max_relocated=2, trajectory={"keyframes": 6}, fsync=False,
+                        threads=1)
+    generate_dataset(out, cfg, seeds=[0], progress=False)
+    return out
+
+
+def _cfg(**kw):
+    return BenchConfig(methods=["dsg", "conceptgraphs"], width=96, height=72, map_iterations=3, **kw)
+
+
+def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
+    out = tmp_path / "res"
+    logs = []
+    res = run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    assert "0 cached, 2 to run" in logs[0]
+    assert [(r["sequence"], r["method"]) for r in res["records"]] == [("0000_FloorPlan1", "dsg"),
+                                                                      ("0000_FloorPlan1", "conceptgraphs")]
+    rep = write_report(res, out)
+    assert set(rep["table1"]) == {"dsg", "conceptgraphs"}
+    assert set(rep["table3"]) == {"dsg", "conceptgraphs", "dsg-novisual"}
+    for m in rep["table1"].values():
+        assert 0.0 <= m["precision"] <= 1.0 and 0.0 <= m["recall"] <= 1.0
+    # the metrics are the evaluation of the graph actually produced: recount from the record
+    rec = res["records"][0]
+    assert rec["nodes"]["n_pred"] <= len(rec["graph"]["nodes"])
+    assert rec["nodes"]["n_missing"] >= 1  # the relocation's old instances enter MRR
+    assert rec["run_info"]["method"] == "dsg" and rec["run_info"]["rasterizer_backend"]
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["config"]["methods"] == ["dsg", "conceptgraphs"] and saved["package_version"]
+    assert "TABLE I" in (out / "tables.txt").read_text() and (out / "node_metrics.png").stat().st_size > 1000
+    assert "| Method |" in (out / "report.md").read_text()
+
+    # rerun: everything comes from the cache, identical numbers
+    logs.clear()
+    again = run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    assert "2 cached, 0 to run" in logs[0]
+    assert [r["nodes"] for r in again["records"]] == [json.loads(json.dumps(r["nodes"])) for r in res["records"]]
+
+    # a corrupt cache entry is recomputed; a changed configuration invalidates the cache
+    (out / "cache" / "0000_FloorPlan1" / "conceptgraphs.json").write_text("{broken")
+    logs.clear()
+    run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    assert "1 cached, 1 to run" in logs[0]
+    assert load_cached(out, "0000_FloorPlan1", "dsg", _cfg()) is not None
+    assert load_cached(out, "0000_FloorPlan1", "dsg", _cfg(stride=2)) is None  # another config: recomputed
+
+
+def test_bad_inputs_name_the_problem(tiny_data, tmp_path):
+    with pytest.raises(ValueError, match="unknown method"):
+        run_benchmark(tiny_data, tmp_path, BenchConfig(methods=["dsg", "nope"]), progress=False)
+    with pytest.raises(ValueError, match="not in"):
+        run_benchmark(tiny_data, tmp_path, BenchConfig(sequences=["9999_FloorPlan9"]), progress=False)
+    assert main(["bench", "dynthor", "--data", str(tmp_path / "absent"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_cli_help_lists_the_options(capsys):
+    with pytest.raises(SystemExit):
+        main(["bench", "dynthor", "--help"])
+    text = capsys.readouterr().out
+    for opt in ("--methods", "--perception", "--workers", "--executor", "--generate"):
+        assert opt in text
+
+
+@pytest.mark.slow
+def test_process_workers_give_the_same_tables(tiny_data, tmp_path):
+    a = run_benchmark(tiny_data, tmp_path / "a", _cfg(), progress=False)
+    b = run_benchmark(tiny_data, tmp_path / "b", _cfg(), workers=2, progress=False)
+    assert [r["nodes"]["tp"] for r in a["records"]] == [r["nodes"]["tp"] for r in b["records"]]
+
+
+@pytest.mark.slow
+def test_ray_executor_with_a_local_instance(tiny_data, tmp_path):
+    pytest.importorskip("ray")
+    res = run_benchmark(tiny_data, tmp_path / "r", _cfg(), workers=2, executor="ray", progress=False)
+    assert len(res["records"]) == 2
