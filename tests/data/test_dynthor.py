@@ -457,3 +457,30 @@ def test_trajectory_covers_the_receptacles(dataset):
         assert len(seen) >= 0.9 * len(recs), (seq.name, [o.id for o in recs if o.n_views == 0])
         objs = seq.objects(0)
         assert sum(o.n_views > 0 for o in objs) >= 0.85 * len(objs)
+
+
+def test_interrupted_generation_resumes_to_the_same_bytes(tiny, tmp_path, monkeypatch):
+    import dsg_env.data.dynthor as dyn
+
+    out = tmp_path / "interrupted"
+    real = dyn.write_bytes_atomic
+    calls = {"n": 0}
+    per_seq = 12 * 2 * 3  # keyframes x stages x (rgb, depth, instance)
+
+    def flaky(path, data, fsync=True):
+        calls["n"] += 1
+        if calls["n"] > per_seq + 30:  # the first sequence is done, the second stops in its stage 1
+            raise KeyboardInterrupt("simulated interruption")
+        return real(path, data, fsync=fsync)
+
+    monkeypatch.setattr(dyn, "write_bytes_atomic", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(out, tiny_config(), seeds=SEEDS, progress=False)
+    monkeypatch.setattr(dyn, "write_bytes_atomic", real)
+    second = out / sequence_name(SEEDS[1])
+    assert (out / sequence_name(SEEDS[0]) / "done.json").is_file() and not (second / "done.json").exists()
+    with pytest.raises(DataError, match="incomplete"):
+        DynThorSequence(second)
+    res = generate_dataset(out, tiny_config(), seeds=SEEDS, progress=False)
+    assert res["skipped"] == [sequence_name(SEEDS[0])]
+    assert _tree(out) == _tree(tiny)
