@@ -1,0 +1,114 @@
+"""Environment throughput per graph source, and the planner's success / SPL per graph source.
+
+    .venv/bin/python benchmarks/env_throughput.py                       # throughput + planner table
+    .venv/bin/python benchmarks/env_throughput.py --episodes 30 --planner-sources oracle,stale,none,dsg
+
+Part 1 (throughput): one env per source on ``DSG/ObjectSearch-Kitchen-v0`` (96x96), reset once
+(timed apart: it includes the walkthrough), then ``--steps`` random non-Stop actions; steps/s with
+the ratio to the oracle and the target (oracle >= 100 steps/s; DSG-family with graph_every=5 >= 3).
+
+Part 2 (planner): :class:`agents.planner.GraphPlannerAgent` on ``--task`` (default
+``DSG/MovedObjectSearch-v0``) over ``--episodes`` seeds per source (the same seeds for every
+source); success, SPL, episode length and node F1 / MRR of the graph at the episode end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+# One intra-op thread per library (set before they load): on a shared 2-core machine more threads
+# only contend (a DSG keyframe took ~1 s with the defaults and ~0.25 s with one thread each).
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ.setdefault(_var, os.environ.get("DSG_BENCH_THREADS", "1"))
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import tasks  # noqa: E402,F401
+from agents.evaluate import evaluate_sources, format_table  # noqa: E402
+
+TARGETS = {"oracle": 100.0, "dsg": 3.0, "dsg-single": 3.0, "dynamicgsg": 3.0, "conceptgraphs": 3.0}
+
+
+def throughput(source: str, steps: int, graph_every: int, seed: int = 0) -> dict:
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source=source, graph_every=graph_every)
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    t_reset = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    n = 0
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(int(rng.integers(5)))
+        n += 1
+        if term or trunc:
+            env.reset()
+    dt = time.perf_counter() - t0
+    env.close()
+    return {"source": source, "graph_every": graph_every, "reset_s": t_reset, "steps": n, "steps_per_s": n / dt}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sources", default="oracle,stale,none,dsg,dsg-single,dynamicgsg")
+    p.add_argument("--steps", type=int, default=400, help="steps for the cheap sources")
+    p.add_argument("--dsg-steps", type=int, default=40, help="steps for DSG-family sources")
+    p.add_argument("--task", default="DSG/MovedObjectSearch-v0")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--planner-sources", default="oracle,stale,none")
+    p.add_argument("--dsg-episodes", type=int, default=None, help="episodes for DSG-family planner sources")
+    p.add_argument("--skip-throughput", action="store_true")
+    p.add_argument("--out", default=None, help="write the numbers as JSON here")
+    p.add_argument("--threads", type=int, default=int(os.environ.get("DSG_BENCH_THREADS", "1")),
+                   help="torch intra-op threads (DSG_BENCH_THREADS sets the OpenMP/numba ones)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    results: dict = {"argv": sys.argv[1:]}
+    if not args.skip_throughput:
+        rows = []
+        for s in [x for x in args.sources.split(",") if x]:
+            live = s in TARGETS and s != "oracle"
+            rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1))
+            print(f"  measured {s}: {rows[-1]['steps_per_s']:.1f} steps/s", flush=True)
+        base = next((r["steps_per_s"] for r in rows if r["source"] == "oracle"), None)
+        print("\nEnv throughput, DSG/ObjectSearch-Kitchen-v0, 96x96, random actions")
+        head = f"{'source':<14} {'graph_every':>11} {'reset s':>8} {'steps':>6} {'steps/s':>8} {'vs oracle':>9} " \
+               f"{'target':>7} {'ok':>3}"
+        print(head)
+        print("-" * len(head))
+        for r in rows:
+            tgt = TARGETS.get(r["source"])
+            ratio = r["steps_per_s"] / base if base else float("nan")
+            ok = "" if tgt is None else ("yes" if r["steps_per_s"] >= tgt else "NO")
+            print(f"{r['source']:<14} {r['graph_every']:>11} {r['reset_s']:>8.2f} {r['steps']:>6} "
+                  f"{r['steps_per_s']:>8.1f} {ratio:>9.3f} {'' if tgt is None else tgt:>7} {ok:>3}")
+        results["throughput"] = rows
+    srcs = [x for x in args.planner_sources.split(",") if x]
+    cheap = [s for s in srcs if s not in TARGETS or s == "oracle"]
+    live = [s for s in srcs if s not in cheap]
+    reports = []
+    if cheap:
+        reports.append(evaluate_sources(args.task, cheap, args.episodes, env_kwargs={"graph_every": 1}))
+    for s in live:
+        reports.append(evaluate_sources(args.task, [s], args.dsg_episodes or args.episodes,
+                                        env_kwargs={"graph_every": 5}))
+    for rep in reports:
+        print()
+        print(format_table(rep))
+    results["planner"] = [{k: v for k, v in r.items() if k != "episodes_detail"} for r in reports]
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(results, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
