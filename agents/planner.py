@@ -7,8 +7,8 @@ furniture does not move; only small objects do). It never reads the simulator's 
 Policy, each step:
 
 1. **Target**: the live (not ``missing``) nodes of the goal label with a box, minus the rejected
-   ones; the one with the shortest 4-connected path to a grid node within ``success_distance`` of
-   its box wins.
+   ones; ``appeared`` nodes first (an object that was just seen somewhere new), then the shortest
+   4-connected path to a grid node within ``success_distance`` of its box.
 2. **Go**: A* (:meth:`dsg_env.envs.NavGrid.astar`) to that goal set; rotate in 30-degree steps
    to the next node's heading (a multiple of 90, so the agent stays on the grid) and ``MoveAhead``.
    A failed move blocks that grid edge and the plan is redone.
@@ -54,16 +54,19 @@ class GraphPlannerAgent:
         explore_spacing: exploration viewpoints cover the grid at this radius (m).
         nav_horizon: camera pitch while walking (degrees, positive down).
         visibility_distance: AI2-THOR's visibility distance (m) of the success rule.
+        prefer_appeared: go to ``appeared`` nodes (newly seen where they were not) before
+            ``stable`` ones, nearest first within each group.
     """
 
     def __init__(self, env, success_distance: float = 0.9, verify_updates: int = 1, explore_spacing: float = 1.5,
-                 nav_horizon: float = 30.0, visibility_distance: float = 1.5):
+                 nav_horizon: float = 30.0, visibility_distance: float = 1.5, prefer_appeared: bool = True):
         self.env = env
         self.success_distance = float(success_distance)
         self.verify_updates = int(verify_updates)
         self.explore_spacing = float(explore_spacing)
         self.nav_horizon = float(nav_horizon)
         self.visibility_distance = float(visibility_distance)
+        self.prefer_appeared = bool(prefer_appeared)
 
     # -- episode state -----------------------------------------------------------------------
     def reset(self, obs=None, info=None) -> None:
@@ -176,7 +179,7 @@ class GraphPlannerAgent:
                 self.rejected_pos.append(self.target_center)
             self.target, self.arrived_updates = None, 0
         # choose the target with the shortest path
-        best, best_goals, best_d = None, None, np.inf
+        best, best_goals, best_d = None, None, (True, np.inf)
         for n in cands:
             goals = self._goal_cells(n.box, cam_z)
             bad = self.bad_cells.get(n.id)
@@ -184,9 +187,12 @@ class GraphPlannerAgent:
                 goals = np.array([g for g in goals.tolist() if g not in bad], np.int64)
             if len(goals) == 0:
                 continue
-            d = self.nav.distances_to(goals, diagonal=False)[node]
+            dist = self.nav.distances_to(goals, diagonal=False)[node]
+            if not np.isfinite(dist):
+                continue
             if n.id == self.target:
-                d -= 1e-6  # keep the current target on ties
+                dist -= 1e-6  # keep the current target on ties
+            d = (self.prefer_appeared and n.state != "appeared", dist)
             if d < best_d:
                 best, best_goals, best_d = n, goals, d
         if best is None:
