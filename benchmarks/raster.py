@@ -10,7 +10,8 @@ imports, kernel cache load and scene creation). That counts torch's CPU allocato
 numba's NRT alike (tracemalloc sees only numpy's buffers, not torch's or numba's).
 
 Targets: fast CPU backend <= 60 ms fwd+bwd at 160x120 with 20k Gaussians, and >= 2.5x faster than
-the torch reference (every row). Shared cores make times noisy: the load average is printed.
+the torch reference (every row). Shared cores make wall times noisy: the load average is printed,
+and the process CPU time per call (all threads) beside each wall time.
 
 Run: ``python benchmarks/raster.py [--threads 2] [--repeats 5] [--sizes 160x120,320x240] [--ns 5000,20000,50000]
 [--no-mem]``
@@ -70,12 +71,13 @@ TARGET_RATIO = 2.5  # torch reference time / fast backend time
 
 def time_it(scene, width, height, backend, repeats):
     fwd_bwd(scene, width, height, backend)  # warm-up (compile / cache load, allocator)
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         meta = fwd_bwd(scene, width, height, backend)
         times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3, meta
+        cpu.append(time.process_time() - c0)
+    return statistics.median(times) * 1e3, statistics.median(cpu) * 1e3, meta
 
 
 def _status_mib(field: str) -> float:
@@ -134,15 +136,15 @@ def main() -> None:
     print(f"numba warm-up (compile or cache load): {time.perf_counter() - t0:.2f} s, "
           f"threads torch={torch.get_num_threads()} numba={numba.get_num_threads()} "
           f"layer={numba.threading_layer()}; load average {_load()}")
-    print(f"{'size':>8} {'N':>6} {'isects':>8} {'cpu ms':>8} {'torch ms':>9} {'ratio':>6} {'>=2.5x':>6} "
-          f"{'cpu MiB':>8} {'torch MiB':>9} {'load 1m':>7}")
+    print(f"{'size':>8} {'N':>6} {'isects':>8} {'cpu ms':>8} {'(proc)':>8} {'torch ms':>9} {'(proc)':>8} "
+          f"{'ratio':>6} {'>=2.5x':>6} {'cpu MiB':>8} {'torch MiB':>9} {'load 1m':>7}")
     checks = []
     for size in args.sizes.split(","):
         width, height = (int(s) for s in size.split("x"))
         for n in (int(s) for s in args.ns.split(",")):
             scene = make_scene(n, width, height)
-            t_cpu, meta = time_it(scene, width, height, "cpu", args.repeats)
-            t_ref, _ = time_it(scene, width, height, "torch", max(1, args.repeats // 2))
+            t_cpu, p_cpu, meta = time_it(scene, width, height, "cpu", args.repeats)
+            t_ref, p_ref, _ = time_it(scene, width, height, "torch", max(1, args.repeats // 2))
             if args.no_mem:
                 m_cpu = m_ref = float("nan")
             else:
@@ -153,12 +155,13 @@ def main() -> None:
             if (width, height, n) == (160, 120, 20000):
                 checks.append(t_cpu <= TARGET_MS)
                 key = f"{t_cpu:.1f} ms vs <= {TARGET_MS:.0f} ms: {'met' if t_cpu <= TARGET_MS else 'MISSED'}"
-            print(f"{size:>8} {n:>6} {meta['n_isects']:>8} {t_cpu:>8.1f} {t_ref:>9.1f} "
+            print(f"{size:>8} {n:>6} {meta['n_isects']:>8} {t_cpu:>8.1f} {p_cpu:>8.1f} {t_ref:>9.1f} {p_ref:>8.1f} "
                   f"{ratio:>6.2f} {'yes' if ratio >= TARGET_RATIO else 'NO':>6} {m_cpu:>8.1f} {m_ref:>9.1f} "
                   f"{os.getloadavg()[0]:>7.2f}", flush=True)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"process max RSS: {rss:.0f} MiB (times: median fwd+bwd incl. projection, pose and loss; "
-          f"MiB: peak resident growth of one fwd+bwd in a fresh process)")
+    print(f"process max RSS: {rss:.0f} MiB (ms: median wall fwd+bwd incl. projection, pose and loss; (proc): "
+          f"median process CPU ms over all threads, less sensitive to other jobs; MiB: peak resident growth of one "
+          f"fwd+bwd in a fresh process)")
     if "key" in locals():
         print(f"target 160x120 20k (fast backend): {key}")
     print(f"targets met: {sum(checks)}/{len(checks)} (ratio >= {TARGET_RATIO} on every row, "
