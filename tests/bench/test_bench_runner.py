@@ -1,23 +1,11 @@
 """The benchmark runner end to end on a tiny generated Dyn-THOR dataset: tables, cache, resume."""
 
 import json
-from pathlib import Path
-
 import pytest
 
 from dsg_env.bench import BenchConfig, run_benchmark, write_report
 from dsg_env.bench.runner import load_cached
 from dsg_env.cli import main
-from dsg_env.data.dynthor import generate_dataset, preset_config
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("bench") / "dynthor"
-    cfg = preset_config("small", min_relocated=1, max_relocated=2, trajectory={"keyframes": 6}, fsync=False,
-                        threads=1)
-    generate_dataset(out, cfg, seeds=[0], progress=False)
-    return out
 
 
 def _cfg(**kw):

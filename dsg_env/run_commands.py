@@ -1,0 +1,137 @@
+"""``dsg run``: any method on any reader's sequence; writes each stage's scene graph, the changes and the map.
+
+This is how a user brings their own RGB-D data::
+
+    dsg run --format rgbd --data visit1/ --data visit2/ --method dsg --perception foundation --out out/
+    dsg run --format dynthor --data dynthor/0000_FloorPlan1 --method dsg --out out/
+    dsg run --format 3rscan --data 3RScan/ --rescan <scan id> --method dsg --perception foundation --out out/
+
+Every ``--data`` of ``rgbd`` is one stage (a visit); Dyn-THOR sequences and 3RScan pairs bring their
+own two stages. ``--resume-map DIR`` starts from a map saved by an earlier run (e.g. stage 1 saved
+days ago) and runs the given data as the next stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from dsg_env.geometry import Frame
+
+
+def add_parser(sub) -> None:
+    from dsg_env.pipeline import METHODS
+
+    p = sub.add_parser("run", help="run a method on a sequence (dynthor | 3rscan | rgbd), write graphs and map",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--data", required=True, action="append",
+                   help="sequence folder (dynthor), dataset root (3rscan), or one folder per stage (rgbd; repeat)")
+    p.add_argument("--format", required=True, choices=["dynthor", "3rscan", "rgbd"])
+    p.add_argument("--method", default="dsg", choices=sorted(METHODS))
+    p.add_argument("--perception", default="oracle", choices=["oracle", "oracle-noisy", "foundation"],
+                   help="oracle needs instance images (Dyn-THOR); real data needs foundation")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--rescan", default=None, help="3RScan rescan id (its reference is stage 1)")
+    p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
+    p.add_argument("--width", type=int, default=160)
+    p.add_argument("--height", type=int, default=120)
+    p.add_argument("--resume-map", default=None, help="a map folder saved by an earlier run: continue from it")
+    p.add_argument("--no-relations", action="store_true", help="skip relation reasoning")
+    p.set_defaults(func=_run)
+
+
+def stages_of(fmt: str, data: list[str], rescan: str | None = None, stride: int = 1) -> list[tuple[str, Iterable[Frame]]]:
+    """``[(stage name, frames)]`` of a dataset in one of the reader formats."""
+    if fmt == "dynthor":
+        from dsg_env.data.dynthor import DynThorSequence
+
+        if len(data) != 1:
+            raise ValueError("--format dynthor takes one --data (a sequence folder)")
+        seq = DynThorSequence(data[0])
+        return [(s, seq.frames(s, stride=stride)) for s in seq.stages]
+    if fmt == "3rscan":
+        from dsg_env.data.threerscan import ThreeRScan, ThreeRScanConfig
+
+        if len(data) != 1 or not rescan:
+            raise ValueError("--format 3rscan takes one --data (the dataset root) and --rescan SCAN_ID")
+        pair = ThreeRScan(data[0], ThreeRScanConfig(stride=stride)).pair(rescan)
+        return [("reference", pair.reference.frames()), ("rescan", pair.rescan.frames())]
+    if fmt == "rgbd":
+        from dsg_env.data.rgbd import RGBDFolder, RGBDFolderConfig
+
+        return [(Path(d).name, iter(RGBDFolder(d, RGBDFolderConfig(stride=stride)))) for d in data]
+    raise ValueError(f"unknown format {fmt!r} (dynthor | 3rscan | rgbd)")
+
+
+def _checked(frames: Iterable[Frame], perception: str) -> Iterator[Frame]:
+    for f in frames:
+        if perception.startswith("oracle") and f.instance is None:
+            raise ValueError(f"frame {f.index} has no instance image: oracle perception needs one (the simulator "
+                             "and Dyn-THOR provide it); use --perception foundation for real data")
+        yield f
+
+
+def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool = True,
+                 log=print) -> dict:
+    """Drive ``dsg`` through the stages; after each, write its scene graph and changes, then the map."""
+    from dsg_env.data.io import write_json_atomic
+    from dsg_env.mapping.io import save_map
+
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"run_info": dsg.run_info(), "stages": []}
+    for k, (name, frames) in enumerate(stages):
+        if k or dsg.map.keyframes:
+            dsg.begin_stage()
+        if progress:
+            from tqdm.auto import tqdm
+
+            frames = tqdm(frames, desc=f"stage {name}", unit="kf")
+        t0 = time.perf_counter()
+        n = skipped = 0
+        for f in frames:
+            rep = dsg.update(f)
+            n += 1
+            skipped += rep.skipped is not None
+        g = dsg.scene_graph(relations=relations)
+        g.save(out / f"scene_graph_{k}_{name}.json")
+        states = {n_.id: n_.state for n_ in g.nodes()}
+        removed = [{kk: v for kk, v in r.items()} for r in dsg.map.removed if r["stage"] == dsg.stage]
+        st = {"stage": name, "index": k, "keyframes": n, "skipped": skipped, "seconds": time.perf_counter() - t0,
+              "nodes": len(g), "edges": g.num_edges, "states": states, "removed": removed}
+        write_json_atomic(out / f"changes_{k}_{name}.json", st)
+        summary["stages"].append({kk: v for kk, v in st.items() if kk != "states"})
+        log(f"stage {name}: {n} keyframes ({skipped} skipped), {len(g)} objects, {g.num_edges} relations, "
+            f"{len(removed)} removed")
+    save_map(dsg.map, out / "map")
+    write_json_atomic(out / "run.json", summary)
+    return summary
+
+
+def _run(args) -> int:
+    from dsg_env.pipeline import DSG, DSGConfig
+
+    cfg = DSGConfig(method=args.method, perception=args.perception)
+    cfg.map.width, cfg.map.height = args.width, args.height
+    try:
+        stages = stages_of(args.format, args.data, args.rescan, args.stride)
+    except (ValueError, FileNotFoundError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    stages = [(n, _checked(fr, args.perception)) for n, fr in stages]
+    dsg = DSG(cfg)
+    if args.resume_map:
+        from dsg_env.mapping.io import load_map
+
+        dsg.map = load_map(args.resume_map)
+        dsg.historical = None
+    try:
+        run_sequence(stages, dsg, Path(args.out), relations=not args.no_relations,
+                     log=lambda s: print(s, file=sys.stderr))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}: scene_graph_*.json, changes_*.json, map/, run.json")
+    return 0
