@@ -1,6 +1,7 @@
 """The benchmark runner end to end on a tiny generated Dyn-THOR dataset: tables, cache, resume."""
 
 import json
+
 import pytest
 
 from dsg_env.bench import BenchConfig, run_benchmark, write_report
