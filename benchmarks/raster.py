@@ -11,7 +11,10 @@ numba's NRT alike (tracemalloc sees only numpy's buffers, not torch's or numba's
 
 Targets: fast CPU backend <= 60 ms fwd+bwd at 160x120 with 20k Gaussians, and >= 2.5x faster than
 the torch reference (every row). Shared cores make wall times noisy: the load average is printed,
-and the process CPU time per call (all threads) beside each wall time.
+and the process CPU time per call (all threads) beside each wall time. When other jobs keep the
+cores busy, two-thread runs stall in torch's (and numba's) thread pools: at load ~8 on 2 cores,
+160x120/20k took ~1.7 s wall with ``--threads 2`` but 0.14 s with ``--threads 1`` (the same code), so
+compare against a ``--threads 1`` run before reading a slow table as a regression.
 
 Run: ``python benchmarks/raster.py [--threads 2] [--repeats 5] [--sizes 160x120,320x240] [--ns 5000,20000,50000]
 [--no-mem]``
