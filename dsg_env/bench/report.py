@@ -93,34 +93,6 @@ def _md_header(result: dict) -> str:
             f"python {platform.python_version()}")
 
 
-def node_metrics_figure(t1: dict):
-    """Bar chart of P / R / F1 / MRR per method (percent)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from dsg_env.eval.tables import NODE_METHOD_NAMES, TABLE1_ORDER
-
-    methods = [m for m in TABLE1_ORDER if m in t1] + [m for m in t1 if m not in TABLE1_ORDER]
-    keys = [("precision", "P"), ("recall", "R"), ("f1", "F1"), ("mrr", "MRR")]
-    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
-    x = np.arange(len(methods))
-    w = 0.2
-    for i, (k, lab) in enumerate(keys):
-        vals = [100 * float(t1[m].get(k, float("nan"))) for m in methods]
-        ax.bar(x + (i - 1.5) * w, vals, w, label=lab)
-    ax.set_xticks(x, [NODE_METHOD_NAMES.get(m, m).replace(" (Full)", "").replace("Ours ", "DSG ") for m in methods],
-                  rotation=15, ha="right", fontsize=8)
-    ax.set_ylabel("%")
-    ax.set_ylim(0, 100)
-    ax.legend(ncol=4, fontsize=8)
-    ax.set_title("Node-level metrics (higher is better; MRR lower is better)", fontsize=9)
-    fig.tight_layout()
-    return fig
-
-
 def write_report(result: dict, out: str | Path) -> dict:
     """Write ``results.json`` (config, backends, records, tables), ``report.md`` and ``node_metrics.png``."""
     out = Path(out)
@@ -133,12 +105,13 @@ def write_report(result: dict, out: str | Path) -> dict:
         "records": slim}))
     write_text_atomic(out / "report.md", rep["markdown"] + "\n")
     write_text_atomic(out / "tables.txt", rep["text"] + "\n")
-    fig = node_metrics_figure(rep["table1"])
-    import io
+    from dsg_env.eval.tables import NODE_METHOD_NAMES, TABLE1_ORDER
+    from dsg_env.viz.common import save_figure
+    from dsg_env.viz.plots import node_metrics_figure
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    from dsg_env.data.io import write_bytes_atomic
-
-    write_bytes_atomic(out / "node_metrics.png", buf.getvalue())
+    t1 = rep["table1"]
+    order = [m for m in TABLE1_ORDER if m in t1] + [m for m in t1 if m not in TABLE1_ORDER]
+    fig = node_metrics_figure({NODE_METHOD_NAMES.get(m, m): t1[m] for m in order},
+                              title="Dyn-THOR node metrics (MRR: lower is better)")
+    save_figure(fig, out / "node_metrics.png", close=True)
     return rep

@@ -120,8 +120,15 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
     import torch
 
-    if os.environ.get("DSG_BENCH_THREADS"):
-        torch.set_num_threads(int(os.environ["DSG_BENCH_THREADS"]))
+    if os.environ.get("DSG_BENCH_THREADS"):  # parallel workers: one thread pool size for torch and numba
+        n = int(os.environ["DSG_BENCH_THREADS"])
+        torch.set_num_threads(n)
+        try:
+            import numba
+
+            numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+        except ImportError:  # pragma: no cover - numba is a core dependency
+            pass
     seq = DynThorSequence(seq_root)
     dsg = DSG(cfg.dsg_config(method))
     t0 = time.perf_counter()

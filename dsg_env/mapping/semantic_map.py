@@ -413,6 +413,7 @@ class SemanticGaussianMap:
         n = self.store.keep(~sel)
         if o is not None:
             self.removed.append({"obj_id": obj_id, "label": o.label, "reason": reason, "stage": self.stage,
-                                 "last_seen": o.last_seen, "n_gaussians": n,
+                                 "last_seen": o.last_seen, "n_gaussians": n, "stage_created": o.stage_created,
+                                 "source_ids": dict(o.source_ids),
                                  "box": aabb_from_points(pts).to_dict() if len(pts) else None})
         return n
