@@ -83,7 +83,8 @@ class ChangeQueryEnv(DynamicSceneEnv):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
                  match_radius: float = 0.5, **overrides):
-        overrides.setdefault("max_steps", 200)
+        if config is None:
+            overrides.setdefault("max_steps", 200)
         super().__init__(config, render_mode=render_mode, **overrides)
         self.match_radius = float(match_radius)
 
