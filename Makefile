@@ -22,6 +22,7 @@ lint: setup
 bench: setup
 	$(PY) benchmarks/sim_throughput.py
 	$(PY) benchmarks/raster.py
+	$(PY) benchmarks/dynthor_gen.py
 
 clean:
 	rm -rf $(OUT) .pytest_cache
