@@ -19,7 +19,7 @@ pytest.importorskip("ipykernel")
 
 NOTEBOOKS = Path(__file__).resolve().parents[2] / "notebooks"
 # notebooks that need more than about a minute on two busy cores run with -m slow
-SLOW = {"02_semantic_gaussian_map.ipynb", "03_change_detection.ipynb", "05_agents.ipynb"}
+SLOW = {"02_semantic_gaussian_map.ipynb", "03_change_detection.ipynb"}
 CELL_TIMEOUT_S = 600
 
 
