@@ -111,7 +111,10 @@ def _edge_triples(graph) -> list[tuple[str, str, str]]:
 def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchConfig) -> tuple[dict, dict, object]:
     """Node and edge metrics of one final scene graph against the sequence's last stage."""
     gt = seq.gt_graph(-1, observed_only=cfg.observed_only)
-    nm = evaluate_nodes(pred_objects_from_graph(pred_graph, points=points), gt_objects_from_graph(gt), cfg.eval)
+    # a method that culls nothing keeps the objects it flagged Missing in its map: they count as predictions
+    keep_flagged = not METHODS[pred_graph.meta.get("method", "dsg")].remove
+    preds = pred_objects_from_graph(pred_graph, points=points, include_missing=keep_flagged)
+    nm = evaluate_nodes(preds, gt_objects_from_graph(gt), cfg.eval)
     em = evaluate_edges(_edge_triples(pred_graph), _edge_triples(gt), nm, cfg.eval)
     return nm.to_dict(), em.to_dict(), nm
 

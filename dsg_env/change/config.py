@@ -13,7 +13,7 @@ class CurrentViewConfig:
       - ``min_in_frustum``: at least this fraction of the object's Gaussian means project into the
         image in front of the camera (a half-seen object cannot be judged);
       - ``min_mask_fraction``: the rendered object mask covers at least this fraction of the image
-        (DynamicGSG's 2000 px at 640x480 = 0.0065, scaled to any image size);
+        (0.0016: 30 px at 160x120, 490 px at 640x480; DynamicGSG's own 0.0065 stays in its rule);
       - ``occlusion``: on more than ``max_occluded`` of the mask pixels the observed depth is nearer
         than the rendered object depth by more than ``occlusion_margin`` metres: something stands in
         front of the object, so a low SSIM says nothing about it. (A missing object shows the
@@ -25,11 +25,14 @@ class CurrentViewConfig:
     tau_high: float = 0.9  # paper: tau_high
     tau_low: float = 0.3  # paper: tau_low
     min_in_frustum: float = 0.5
-    min_mask_fraction: float = 2000 / (640 * 480)
+    # DynamicGSG's guard is 2000 px at 640x480 (0.65% of the image); on Dyn-THOR at room scale that skips
+    # every small movable object (an apple at 1.5 m is ~40 px at 160x120), so DSG judges masks from 0.16%.
+    min_mask_fraction: float = 0.0016
     occlusion_margin: float = 0.1
     max_occluded: float = 0.5
     trust_matched: bool = True
-    mask_threshold: float = 0.5
+    vanished_fraction: float = 0.5  # optimised mask under this fraction of the historical one: "vanished"
+    mask_threshold: float = 0.5  # a pixel is in the rendered object mask m_hat when its composited weight >= this
 
 
 @dataclass

@@ -46,6 +46,7 @@ def current_view_check(
     in_frustum: dict[int, float],
     matched: set[int],
     cfg: CurrentViewConfig,
+    reference_pixels: dict[int, int] | None = None,
 ) -> dict[int, ViewCheck]:
     """Judge every object of ``render`` against the observation.
 
@@ -56,6 +57,10 @@ def current_view_check(
         in_frustum: object id -> fraction of its Gaussians inside the frustum.
         matched: ids associated with a detection in this frame.
         cfg: thresholds and guards.
+        reference_pixels: object id -> its mask size rendered from the historical map at this view. An
+            object whose optimised render has shrunk below the size guard while the historical one is
+            large enough was erased by optimising against this frame: it is Uncertain (the optimal
+            view compares the two maps), not skipped.
     """
     H, W = depth.shape
     obs = torch.as_tensor(rgb, dtype=torch.float32) / 255.0
@@ -69,7 +74,12 @@ def current_view_check(
             out[oid] = ViewCheck(oid, None, None, f"only {in_frustum.get(oid, 0.0):.0%} in frustum", n)
             continue
         if n < cfg.min_mask_fraction * H * W:
-            out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n)
+            ref = (reference_pixels or {}).get(oid, 0)
+            if ref >= cfg.min_mask_fraction * H * W and n < cfg.vanished_fraction * ref and oid not in matched:
+                out[oid] = ViewCheck(oid, None, UNCERTAIN, f"vanished from the optimised render ({n} px, "
+                                     f"historically {ref} px)", n)
+            else:
+                out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n)
             continue
         if cfg.trust_matched and oid in matched:
             out[oid] = ViewCheck(oid, None, STABLE, "associated with a detection in this frame", n)

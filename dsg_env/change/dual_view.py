@@ -28,7 +28,8 @@ class ChangeReport:
 
 
 def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int], cfg: ChangeConfig,
-                       skip: set[int] | frozenset = frozenset()) -> dict[int, ViewCheck]:
+                       skip: set[int] | frozenset = frozenset(),
+                       historical: GaussianStore | None = None) -> dict[int, ViewCheck]:
     """Render the map at the keyframe and judge every visible object by Eqs. 5-6."""
     kf = m.keyframes[kf_index]
     W, H = m.config.width, m.config.height
@@ -37,7 +38,13 @@ def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int],
         return {}
     r = m.render(kf.K, kf.T_wc, W, H, object_ids=vis)
     frac = {o: m.in_frustum_fraction(o, kf.K, kf.T_wc, W, H) for o in vis}
-    return current_view_check(r, kf.rgb, kf.depth, frac, matched, cfg.current)
+    ref = None
+    if historical is not None:
+        in_hist = [o for o in vis if bool((historical.obj_ids == o).any())]
+        if in_hist:
+            rh = m.render(kf.K, kf.T_wc, W, H, object_ids=in_hist, store=historical)
+            ref = dict(zip(in_hist, (int(x.sum()) for x in rh.object_masks(cfg.current.mask_threshold)), strict=True))
+    return current_view_check(r, kf.rgb, kf.depth, frac, matched, cfg.current, reference_pixels=ref)
 
 
 def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,
@@ -69,7 +76,7 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     kfi = len(m.keyframes) - 1
     rep = ChangeReport(keyframe=m.keyframes[kfi].index)
     t0 = time.perf_counter()
-    rep.checks = current_view_stage(m, kfi, matched, cfg, skip)
+    rep.checks = current_view_stage(m, kfi, matched, cfg, skip, historical if use_optimal_view else None)
     rep.seconds["current_view"] = time.perf_counter() - t0
     missing = [o for o, c in rep.checks.items() if c.state == MISSING]
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
@@ -87,6 +94,11 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
                 m.remove_object(o, reason="missing (dual-view)" if o in rep.optimal else "missing (current view)")
     rep.missing = missing
     for o, c in rep.checks.items():
-        if c.state in (STABLE, UNCERTAIN) and o in m.objects_by_id and m.objects_by_id[o].state != "appeared":
-            m.objects_by_id[o].state = STABLE
+        ob = m.objects_by_id.get(o)
+        if ob is None or ob.state == "appeared" or o in missing or c.state not in (STABLE, UNCERTAIN):
+            continue
+        # an object found Missing earlier (kept by the no-remove ablation) is Stable again only on positive
+        # evidence: a detection associated with it, or a current-view score above tau_high
+        if ob.state != MISSING or c.state == STABLE:
+            ob.state = STABLE
     return rep

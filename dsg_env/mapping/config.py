@@ -30,6 +30,7 @@ class SeedingConfig:
 
     object_stride: int = 2
     background_stride: int = 4
+    small_object_fraction: float = 0.0  # masks under this fraction of the image seed at stride 1 (0: off; see note)
     scale_factor: float = 0.7  # isotropic scale = factor * stride * depth / fx (one pixel footprint)
     init_opacity: float = 0.9
     min_depth: float = 0.1

@@ -281,7 +281,8 @@ class SemanticGaussianMap:
             if det_pts is not None:
                 self._grow_cloud(self.objects_by_id[oid], det_pts[i])
             labels[m] = oid
-            self._seed(f, seed, oid, cfg.seeding.object_stride)
+            small = int(m.sum()) < cfg.seeding.small_object_fraction * W * H  # small objects: every pixel seeds
+            self._seed(f, seed, oid, 1 if small else cfg.seeding.object_stride, footprint=cfg.seeding.object_stride)
         for i in order:  # best views once every detection of the frame is labelled
             oid = res.matches[i] if res.matches[i] is not None else rep.created[int(i)]
             self._update_best_view(oid, f, masks[i], labels)
@@ -317,14 +318,15 @@ class SemanticGaussianMap:
         if o.best_view is None or area > o.best_view.area:
             o.best_view = BestView(f.index, area, f.rgb, mask.copy(), labels.copy())
 
-    def _seed(self, f: Frame, mask: np.ndarray, oid: int, stride: int) -> None:
+    def _seed(self, f: Frame, mask: np.ndarray, oid: int, stride: int, footprint: int | None = None) -> None:
+        """Back-project every ``stride``-th masked pixel; Gaussians sized for a ``footprint``-pixel spacing."""
         s = self.config.seeding
         depth = np.where((f.depth >= s.min_depth) & (f.depth <= s.max_depth), f.depth, 0.0)
         pts, pix = backproject(depth, f.K, f.T_wc, mask=mask, stride=stride, return_pixels=True)
         if len(pts) == 0:
             return
         z = depth[pix[:, 0], pix[:, 1]]
-        scales = s.scale_factor * stride * z / f.K[0, 0]
+        scales = s.scale_factor * max(stride, footprint or stride) * z / f.K[0, 0]
         colors = f.rgb[pix[:, 0], pix[:, 1]].astype(np.float32) / 255.0
         self.store.append(pts, scales, colors, oid, opacity=s.init_opacity)
 

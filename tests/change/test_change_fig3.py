@@ -28,9 +28,14 @@ def _frames():
 
 
 def _cfg(method):
-    cfg = DSGConfig(method=method, map=MapConfig(width=W, height=H),
-                    change=ChangeConfig(current=CurrentViewConfig(trust_matched=False)))
+    # DSG gets DynamicGSG's size guard and mask threshold here, so both judge the same objects and the
+    # difference is the update rule alone (render before vs optimise then render + the optimal view)
+    cur = CurrentViewConfig(trust_matched=False, min_mask_fraction=2000 / (640 * 480), mask_threshold=0.5)
+    cfg = DSGConfig(method=method, map=MapConfig(width=W, height=H), change=ChangeConfig(current=cur))
     cfg.map.optim.iterations = 4
+    # seeds at the normal stride: with stride-1 seeding of small masks the noisy-depth seeds are so dense that
+    # 4 iterations leave the Box's optimised current view at SSIM 0.27, and DSG removes it as well
+    cfg.map.seeding.small_object_fraction = 0.0
     return cfg
 
 
