@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Sequence
@@ -294,7 +295,8 @@ def run_benchmark(
     else:
         env = {"DSG_BENCH_THREADS": str(max(1, (os.cpu_count() or 1) // workers))}
         os.environ.update(env)
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: forking a process whose OpenMP / torch thread pools are running can crash the child
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             futs = [pool.submit(_worker, t) for t in tasks]
             for fu in as_completed(futs):
                 done(fu.result())
