@@ -323,19 +323,6 @@ def split_of(seed: int) -> str:
 # ---------------------------------------------------------------------------------------------
 # Generation
 # ---------------------------------------------------------------------------------------------
-def _snapshot(scene) -> dict:
-    return {o.object_id: (o.pos.copy(), o.yaw, o.parent, o.parent_inside) for o in scene.objects
-            if o.category == "small"}
-
-
-def _restore(scene, state: dict) -> None:
-    for oid, (pos, yaw, parent, inside) in state.items():
-        o = scene.get(oid)
-        o.set_pose(pos, yaw)
-        o.parent, o.parent_inside = parent, inside
-    scene.version += 1
-
-
 def _place_seen(points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_wc: np.ndarray, frac: float) -> bool:
     """An (empty) place is in view: ``frac`` of its points project into the image and the rendered
     depth there is not in front of them."""
@@ -417,7 +404,7 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     clean = Renderer(rcfg)
     K = clean.K.copy()
     npts = int(cfg.points_per_object)
-    state1 = _snapshot(sc)
+    state1 = sc.layout_state()
     objs1 = {o.object_id: o for o in sim.objects()}
     pts1 = {oid: sim.object_points(oid, npts, seed=0) for oid, o in objs1.items() if not o.structural}
     cs1 = CompiledScene(sc)
@@ -429,7 +416,7 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     result = None
     log = []
     for attempt in range(int(cfg.max_attempts)):
-        _restore(sc, state1)
+        sc.apply_layout(state1)
         rels = reloc.relocate_random(sc, np.random.default_rng([int(cfg.seed), int(seed), 2, attempt]), n_rel,
                                      reachable_xy=reach[:, :2], exclude_ids=sorted(excluded))
         if n_rel > 0 and not rels:

@@ -91,14 +91,6 @@ def cmd_render(args) -> int:
     return 0
 
 
-def _apply(scene, state: dict) -> None:
-    for oid, (pos, yaw, parent, inside) in state.items():
-        o = scene.get(oid)
-        o.set_pose(pos, yaw)
-        o.parent, o.parent_inside = parent, inside
-    scene.version += 1
-
-
 def cmd_relocate(args) -> int:
     from dsg_env.sim.builtin.renderer import CompiledScene
     from dsg_env.sim.relocation import relocate_random
@@ -109,27 +101,22 @@ def cmd_relocate(args) -> int:
     sim = _sim(args)
     scene = sim.scene
 
-    def snapshot(ids):
-        return {i: (scene.get(i).pos.copy(), scene.get(i).yaw, scene.get(i).parent, scene.get(i).parent_inside)
-                for i in ids}
-
-    all_small = [o.object_id for o in scene.objects if o.category == "small"]
-    before_state = snapshot(all_small)
+    before_state = scene.layout_state()
     cs_before = CompiledScene(scene)
     moves = relocate_random(scene, np.random.default_rng(args.relocation_seed), args.num,
                             reachable_xy=sim.reachable_positions()[:, :2])
     if not moves:
         raise SystemExit("no object could be relocated in this scene")
-    after_state = snapshot(all_small)
+    after_state = scene.layout_state()
     cs_after = CompiledScene(scene)
     iid = {o.object_id: o.instance_id for o in scene.objects}
     targets = {iid[m.object_id] for m in moves}
     pos, yaw, h = best_view(sim, target_ids=targets, compiled=[cs_before, cs_after])
     sim.step("Teleport", position=pos, yaw_deg=yaw, horizon=h)
     after = sim.frame()
-    _apply(scene, before_state)
+    scene.apply_layout(before_state)
     before = sim.render_pose(sim.camera_pose())
-    _apply(scene, after_state)
+    scene.apply_layout(after_state)
     info = sim.room_info()
     occ = info.occupancy
     extent = (0.0, occ.shape[1] * info.occupancy_resolution, 0.0, occ.shape[0] * info.occupancy_resolution)

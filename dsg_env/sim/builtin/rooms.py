@@ -146,6 +146,19 @@ class Scene:
                 return o
         raise KeyError(f"Object ID {object_id} appears to be invalid (not in this scene)")
 
+    def layout_state(self) -> dict:
+        """Poses and supports of the small (movable) objects, to undo a relocation with :meth:`apply_layout`."""
+        return {o.object_id: (o.pos.copy(), o.yaw, o.parent, o.parent_inside) for o in self.objects
+                if o.category == "small"}
+
+    def apply_layout(self, state: dict) -> None:
+        """Put the objects of a :meth:`layout_state` back where it recorded them."""
+        for oid, (pos, yaw, parent, inside) in state.items():
+            o = self.get(oid)
+            o.set_pose(pos, yaw)
+            o.parent, o.parent_inside = parent, inside
+        self.version += 1
+
     def next_instance_id(self) -> int:
         return 1 + max((o.instance_id for o in self.objects), default=0)
 
