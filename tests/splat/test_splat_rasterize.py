@@ -209,7 +209,7 @@ def test_empty_and_behind_camera_render_background(backend, mode):
         if mode != "ED":
             assert torch.equal(render[..., :3], bg[:, None, None, :].expand(2, 14, 20, 3))
         if mode != "RGB":
-            assert float(render[..., -1].abs().max()) == 0.0
+            assert float(render[..., -1].detach().abs().max()) == 0.0
         assert meta["radii"].shape == (2, t["means"].shape[0]) and not bool((meta["radii"] > 0).any())
         render.sum().backward()  # gradients exist (zero) and nothing crashes
         if t["means"].numel():
