@@ -1,8 +1,8 @@
 """Fast CPU backend: tiled front-to-back compositing with hand-written numba forward/backward kernels.
 
-The projection (EWA, 2D covariance, conic) stays in torch (``_torch_ref.project_gaussians``,
-differentiable by autograd, so gradients reach means, quats, scales and viewmats); only the
-compositing runs here, inside :class:`_RasterizeToPixels` (a ``torch.autograd.Function``).
+The projection (EWA, 2D covariance, conic) is the fused kernel pair of ``_cpu_project.py``
+(``_torch_ref.project_gaussians`` by autograd when ``Ks`` requires grad); the compositing runs
+here, inside :class:`_RasterizeToPixels` (a ``torch.autograd.Function``).
 
 Layout: the image is cut into ``tile_size`` square tiles; each tile holds the ids of the Gaussians
 whose footprint box meets it, front to back (binning walks the Gaussians in depth order). A tile is
@@ -10,7 +10,8 @@ one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels o
 only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
 walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
 one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
-Arithmetic inside the kernels is float64. Kernels are compiled once per machine (``cache=True``).
+Arithmetic inside the kernels is float64 (``fastmath``: reassociation only changes the last bits;
+the tests hold it to the reference at 1e-9 in float64). Kernels are compiled once per machine (``cache=True``).
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
     return offsets, ids
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
              alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
     K = colors.shape[2]
@@ -87,6 +88,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
         acc = np.zeros((npix, K))
         done = np.zeros(npix, np.bool_)
         lst = np.zeros(npix, np.int32)
+        col = np.empty(K)
         ndone = 0
         start = offsets[job]
         for j in range(start, offsets[job + 1]):
@@ -103,6 +105,8 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
+            for k in range(K):
+                col[k] = colors[c, g, k]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
             sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
             for py in range(by0, by1):
@@ -126,7 +130,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
                         continue
                     w = alpha * trans[p]
                     for k in range(K):
-                        acc[p, k] += colors[c, g, k] * w
+                        acc[p, k] += col[k] * w
                     trans[p] = next_t
                     lst[p] = j - start + 1
         for py in range(py0, py1):
@@ -138,7 +142,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
                 last[c, py, px] = lst[p]
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
               alpha_min, t_final, last, v_out, v_alpha, g_pairs):  # pragma: no cover - numba
     K = colors.shape[2]
@@ -172,6 +176,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                     vo[p, k] = v_out[c, py, px, k]
         start = offsets[job]
         gcol = np.empty(K)
+        col_g = np.empty(K)
         for jj in range(max_last - 1, -1, -1):
             j = start + jj
             g = ids[j]
@@ -194,6 +199,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
             go = 0.0
             for k in range(K):
                 gcol[k] = 0.0
+                col_g[k] = colors[c, g, k]
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
@@ -215,7 +221,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                     fac = alpha * tp
                     v_a = tfin[p] * ra * va[p]  # d(1 - T_final)/d alpha
                     for k in range(K):
-                        col = colors[c, g, k]
+                        col = col_g[k]
                         gcol[k] += fac * vo[p, k]
                         v_a += (col * tp - buf[p, k] * ra) * vo[p, k]
                         buf[p, k] += col * fac
@@ -237,7 +243,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                 g_pairs[j, 6 + k] = gcol[k]
 
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _reduce_pairs(g_pairs, offsets, ids, n_cams, n_gauss):  # pragma: no cover - numba
     per_cam = (offsets.shape[0] - 1) // n_cams
     out = np.zeros((n_cams, n_gauss, g_pairs.shape[1]))
@@ -333,8 +339,10 @@ def rasterize_cpu(
 
 def warmup() -> None:
     """Compile (or load from the numba cache) the kernels for float32 and float64 on a tiny scene."""
+    from dsg_env.splat._cpu_project import warmup as warmup_projection
     from dsg_env.splat._torch_ref import project_gaussians
 
+    warmup_projection()
     for dtype in (torch.float32, torch.float64):
         means = torch.tensor([[0.0, 0.0, 2.0]], dtype=dtype, requires_grad=True)
         quats = torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=dtype)

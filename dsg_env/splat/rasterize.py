@@ -186,8 +186,14 @@ def rasterization(
         meta.update(backend="gsplat", width=width, height=height, n_cameras=C, render_mode=render_mode)
         return render, alphas, meta
 
-    proj = project_gaussians(means, quats, scales, opacities, viewmats, Ks, width, height,
-                             near_plane, far_plane, eps2d, truncate)
+    if used == "cpu" and not Ks.requires_grad:
+        from dsg_env.splat._cpu_project import project_cpu
+
+        proj = project_cpu(means, quats, scales, opacities, viewmats, Ks, width, height, near_plane,
+                           far_plane, eps2d, truncate)
+    else:
+        proj = project_gaussians(means, quats, scales, opacities, viewmats, Ks, width, height,
+                                 near_plane, far_plane, eps2d, truncate)
     feats = colors if colors.dim() == 3 else colors[None].expand(C, N, colors.shape[-1])
     if render_mode in ("D", "ED"):
         feats = proj.depths[..., None]
