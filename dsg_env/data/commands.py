@@ -25,6 +25,8 @@ def add_parser(subparsers) -> None:
     g.add_argument("--num-sequences", type=int, default=None,
                    help="first N seeds of the split (default: the preset's, 20 full / 4 small)")
     g.add_argument("--keyframes", type=int, default=None, help="keyframes per stage (default: the preset's)")
+    g.add_argument("--size", default=None, metavar="WxH",
+                   help="image size, e.g. 320x240 (default: the preset's, 640x480 full / 160x120 small)")
     g.add_argument("--seed", type=int, default=0, help="base seed mixed into every sequence (default 0)")
     g.add_argument("--workers", type=int, default=1, help="parallel sequence workers (processes)")
     g.add_argument("--no-fsync", action="store_true", help="skip fsync before each rename (faster, less crash safe)")
@@ -49,6 +51,11 @@ def cmd_dynthor(args) -> int:
     if args.num_sequences is not None:
         over["num_sequences"] = int(args.num_sequences)
     try:
+        if args.size is not None:
+            w, sep, h = args.size.lower().partition("x")
+            if not (sep and w.isdigit() and h.isdigit()):
+                raise ValueError(f"--size must look like 320x240, got {args.size!r}")
+            over["width"], over["height"] = int(w), int(h)
         cfg = preset_config(preset, **over)
         seeds = split_seeds(args.split, args.seeds, cfg.num_sequences)
     except ValueError as e:

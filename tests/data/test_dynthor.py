@@ -484,3 +484,15 @@ def test_interrupted_generation_resumes_to_the_same_bytes(tiny, tmp_path, monkey
     res = generate_dataset(out, tiny_config(), seeds=SEEDS, progress=False)
     assert res["skipped"] == [sequence_name(SEEDS[0])]
     assert _tree(out) == _tree(tiny)
+
+
+def test_cli_size_option(tmp_path):
+    from dsg_env.cli import main
+
+    out = tmp_path / "sized"
+    assert main(["data", "dynthor", "--small", "--size", "96x72", "--out", str(out), "--seeds", "3:4",
+                 "--keyframes", "6", "--quiet", "--no-fsync"]) == 0
+    seq = DynThorSequence(out / sequence_name(3))
+    assert (seq.width, seq.height) == (96, 72) and seq.frame(0, 0).rgb.shape == (72, 96, 3)
+    with pytest.raises(SystemExit, match="--size must look like"):
+        main(["data", "dynthor", "--small", "--size", "big", "--out", str(tmp_path / "x"), "--quiet"])
