@@ -51,6 +51,25 @@ def timing_table(timing: dict) -> str:
     return "\n".join(lines)
 
 
+AUDIT_KEYS = ("relocated_mapped", "relocated_culled", "stable_mapped", "stable_culled", "stable_lost")
+
+
+def audit_table(records: list[dict]) -> str:
+    """Change detection traced to ground truth (sums over sequences; see ``runner.relocation_audit``)."""
+    acc: dict[str, dict] = {}
+    for r in records:
+        a = (r.get("changes") or {}).get("audit")
+        if a:
+            t = acc.setdefault(r["method"], dict.fromkeys(AUDIT_KEYS, 0))
+            for k in AUDIT_KEYS:
+                t[k] += a[k]
+    head = "Method".ljust(16) + "".join(k.rjust(18) for k in AUDIT_KEYS)
+    lines = [head, "-" * len(head)]
+    for m, t in acc.items():
+        lines.append(m.ljust(16) + "".join(str(t[k]).rjust(18) for k in AUDIT_KEYS))
+    return "\n".join(lines) if acc else "(no source ids: the audit needs oracle perception)"
+
+
 def build_report(result: dict) -> dict:
     """Pool the records of :func:`dsg_env.bench.runner.run_benchmark` into tables and summaries."""
     recs = result["records"]
@@ -67,6 +86,7 @@ def build_report(result: dict) -> dict:
         breakdown_table(nodes, "nodes", key_header="Sequence", caption="Node metrics per sequence"),
         breakdown_table(by_kind_e, "edges", key_header="Room kind", caption="Edge metrics per room kind"),
         "Time per keyframe (mapping + change detection; seconds)\n" + timing_table(timing),
+        "Change detection traced to ground truth (objects, summed over sequences)\n" + audit_table(recs),
     ])
     md = "\n\n".join([
         "# Dyn-THOR benchmark", _md_header(result),
@@ -75,6 +95,7 @@ def build_report(result: dict) -> dict:
         breakdown_table(nodes, "nodes", key_header="Sequence", fmt="markdown"),
         breakdown_table(by_kind_e, "edges", key_header="Room kind", fmt="markdown"),
         "## Time per keyframe (s)\n\n```\n" + timing_table(timing) + "\n```",
+        "## Change detection traced to ground truth\n\n```\n" + audit_table(recs) + "\n```",
         "![node metrics](node_metrics.png)",
     ])
     return {"table1": t1, "table3": t3, "nodes_per_sequence": nodes, "edges_per_sequence": edges,

@@ -161,7 +161,7 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     record = {
         "sequence": seq.name, "kind": seq.kind, "scene": seq.scene, "method": method,
         "nodes": nodes, "edges": edges,
-        "changes": _change_summary(dsg),
+        "changes": {**_change_summary(dsg), "audit": relocation_audit(dsg, seq)},
         "timing": {"mapping_s": t_map, "relations_s": t_rel, "stages": per_stage,
                    "keyframes": sum(s["keyframes"] for s in per_stage),
                    "per_keyframe_s": t_map / max(1, sum(s["keyframes"] for s in per_stage)),
@@ -178,6 +178,50 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
         record["edges_novisual"] = edges2
         record["graph_novisual"] = g2.to_json()
     return record
+
+
+def relocation_audit(dsg: DSG, seq: DynThorSequence) -> dict | None:
+    """Which map objects change detection culled, traced to ground truth through the detections' source ids.
+
+    A stage-1 map object belongs to the ground-truth object that most of its detections came from
+    (oracle perception records the instance id; a detector without source ids gives ``None``).
+    ``relocated_mapped``: relocated objects with an old (stage-1) map instance; ``relocated_culled``:
+    those with an old instance removed (or flagged Missing by a method that removes nothing).
+    ``stable_culled``: unmoved objects with a stage-1 instance culled; ``stable_lost``: unmoved objects
+    left with no map object at all because of it (over-segmented fragments culled while the object
+    survives count only in ``stable_culled``).
+    """
+    inst = seq.instance_ids
+
+    def owner(source_ids) -> str | None:
+        if not source_ids:
+            return None
+        sid = max(source_ids.items(), key=lambda kv: kv[1])[0]
+        if isinstance(sid, str) and not sid.lstrip("-").isdigit():
+            return sid  # the oracle records objectIds
+        return inst.get(int(sid))
+
+    moved = {r["objectId"] for r in seq.relocations}
+    old: dict[str, list[bool]] = {}  # gt id -> culled flag of each stage-1 instance
+    kept_any: set[str] = set()
+    for o in dsg.map.objects_by_id.values():
+        g = owner(dict(o.source_ids))
+        if g is None:
+            continue
+        kept_any.add(g)
+        if o.stage_created == 0:
+            old.setdefault(g, []).append(o.state == "missing")
+    for r in dsg.map.removed:
+        g = owner(r.get("source_ids"))
+        if g is not None and r.get("stage_created", 0) == 0:
+            old.setdefault(g, []).append(True)
+    if not old:
+        return None
+    culled = {g for g, flags in old.items() if any(flags)}
+    return {"relocated": len(moved), "relocated_mapped": len(moved & set(old)),
+            "relocated_culled": len(moved & culled), "stable_mapped": len(set(old) - moved),
+            "stable_culled": len(culled - moved),
+            "stable_lost": len({g for g in culled - moved if g not in kept_any})}
 
 
 def _change_summary(dsg: DSG) -> dict:

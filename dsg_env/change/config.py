@@ -32,7 +32,7 @@ class CurrentViewConfig:
     max_occluded: float = 0.5
     trust_matched: bool = True
     vanished_fraction: float = 0.5  # optimised mask under this fraction of the historical one: "vanished"
-    mask_threshold: float = 0.5  # a pixel is in the rendered object mask m_hat when its composited weight >= this
+    mask_threshold: float = 0.3  # a pixel is in the rendered object mask m_hat when its composited weight >= this
 
 
 @dataclass
@@ -47,6 +47,12 @@ class OptimalViewConfig:
     lr_translation: float = 0.05
     lr_rotation: float = 0.05
     render_scale: float = 0.5  # L_vis is rendered at this fraction of the map resolution (speed)
+    # Before Eq. 14 the current map is optimised once more on the new keyframe, moving only the uncertain
+    # objects' Gaussians with opacity/colour learning rates scaled by ``refine_lr_scale``. The paper's GPU map
+    # converges on each frame; ours runs 10 CPU iterations, after which a moved object's Gaussians are still
+    # almost intact and the current map renders like the historical one (kettle test: lambda* 0.85-0.92).
+    refine_iterations: int = 20
+    refine_lr_scale: float = 5.0
     min_height: float = 0.3  # camera height range (metres above the floor, z up)
     max_height: float = 2.2
     max_pitch_deg: float = 70.0  # up vector sane: |pitch| limited and roll removed after each step

@@ -56,6 +56,10 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
     if not present:
         return {o: float("nan") for o in uncertain}, None
     vp = search_viewpoint(historical, present, kf.K, W, H, kf.T_wc, cfg.optimal, floor_z, m.config.backend)
+    if cfg.optimal.refine_iterations > 0:  # the current map catches up with the new frame on these objects
+        f = cfg.optimal.refine_lr_scale
+        m.optimize(cfg.optimal.refine_iterations, keyframes=[kf], only=present,
+                   lr_scale={"opacity_logits": f, "color_logits": f})
     before = m.render(kf.K, vp.T_wc, W, H, store=historical)
     after = m.render(kf.K, vp.T_wc, W, H)
     out = {}

@@ -30,7 +30,10 @@ class SeedingConfig:
 
     object_stride: int = 2
     background_stride: int = 4
-    small_object_fraction: float = 0.0  # masks under this fraction of the image seed at stride 1 (0: off; see note)
+    # masks under this fraction of the image (96 px at 160x120) seed at stride 1: a 30-px apple gets ~30
+    # Gaussians, not ~8, and its rendered mask reaches the change-detection size guard. 0.02 densified the
+    # 180-px kettle too, whose Gaussians the revisit then re-painted with the counter (lambda 0.28 -> 0.47).
+    small_object_fraction: float = 0.005
     scale_factor: float = 0.7  # isotropic scale = factor * stride * depth / fx (one pixel footprint)
     init_opacity: float = 0.9
     min_depth: float = 0.1
@@ -53,6 +56,10 @@ class OptimConfig:
     w_depth: float = 0.5
     w_semantic: float = 0.5  # L1 between rendered object channels and the keyframe's object masks
     max_objects_per_render: int = 24  # object channels rendered at once (the rest share "other")
+    # revisits: an earlier-stage object in view that the keyframe did not detect gets a semantic channel with
+    # target zero (negative evidence), so a moved object's Gaussians fade instead of being re-painted
+    absent_objects: bool = True
+    absent_min_in_frustum: float = 0.5  # ... when this fraction of their Gaussians is in the frustum
 
 
 @dataclass

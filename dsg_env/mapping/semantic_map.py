@@ -349,8 +349,16 @@ class SemanticGaussianMap:
             picks = [rest[i] for i in sorted(idx)]
         return [cur, *recent, *picks]
 
-    def optimize(self, iterations: int | None = None, keyframes: list[Keyframe] | None = None) -> list[float]:
-        """Optimise the Gaussians on the current window; returns the loss per iteration."""
+    def optimize(self, iterations: int | None = None, keyframes: list[Keyframe] | None = None,
+                 only: list[int] | None = None, lr_scale: dict[str, float] | None = None) -> list[float]:
+        """Optimise the Gaussians on the current window; returns the loss per iteration.
+
+        Args:
+            iterations: iterations (default: the config's).
+            keyframes: the keyframes to fit (default: the current window).
+            only: object ids whose Gaussians move; every other Gaussian stays fixed (default: all).
+            lr_scale: factors on the learning rates by parameter name (``opacity_logits``, ...).
+        """
         t0 = time.perf_counter()
         cfg = self.config.optim
         iters = cfg.iterations if iterations is None else iterations
@@ -358,23 +366,40 @@ class SemanticGaussianMap:
         if iters <= 0 or not window or len(self.store) == 0:
             return []
         params = self.store.parameters()
-        opt = torch.optim.Adam([
-            {"params": [params["means"]], "lr": cfg.lr_means},
-            {"params": [params["color_logits"]], "lr": cfg.lr_colors},
-            {"params": [params["opacity_logits"]], "lr": cfg.lr_opacity},
-            {"params": [params["log_scales"]], "lr": cfg.lr_scales},
-            {"params": [params["quats"]], "lr": cfg.lr_quats},
-        ])
+        f = lr_scale or {}
+        lrs = {"means": cfg.lr_means, "color_logits": cfg.lr_colors, "opacity_logits": cfg.lr_opacity,
+               "log_scales": cfg.lr_scales, "quats": cfg.lr_quats}
+        opt = torch.optim.Adam([{"params": [params[k]], "lr": lr * f.get(k, 1.0)} for k, lr in lrs.items()])
+        frozen = None
+        if only is not None:
+            frozen = ~torch.isin(self.store.obj_ids, torch.as_tensor(list(only), dtype=self.store.obj_ids.dtype,
+                                                                     device=self.store.device))
         dev = self.store.device
         targets = []
         for kf in window:
             ids = [int(i) for i in np.unique(kf.labels) if i != 0 and int(i) in self.objects_by_id]
-            ids = ids[: self.config.optim.max_objects_per_render]
+            absent: list[int] = []
+            if cfg.absent_objects and self.stage > 0:
+                # negative evidence on a revisit: an earlier-stage object the map renders in this view but the
+                # keyframe did not detect is supervised towards its category's detected pixels (none, when it
+                # moved away; its duplicate's mask, when the detection went to another fragment of it)
+                seen = set(ids)
+                absent = [o for o in self.visible_objects(kf.K, kf.T_wc, self.config.width, self.config.height,
+                                                          min_fraction=cfg.absent_min_in_frustum)
+                          if o not in seen and self.objects_by_id[o].stage_created < self.stage]
+            cap = self.config.optim.max_objects_per_render
+            ids, absent = ids[:cap], absent[: max(0, cap - len(ids))]
             rgb = torch.as_tensor(kf.rgb, dtype=torch.float32, device=dev) / 255.0
             depth = torch.as_tensor(kf.depth, dtype=torch.float32, device=dev)
             lab = torch.as_tensor(kf.labels, device=dev)
             onehot = (lab[..., None] == torch.tensor(ids, device=dev, dtype=lab.dtype)).to(torch.float32) \
                 if ids else torch.zeros(*lab.shape, 0, device=dev)
+            if absent:
+                same = [[i for i in ids if self.objects_by_id[i].label == self.objects_by_id[o].label] or [-1]
+                        for o in absent]
+                onehot = torch.cat([onehot] + [torch.isin(lab, torch.tensor(s_, device=dev, dtype=lab.dtype))
+                                               .to(torch.float32)[..., None] for s_ in same], dim=-1)
+                ids = ids + absent
             targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev)))
         losses = []
         for it in range(iters):
@@ -387,6 +412,10 @@ class SemanticGaussianMap:
                 loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
+            if frozen is not None:  # zero gradients keep Adam's step at exactly zero for a fresh optimiser
+                for k in lrs:
+                    if params[k].grad is not None:
+                        params[k].grad[frozen] = 0.0
             opt.step()
             losses.append(float(loss.detach()))
             self.backend_used = r.backend

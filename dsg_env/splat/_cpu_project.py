@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from dsg_env.splat import _cpu  # noqa: F401  (sets numba's threading-layer priority before any parallel launch)
 from dsg_env.splat._torch_ref import ALPHA_MIN, EXTEND_MAX, Projection
 
 __all__ = ["project_cpu"]

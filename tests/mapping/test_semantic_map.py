@@ -126,3 +126,51 @@ def test_relocated_object_appears_as_new_object_in_stage_two(box_scene):
     boxes = [o for o in m.objects_by_id.values() if o.label == "Box"]
     assert len(boxes) == 2  # the old instance stays until change detection removes it
     assert sorted(o.state for o in boxes) == ["appeared", "stable"]
+
+
+def test_optimize_only_moves_the_named_objects(box_scene):
+    m = build(box_scene, 2)
+    box = next(o for o, ob in m.objects_by_id.items() if ob.label == "Box")
+    before = {k: getattr(m.store, k).clone() for k in ("means", "opacity_logits", "color_logits")}
+    sel = m.store.obj_ids == box
+    m.optimize(iterations=5, keyframes=[m.keyframes[-1]], only=[box], lr_scale={"opacity_logits": 5.0})
+    for k, t in before.items():
+        now = getattr(m.store, k)
+        assert torch.equal(now[~sel], t[~sel]), k  # every other Gaussian is bit-identical
+        assert not torch.equal(now[sel], t[sel]), k
+
+
+def _mask_px(m, oid, T):
+    kf = m.keyframes[-1]
+    r = m.render(kf.K, T, object_ids=[oid])
+    return int(r.object_masks(0.5)[0].sum())
+
+
+def _revisit_without_the_box(absent: bool) -> tuple[int, int, int, int]:
+    from dsg_env.mapping.config import OptimConfig
+
+    from .conftest import BoxScene
+
+    scene = BoxScene()
+    m = build(scene, 3, _cfg(optim=OptimConfig(absent_objects=absent)))
+    box = next(o for o, ob in m.objects_by_id.items() if ob.label == "Box")
+    bin_ = next(o for o, ob in m.objects_by_id.items() if ob.label == "Bin")
+    T = poses(3)[1]
+    start = (_mask_px(m, box, T), _mask_px(m, bin_, T))
+    m.begin_stage()
+    scene.boxes.pop(1)  # the box is taken away
+    scene.build()
+    for i in range(4):
+        f = scene.render(T, 20 + i)
+        m.update(f, detections(f))
+    return (*start, _mask_px(m, box, T), _mask_px(m, bin_, T))
+
+
+def test_absent_object_evidence_on_a_revisit():
+    """A stage-1 object the revisit's keyframes do not detect is pushed out of the render (negative evidence):
+    its mask shrinks more than with the switch off, while the detected bin is treated alike either way."""
+    box0, bin0, box_off, bin_off = _revisit_without_the_box(False)
+    box0_, bin0_, box_on, bin_on = _revisit_without_the_box(True)
+    assert (box0, bin0) == (box0_, bin0_)  # stage 1 is identical: the switch acts on revisits only
+    assert box_on < 0.9 * box_off, (box_off, box_on)
+    assert abs(bin_on - bin_off) <= 0.1 * bin_off, (bin_off, bin_on)
