@@ -34,6 +34,10 @@ def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
     assert saved["config"]["methods"] == ["dsg", "conceptgraphs"] and saved["package_version"]
     assert "TABLE I" in (out / "tables.txt").read_text() and (out / "node_metrics.png").stat().st_size > 1000
     assert "| Method |" in (out / "report.md").read_text()
+    audit = rec["changes"]["audit"]  # oracle perception: culling is traced to ground truth
+    assert audit["relocated"] >= 1 and 0 <= audit["relocated_culled"] <= audit["relocated_mapped"] <= audit["relocated"]
+    assert 0 <= audit["stable_lost"] <= audit["stable_culled"] <= audit["stable_mapped"]
+    assert "relocated_culled" in (out / "tables.txt").read_text()
 
     # rerun: everything comes from the cache, identical numbers
     logs.clear()
@@ -78,3 +82,24 @@ def test_ray_executor_with_a_local_instance(tiny_data, tmp_path):
     pytest.importorskip("ray")
     res = run_benchmark(tiny_data, tmp_path / "r", _cfg(), workers=2, executor="ray", progress=False)
     assert len(res["records"]) == 2
+
+
+def test_relocation_audit_traces_culled_objects_to_ground_truth():
+    from collections import Counter
+    from types import SimpleNamespace as NS
+
+    from dsg_env.bench.runner import relocation_audit
+
+    seq = NS(instance_ids={1: "Mug|a", 2: "Table|b", 3: "Chair|c"},
+             relocations=[{"objectId": "Mug|a"}, {"objectId": "Book|d"}])
+    objs = {10: NS(source_ids=Counter({"Table|b": 5}), stage_created=0, state="stable"),
+            11: NS(source_ids=Counter({"Mug|a": 3}), stage_created=1, state="appeared"),  # the mug's new place
+            12: NS(source_ids=Counter({3: 4, 1: 1}), stage_created=0, state="missing")}  # flagged, kept (no-remove)
+    removed = [{"source_ids": {"Mug|a": 4}, "stage_created": 0},  # the mug's old instance: culled
+               {"source_ids": {"Table|b": 2}, "stage_created": 0}]  # a table fragment; the table survives
+    a = relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)
+    assert a == {"relocated": 2, "relocated_mapped": 1, "relocated_culled": 1, "stable_mapped": 2,
+                 "stable_culled": 2, "stable_lost": 0}
+    objs.pop(12)  # the chair flagged Missing is gone too, with nothing left of it: lost
+    removed.append({"source_ids": {"3": 4}, "stage_created": 0})
+    assert relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)["stable_lost"] == 1
