@@ -41,13 +41,15 @@ def _timing(records: list[dict]) -> dict:
 
 
 def timing_table(timing: dict) -> str:
-    keys = ["perception", "integrate", "optimize", "change", "change.current_view", "change.optimal_view"]
-    head = "Method".ljust(16) + "s/keyframe".rjust(11) + "".join(k.split(".")[-1].rjust(14) for k in keys)
+    keys = ["perception", "integrate", "optimize", "change", "change.current_view", "change.optimal_view",
+            "change.viewpoint_search", "change.refine", "change.rerender"]
+    wd = {k: max(14, len(k.split(".")[-1]) + 2) for k in keys}
+    head = "Method".ljust(16) + "s/keyframe".rjust(11) + "".join(k.split(".")[-1].rjust(wd[k]) for k in keys)
     lines = [head, "-" * len(head)]
     for m, a in timing.items():
         c = a["components_per_keyframe_s"]
         lines.append(m.ljust(16) + f"{a['per_keyframe_s']:11.3f}" + "".join(
-            (f"{c[k]:14.3f}" if k in c else "-".rjust(14)) for k in keys))
+            (f"{c[k]:{wd[k]}.3f}" if k in c else "-".rjust(wd[k])) for k in keys))
     return "\n".join(lines)
 
 

@@ -48,24 +48,35 @@ def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int],
 
 
 def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,
-                       cfg: ChangeConfig, floor_z: float = 0.0) -> tuple[dict[int, float], ViewpointResult | None]:
-    """Search (R*, t*) for the uncertain objects, then compare historical vs current renders (Eq. 14)."""
+                       cfg: ChangeConfig, floor_z: float = 0.0,
+                       seconds: dict[str, float] | None = None) -> tuple[dict[int, float], ViewpointResult | None]:
+    """Search (R*, t*) for the uncertain objects, then compare historical vs current renders (Eq. 14).
+
+    ``seconds`` (optional) receives the time of the viewpoint search, the refinement and the re-render.
+    """
     kf = m.keyframes[kf_index]
     W, H = m.config.width, m.config.height
     present = [o for o in uncertain if bool((historical.obj_ids == o).any())]
     if not present:
         return {o: float("nan") for o in uncertain}, None
+    sec = seconds if seconds is not None else {}
+    t0 = time.perf_counter()
     vp = search_viewpoint(historical, present, kf.K, W, H, kf.T_wc, cfg.optimal, floor_z, m.config.backend)
+    t1 = time.perf_counter()
+    sec["viewpoint_search"] = t1 - t0
     if cfg.optimal.refine_iterations > 0:  # the current map catches up with the new frame on these objects
         f = cfg.optimal.refine_lr_scale
         m.optimize(cfg.optimal.refine_iterations, keyframes=[kf], only=present,
                    lr_scale={"opacity_logits": f, "color_logits": f})
+    t2 = time.perf_counter()
+    sec["refine"] = t2 - t1
     before = m.render(kf.K, vp.T_wc, W, H, store=historical)
     after = m.render(kf.K, vp.T_wc, W, H)
     out = {}
     for o in present:
         mask = render_mask_of(historical, o, kf.K, W, H, vp.T_wc, m.config.backend)
         out[o] = masked_rgb_ssim(before.rgb, after.rgb, mask) if mask.any() else float("nan")  # Eq. 14
+    sec["rerender"] = time.perf_counter() - t2
     return out, vp
 
 
@@ -86,7 +97,7 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
     if uncertain and use_optimal_view and historical is not None:
         t1 = time.perf_counter()
-        rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z)
+        rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z, rep.seconds)
         rep.seconds["optimal_view"] = time.perf_counter() - t1
         for o, lam in rep.optimal.items():
             if np.isfinite(lam) and lam < cfg.current.tau_low:

@@ -32,6 +32,8 @@ def test_relocated_kettle_is_removed_and_reappears(kettle_relocation):
     # the decision came from a change check of a keyframe that looks at the old place
     decided = [r for r in reps if r.change and r.change.missing]
     assert decided and decided[0].keyframe < 9
+    if decided[0].change.optimal:  # the optimal view's three steps are timed
+        assert {"viewpoint_search", "refine", "rerender"} <= set(decided[0].change.seconds)
 
 
 def test_noremove_ablation_keeps_the_old_instance_flagged_missing(kettle_relocation):
