@@ -57,8 +57,9 @@ def make_scene(n: int, width: int, height: int, seed: int = 0):
 
 
 def fwd_bwd(scene, width, height, backend):
-    means, quats, scales, opac, colors, view, K = [t.clone().requires_grad_(t.is_floating_point())
-                                                   for t in scene]
+    # gradients for the Gaussian parameters and the pose increment (not the intrinsics, as in mapping)
+    means, quats, scales, opac, colors = [t.clone().requires_grad_() for t in scene[:5]]
+    view, K = scene[5], scene[6]
     xi = torch.zeros(6, requires_grad=True)
     viewmats = apply_pose_delta(view, xi)
     render, alphas, meta = rasterization(means, quats, scales, opac, colors, viewmats, K, width, height,
