@@ -112,10 +112,10 @@ def rendering_loss(
     l1 = l1_loss(rgb, gt_rgb, mask)
     ds = ssim_loss(rgb, gt_rgb, mask)
     total = (1.0 - cfg.lambda_dssim) * l1 + cfg.lambda_dssim * ds
-    parts = {"l1": float(l1), "dssim": float(ds)}
+    parts = {"l1": float(l1.detach()), "dssim": float(ds.detach())}
     if depth is not None and gt_depth is not None and cfg.depth_weight > 0:
         dl = depth_l1_loss(depth, gt_depth, None if mask is None else mask[..., None].expand_as(depth))
         total = total + cfg.depth_weight * dl
-        parts["depth_l1"] = float(dl)
-    parts["total"] = float(total)
+        parts["depth_l1"] = float(dl.detach())
+    parts["total"] = float(total.detach())
     return total, parts
