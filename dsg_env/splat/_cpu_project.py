@@ -38,6 +38,38 @@ def _rotmat(qw, qx, qy, qz, r):  # pragma: no cover - numba
     r[2, 2] = 1 - 2 * (qx * qx + qy * qy)
 
 
+@nb.njit(inline="always", **_JIT)
+def _camera_mean(views, Ks, means, c, n, width, height, near, far):  # pragma: no cover - numba
+    """Camera-frame mean, depth validity and the clamped x/z, y/z of the EWA Jacobian (gsplat persp_proj).
+
+    Returns ``fx, fy, cx, cy, mx, my, tz, ok, tzs, ux, uy, free_x, free_y``: ``tzs`` is the depth used for
+    division (1 when culled), ``free_x``/``free_y`` say the clamp is inactive (the gradient flows).
+    """
+    fx, fy, cx, cy = Ks[c, 0, 0], Ks[c, 1, 1], Ks[c, 0, 2], Ks[c, 1, 2]
+    tan_x = 0.5 * width / fx
+    tan_y = 0.5 * height / fy
+    lim_xp, lim_xn = (width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x
+    lim_yp, lim_yn = (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y
+    mx = views[c, 0, 0] * means[n, 0] + views[c, 0, 1] * means[n, 1] + views[c, 0, 2] * means[n, 2] + views[c, 0, 3]
+    my = views[c, 1, 0] * means[n, 0] + views[c, 1, 1] * means[n, 1] + views[c, 1, 2] * means[n, 2] + views[c, 1, 3]
+    tz = views[c, 2, 0] * means[n, 0] + views[c, 2, 1] * means[n, 1] + views[c, 2, 2] * means[n, 2] + views[c, 2, 3]
+    ok = tz > near and tz < far
+    tzs = tz if ok else 1.0
+    rx, ry = mx / tzs, my / tzs
+    ux = max(min(rx, lim_xp), -lim_xn)
+    uy = max(min(ry, lim_yp), -lim_yn)
+    return fx, fy, cx, cy, mx, my, tz, ok, tzs, ux, uy, -lim_xn < rx < lim_xp, -lim_yn < ry < lim_yp
+
+
+@nb.njit(inline="always", **_JIT)
+def _cov_column(views, c, rq, scales, n, j):  # pragma: no cover - numba
+    """Column j of the camera-frame ``M = R Rq S`` (the covariance is ``M M^T``)."""
+    m0 = (views[c, 0, 0] * rq[0, j] + views[c, 0, 1] * rq[1, j] + views[c, 0, 2] * rq[2, j]) * scales[n, j]
+    m1 = (views[c, 1, 0] * rq[0, j] + views[c, 1, 1] * rq[1, j] + views[c, 1, 2] * rq[2, j]) * scales[n, j]
+    m2 = (views[c, 2, 0] * rq[0, j] + views[c, 2, 1] * rq[1, j] + views[c, 2, 2] * rq[2, j]) * scales[n, j]
+    return m0, m1, m2
+
+
 @nb.njit(parallel=True, **_JIT)
 def _project_fwd(means, quats, scales, opac, views, Ks, width, height, near, far, eps2d, truncate,
                  means2d, conics, depths, radii, jm, abc):  # pragma: no cover - numba
@@ -49,28 +81,14 @@ def _project_fwd(means, quats, scales, opac, views, Ks, width, height, near, far
         _rotmat(quats[n, 0] / qn, quats[n, 1] / qn, quats[n, 2] / qn, quats[n, 3] / qn, rq)
         o = opac[n]
         for c in range(C):
-            fx, fy, cx, cy = Ks[c, 0, 0], Ks[c, 1, 1], Ks[c, 0, 2], Ks[c, 1, 2]
-            tan_x = 0.5 * width / fx
-            tan_y = 0.5 * height / fy
-            lim_xp, lim_xn = (width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x
-            lim_yp, lim_yn = (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y
-            m = np.empty(3)
-            for i in range(3):
-                m[i] = (views[c, i, 0] * means[n, 0] + views[c, i, 1] * means[n, 1]
-                        + views[c, i, 2] * means[n, 2] + views[c, i, 3])
-            tz = m[2]
-            ok = tz > near and tz < far
-            tzs = tz if ok else 1.0
-            ux = max(min(m[0] / tzs, lim_xp), -lim_xn)
-            uy = max(min(m[1] / tzs, lim_yp), -lim_yn)
-            # camera-frame M = R Rq S, rows of J M (J the clamped EWA Jacobian)
+            fx, fy, cx, cy, m0, m1, tz, ok, tzs, ux, uy, _fx, _fy = _camera_mean(views, Ks, means, c, n, width,
+                                                                                height, near, far)
+            # rows of J M, M = R Rq S the camera-frame covariance factor, J the clamped EWA Jacobian
             a = eps2d
             b = 0.0
             cc = eps2d
             for j in range(3):
-                mj0 = (views[c, 0, 0] * rq[0, j] + views[c, 0, 1] * rq[1, j] + views[c, 0, 2] * rq[2, j]) * scales[n, j]
-                mj1 = (views[c, 1, 0] * rq[0, j] + views[c, 1, 1] * rq[1, j] + views[c, 1, 2] * rq[2, j]) * scales[n, j]
-                mj2 = (views[c, 2, 0] * rq[0, j] + views[c, 2, 1] * rq[1, j] + views[c, 2, 2] * rq[2, j]) * scales[n, j]
+                mj0, mj1, mj2 = _cov_column(views, c, rq, scales, n, j)
                 j0 = fx / tzs * (mj0 - ux * mj2)
                 j1 = fy / tzs * (mj1 - uy * mj2)
                 jm[c, n, 0, j] = j0
@@ -86,8 +104,8 @@ def _project_fwd(means, quats, scales, opac, views, Ks, width, height, near, far
             conics[c, n, 0] = cc / ds
             conics[c, n, 1] = -b / ds
             conics[c, n, 2] = a / ds
-            mx = fx * m[0] / tzs + cx
-            my = fy * m[1] / tzs + cy
+            mx = fx * m0 / tzs + cx
+            my = fy * m1 / tzs + cy
             means2d[c, n, 0] = mx
             means2d[c, n, 1] = my
             depths[c, n] = tz
@@ -117,22 +135,8 @@ def _project_bwd(means, quats, scales, views, Ks, width, height, near, far, jm, 
         _rotmat(qw, qx, qy, qz, rq)
         v_mq = np.zeros((3, 3))  # gradient of Mq = Rq S (world-frame), summed over cameras
         for c in range(C):
-            fx, fy, cx, cy = Ks[c, 0, 0], Ks[c, 1, 1], Ks[c, 0, 2], Ks[c, 1, 2]
-            tan_x = 0.5 * width / fx
-            tan_y = 0.5 * height / fy
-            lim_xp, lim_xn = (width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x
-            lim_yp, lim_yn = (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y
-            m = np.empty(3)
-            for i in range(3):
-                m[i] = (views[c, i, 0] * means[n, 0] + views[c, i, 1] * means[n, 1]
-                        + views[c, i, 2] * means[n, 2] + views[c, i, 3])
-            tz = m[2]
-            ok = tz > near and tz < far
-            tzs = tz if ok else 1.0
-            rx_ = m[0] / tzs
-            ry_ = m[1] / tzs
-            ux = max(min(rx_, lim_xp), -lim_xn)
-            uy = max(min(ry_, lim_yp), -lim_yn)
+            fx, fy, _cx, _cy, m0, m1, tz, ok, tzs, ux, uy, free_x, free_y = _camera_mean(
+                views, Ks, means, c, n, width, height, near, far)
             a, b, cc = abc[c, n, 0], abc[c, n, 1], abc[c, n, 2]  # 2D covariance incl. eps2d
             vA, vB, vC = v_conics[c, n, 0], v_conics[c, n, 1], v_conics[c, n, 2]
             det = a * cc - b * b
@@ -159,9 +163,7 @@ def _project_bwd(means, quats, scales, views, Ks, width, height, near, far, jm, 
             v_f0 = 0.0
             v_f1 = 0.0
             for j in range(3):
-                mj0 = (views[c, 0, 0] * rq[0, j] + views[c, 0, 1] * rq[1, j] + views[c, 0, 2] * rq[2, j]) * scales[n, j]
-                mj1 = (views[c, 1, 0] * rq[0, j] + views[c, 1, 1] * rq[1, j] + views[c, 1, 2] * rq[2, j]) * scales[n, j]
-                mj2 = (views[c, 2, 0] * rq[0, j] + views[c, 2, 1] * rq[1, j] + views[c, 2, 2] * rq[2, j]) * scales[n, j]
+                mj0, mj1, mj2 = _cov_column(views, c, rq, scales, n, j)
                 f0 = fx / tzs
                 f1 = fy / tzs
                 v_f0 += vj0[j] * (mj0 - ux * mj2)
@@ -183,18 +185,18 @@ def _project_bwd(means, quats, scales, views, Ks, width, height, near, far, jm, 
             v_m[1] += v_means2d[c, n, 1] * fy / tzs
             v_tz = v_depths[c, n]
             if ok:
-                v_tz -= (v_means2d[c, n, 0] * fx * m[0] + v_means2d[c, n, 1] * fy * m[1]) / (tzs * tzs)
+                v_tz -= (v_means2d[c, n, 0] * fx * m0 + v_means2d[c, n, 1] * fy * m1) / (tzs * tzs)
                 v_tz -= (v_f0 * fx + v_f1 * fy) / (tzs * tzs)
-                if -lim_xn < rx_ < lim_xp:
+                if free_x:
                     v_m[0] += v_ux / tzs
-                    v_tz -= v_ux * m[0] / (tzs * tzs)
-                if -lim_yn < ry_ < lim_yp:
+                    v_tz -= v_ux * m0 / (tzs * tzs)
+                if free_y:
                     v_m[1] += v_uy / tzs
-                    v_tz -= v_uy * m[1] / (tzs * tzs)
+                    v_tz -= v_uy * m1 / (tzs * tzs)
             else:
-                if -lim_xn < rx_ < lim_xp:
+                if free_x:
                     v_m[0] += v_ux
-                if -lim_yn < ry_ < lim_yp:
+                if free_y:
                     v_m[1] += v_uy
             v_m[2] += v_tz
             # m = R mean + t
