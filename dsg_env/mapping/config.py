@@ -35,6 +35,10 @@ class SeedingConfig:
     # 180-px kettle too, whose Gaussians the revisit then re-painted with the counter (lambda 0.28 -> 0.47).
     small_object_fraction: float = 0.005
     scale_factor: float = 0.7  # isotropic scale = factor * stride * depth / fx (one pixel footprint)
+    # < 1: seed discs facing the camera, this fraction as thick along the viewing ray. Isotropic background
+    # seeds at stride 4 are ~0.2 m blobs that fog a later view from close by: every detection's mask IoU fell to
+    # 0 and a whole frame's objects were created again (kitchen: 75 map objects for 40; 0.2 gives 44).
+    thickness: float = 0.2
     init_opacity: float = 0.9
     min_depth: float = 0.1
     max_depth: float = 8.0

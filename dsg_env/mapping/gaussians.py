@@ -68,8 +68,9 @@ class GaussianStore:
         return torch.sigmoid(self.color_logits)
 
     # -- editing -------------------------------------------------------------------------------
-    def append(self, means, scales, colors, obj_id: int | np.ndarray, opacity: float = 0.9) -> None:
-        """Add Gaussians from activated values (``scales [M,3]`` or ``[M]`` isotropic, ``colors [M,3]`` in [0,1])."""
+    def append(self, means, scales, colors, obj_id: int | np.ndarray, opacity: float = 0.9, quats=None) -> None:
+        """Add Gaussians from activated values (``scales [M,3]`` or ``[M]`` isotropic, ``colors [M,3]`` in [0,1],
+        optional ``quats [M,4]`` wxyz, identity by default)."""
         dev = self.device
         means = torch.as_tensor(np.asarray(means), dtype=torch.float32, device=dev).reshape(-1, 3)
         m = means.shape[0]
@@ -80,8 +81,11 @@ class GaussianStore:
             scales = scales[:, None].expand(m, 3)
         colors = torch.as_tensor(np.asarray(colors), dtype=torch.float32, device=dev).reshape(m, 3)
         ids = torch.as_tensor(np.broadcast_to(np.asarray(obj_id, dtype=np.int64), (m,)).copy(), device=dev)
-        quats = torch.zeros(m, 4, device=dev)
-        quats[:, 0] = 1.0
+        if quats is None:
+            quats = torch.zeros(m, 4, device=dev)
+            quats[:, 0] = 1.0
+        else:
+            quats = torch.as_tensor(np.asarray(quats), dtype=torch.float32, device=dev).reshape(m, 4)
         with torch.no_grad():
             self.means = torch.cat([self.means.detach(), means])
             self.log_scales = torch.cat([self.log_scales.detach(), torch.log(scales.clamp_min(1e-6))])

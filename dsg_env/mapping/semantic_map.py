@@ -328,7 +328,16 @@ class SemanticGaussianMap:
         z = depth[pix[:, 0], pix[:, 1]]
         scales = s.scale_factor * max(stride, footprint or stride) * z / f.K[0, 0]
         colors = f.rgb[pix[:, 0], pix[:, 1]].astype(np.float32) / 255.0
-        self.store.append(pts, scales, colors, oid, opacity=s.init_opacity)
+        quats = None
+        if s.thickness < 1.0:
+            # a disc facing the camera: local z along the viewing ray, thin along it (q turns e_z onto the ray)
+            ray = pts - np.asarray(f.T_wc)[:3, 3]
+            ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-9)
+            ray[ray[:, 2] < 0] *= -1.0  # a disc is symmetric: keep 1 + d_z >= 1
+            quats = np.stack([1.0 + ray[:, 2], -ray[:, 1], ray[:, 0], np.zeros(len(ray))], 1)
+            quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+            scales = scales[:, None] * np.array([1.0, 1.0, s.thickness])
+        self.store.append(pts, scales, colors, oid, opacity=s.init_opacity, quats=quats)
 
     # ------------------------------------------------------------------------------------------
     # optimisation and pruning

@@ -36,6 +36,7 @@ def _cfg(method):
     # seeds at the normal stride: with stride-1 seeding of small masks the noisy-depth seeds are so dense that
     # 4 iterations leave the Box's optimised current view at SSIM 0.27, and DSG removes it as well
     cfg.map.seeding.small_object_fraction = 0.0
+    cfg.map.seeding.thickness = 1.0  # isotropic blobs: the poorer reconstruction the case is built on
     return cfg
 
 

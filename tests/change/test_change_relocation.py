@@ -27,8 +27,14 @@ def test_relocated_kettle_is_removed_and_reappears(kettle_relocation):
     assert len(gone) == 1 and gone[0]["reason"].startswith("missing") and gone[0]["stage"] == 1
     old_center = (np.array(gone[0]["box"]["min"]) + gone[0]["box"]["max"]) / 2
     assert np.linalg.norm(old_center[:2] - k["old"].position[:2]) < 0.25
-    # only the kettle was removed: every other stage-1 object survived the revisit
-    assert [r["label"] for r in d.map.removed] == ["Kettle"]
+    # no unchanged object was lost: anything else culled was a duplicate fragment of an object whose other
+    # stage-1 instance (same ground-truth source) is still in the map
+    for r in d.map.removed:
+        if r["label"] == "Kettle":
+            continue
+        src = max(r["source_ids"].items(), key=lambda kv: kv[1])[0]
+        assert any(o.stage_created == 0 and o.source_ids and o.source_ids.most_common(1)[0][0] == src
+                   for o in d.map.objects_by_id.values()), r
     # the decision came from a change check of a keyframe that looks at the old place
     decided = [r for r in reps if r.change and r.change.missing]
     assert decided and decided[0].keyframe < 9

@@ -174,3 +174,20 @@ def test_absent_object_evidence_on_a_revisit():
     assert (box0, bin0) == (box0_, bin0_)  # stage 1 is identical: the switch acts on revisits only
     assert box_on < 0.9 * box_off, (box_off, box_on)
     assert abs(bin_on - bin_off) <= 0.1 * bin_off, (bin_off, bin_on)
+
+
+def test_seeded_gaussians_are_discs_facing_the_camera(box_scene):
+    from dsg_env.splat._torch_ref import quat_to_rotmat
+
+    m = SemanticGaussianMap(_cfg())
+    f = box_scene.render(poses(1)[0], 0)
+    m.integrate(f, detections(f))
+    R = quat_to_rotmat(m.store.quats.detach().double()).numpy()
+    s = m.store.scales.detach().double().numpy()
+    ray = m.store.means.detach().double().numpy() - f.T_wc[:3, 3]
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    thin = np.argmin(s, axis=1)
+    axis = R[np.arange(len(R)), :, thin]  # the thin axis of each Gaussian, in world coordinates
+    assert np.abs((axis * ray).sum(1)).min() > 0.999  # it lies along the viewing ray
+    np.testing.assert_allclose(s.min(1) / s.max(1), m.config.seeding.thickness, rtol=1e-4)
+    assert m.config.seeding.thickness == 0.2
