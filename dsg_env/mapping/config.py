@@ -51,6 +51,9 @@ class OptimConfig:
 
     iterations: int = 10
     window: int = 3  # the new keyframe + (window - 1) earlier keyframes that overlap it
+    # on a revisit, draw the earlier keyframes from this stage only (Dyn-THOR small, oracle: relocated culled
+    # 7 -> 8 of 10, but 3 stable fragments culled instead of 0; left off)
+    window_current_stage: bool = False
     lr_means: float = 1e-3
     lr_colors: float = 2.5e-2
     lr_opacity: float = 5e-2

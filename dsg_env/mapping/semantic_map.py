@@ -348,6 +348,8 @@ class SemanticGaussianMap:
             return []
         cur = self.keyframes[-1]
         earlier = self.keyframes[:-1]
+        if self.config.optim.window_current_stage:  # a revisit fits only its own frames: earlier ones may be stale
+            earlier = [k for k in earlier if k.stage == cur.stage]
         if not earlier or n <= 1:
             return [cur]
         recent = earlier[-1:]

@@ -191,3 +191,18 @@ def test_seeded_gaussians_are_discs_facing_the_camera(box_scene):
     assert np.abs((axis * ray).sum(1)).min() > 0.999  # it lies along the viewing ray
     np.testing.assert_allclose(s.min(1) / s.max(1), m.config.seeding.thickness, rtol=1e-4)
     assert m.config.seeding.thickness == 0.2
+
+
+@pytest.mark.parametrize("current_only", [False, True])
+def test_window_of_a_revisit(box_scene, current_only):
+    from dsg_env.mapping.config import OptimConfig
+
+    m = build(box_scene, 4, _cfg(optim=OptimConfig(window=3, window_current_stage=current_only, iterations=0)))
+    m.begin_stage()
+    stages = set()
+    for i, T in enumerate(poses(2)):
+        f = box_scene.render(T, 10 + i)
+        m.update(f, detections(f))
+        for _ in range(8):  # the earlier picks are random: draw a few windows
+            stages |= {k.stage for k in m._window()}
+    assert stages == ({1} if current_only else {0, 1})
