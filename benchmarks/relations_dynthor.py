@@ -44,7 +44,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dsg_env import __version__  # noqa: E402
-from dsg_env.bench.runner import BenchConfig, json_safe  # noqa: E402
+from dsg_env.bench.runner import BenchConfig, edge_triples, json_safe  # noqa: E402
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence  # noqa: E402
 from dsg_env.eval.edges import evaluate_edges  # noqa: E402
 from dsg_env.eval.nodes import PredObject, evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph  # noqa: E402
@@ -55,10 +55,6 @@ from dsg_env.relations.objects import objects_from_simulator  # noqa: E402
 from dsg_env.relations.reason import GeometricReasoner, RelationConfig, reason_relations  # noqa: E402
 
 BOX_TOL = 1e-4  # annotations store boxes rounded to 6 decimals
-
-
-def _triples(graph) -> list[tuple[str, str, str]]:
-    return [tuple(t) for t in graph.edges()]
 
 
 def stage_simulator(seq: DynThorSequence, stage: int, width: int, height: int):
@@ -128,7 +124,7 @@ def run_gt(seq: DynThorSequence, stage: int, frames, gt, rcfg: RelationConfig, e
     t_obj = time.perf_counter() - t0
     rels, rep = reason_relations(objs, GeometricReasoner(), RuleDescriber(), rcfg)
     ids = {o.object_id for o in objs}
-    em = evaluate_edges([r.triple() for r in rels], _triples(gt), {i: i for i in ids}, eval_cfg)
+    em = evaluate_edges([r.triple() for r in rels], edge_triples(gt), {i: i for i in ids}, eval_cfg)
     # sanity: the node evaluation's own matching of the GT objects (their surface points) to the GT graph
     nm = evaluate_nodes([PredObject(o.object_id, o.label, points=o.points) for o in objs],
                         gt_objects_from_graph(gt), eval_cfg)
@@ -147,7 +143,7 @@ def run_map(dsg: DSG, seq: DynThorSequence, stage: int, gt, eval_cfg, t_mapping:
     keep_flagged = not METHODS[dsg.config.method].remove
     preds = pred_objects_from_graph(graph, points=dsg.points_by_node(), include_missing=keep_flagged)
     nm = evaluate_nodes(preds, gt_objects_from_graph(gt), eval_cfg)
-    em = evaluate_edges(_triples(graph), _triples(gt), nm, eval_cfg)
+    em = evaluate_edges(edge_triples(graph), edge_triples(gt), nm, eval_cfg)
     return _row(seq, stage, "map", rep.n_objects, rep, em, nm.tp, t_mapping,
                 {"map_nodes": len(graph), "eval_nodes": nm.to_dict() if hasattr(nm, "to_dict") else None})
 

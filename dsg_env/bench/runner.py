@@ -105,7 +105,7 @@ class BenchConfig:
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _edge_triples(graph) -> list[tuple[str, str, str]]:
+def edge_triples(graph) -> list[tuple[str, str, str]]:
     return [tuple(t) for t in graph.edges()]
 
 
@@ -116,7 +116,7 @@ def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchCon
     keep_flagged = not METHODS[pred_graph.meta.get("method", "dsg")].remove
     preds = pred_objects_from_graph(pred_graph, points=points, include_missing=keep_flagged)
     nm = evaluate_nodes(preds, gt_objects_from_graph(gt), cfg.eval)
-    em = evaluate_edges(_edge_triples(pred_graph), _edge_triples(gt), nm, cfg.eval)
+    em = evaluate_edges(edge_triples(pred_graph), edge_triples(gt), nm, cfg.eval)
     return nm.to_dict(), em.to_dict(), nm
 
 
