@@ -30,6 +30,7 @@ __all__ = [
     "look_at",
     "project",
     "unity_to_world",
+    "voxel_downsample",
     "world_to_camera",
     "world_to_unity",
     "yaw_pitch_pose",
@@ -301,6 +302,25 @@ def aabb_from_points(points: np.ndarray) -> AABB:
     if not np.all(np.isfinite(p)):
         raise ValueError("points contain NaN or inf")
     return AABB(p.min(axis=0), p.max(axis=0))
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point per occupied voxel of a grid anchored at the origin: the mean of its points.
+
+    The grid does not move as a cloud grows (open3d's ``voxel_down_sample`` anchors it at the cloud's
+    minimum), so downsampling a growing cloud again keeps every voxel where it was. ``voxel <= 0``
+    returns the points unchanged.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if voxel <= 0 or len(p) == 0:
+        return p
+    ijk = np.floor(p / voxel).astype(np.int64) + (1 << 20)  # 21 bits a coordinate: +-10 km at 1 cm
+    if ijk.min() < 0 or ijk.max() >= (1 << 21):
+        raise ValueError(f"points span more than 2**20 voxels of {voxel} m from the origin")
+    keys = (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    out = np.stack([np.bincount(inv, weights=p[:, k], minlength=len(counts)) for k in range(3)], axis=1)
+    return out / counts[:, None]
 
 
 def box_iou_matrix(mins_a, maxs_a, mins_b, maxs_b) -> np.ndarray:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from dsg_env.bench.runner import NOVISUAL, json_safe
 from dsg_env.data.io import write_json_atomic, write_text_atomic
+from dsg_env.eval.attribution import FP_CAUSES, LOST_CAUSES, aggregate_attributions
 from dsg_env.eval.tables import breakdown_table, summarize, table1, table3
 
 
@@ -72,6 +73,32 @@ def audit_table(records: list[dict]) -> str:
     return "\n".join(lines) if acc else "(no source ids: the audit needs oracle perception)"
 
 
+def attribution_table(records: list[dict]) -> str:
+    """Where each method's F1 goes (sums over sequences; see :mod:`dsg_env.eval.attribution`)."""
+    acc: dict[str, list] = {}
+    for r in records:
+        a = r["nodes"].get("attribution")
+        if a:
+            acc.setdefault(r["method"], []).append(a)
+    if not acc:
+        return "(no attribution in these records)"
+    lost_w = max(len(k) for k in LOST_CAUSES) + 2
+    fp_w = max(len(k) for k in FP_CAUSES) + 2
+    head = ("Method".ljust(16) + "TP".rjust(5) + "".join(k.rjust(lost_w) for k in LOST_CAUSES) + " |"
+            + "".join(k.rjust(fp_w) for k in FP_CAUSES))
+    lines = ["lost true positives (final GT objects not verified) | false positives (predictions verifying nothing)",
+             head, "-" * len(head)]
+    tp = {}
+    for r in records:
+        tp[r["method"]] = tp.get(r["method"], 0) + int(r["nodes"]["tp"])
+    for m, items in acc.items():
+        t = aggregate_attributions(items)
+        lines.append(m.ljust(16) + str(tp.get(m, 0)).rjust(5) + "".join(str(t["lost"][k]).rjust(lost_w)
+                                                                     for k in LOST_CAUSES)
+                     + " |" + "".join(str(t["fp"][k]).rjust(fp_w) for k in FP_CAUSES))
+    return "\n".join(lines)
+
+
 def build_report(result: dict) -> dict:
     """Pool the records of :func:`dsg_env.bench.runner.run_benchmark` into tables and summaries."""
     recs = result["records"]
@@ -89,6 +116,7 @@ def build_report(result: dict) -> dict:
         breakdown_table(by_kind_e, "edges", key_header="Room kind", caption="Edge metrics per room kind"),
         "Time per keyframe (mapping + change detection; seconds)\n" + timing_table(timing),
         "Change detection traced to ground truth (objects, summed over sequences)\n" + audit_table(recs),
+        "Where the node F1 goes (objects, summed over sequences)\n" + attribution_table(recs),
     ])
     md = "\n\n".join([
         "# Dyn-THOR benchmark", _md_header(result),
@@ -98,6 +126,7 @@ def build_report(result: dict) -> dict:
         breakdown_table(by_kind_e, "edges", key_header="Room kind", fmt="markdown"),
         "## Time per keyframe (s)\n\n```\n" + timing_table(timing) + "\n```",
         "## Change detection traced to ground truth\n\n```\n" + audit_table(recs) + "\n```",
+        "## Where the node F1 goes\n\n```\n" + attribution_table(recs) + "\n```",
         "![node metrics](node_metrics.png)",
     ])
     return {"table1": t1, "table3": t3, "nodes_per_sequence": nodes, "edges_per_sequence": edges,

@@ -33,14 +33,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from dsg_env import __version__
+from dsg_env.bench.ceiling import CEILING_METHODS, ORACLE_MAP, oracle_map
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence
 from dsg_env.data.io import read_json, write_json_atomic
+from dsg_env.eval.attribution import attribute_nodes
 from dsg_env.eval.config import EvalConfig
 from dsg_env.eval.edges import evaluate_edges
 from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
 from dsg_env.pipeline import DSG, METHODS, DSGConfig
 
-ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg")
+#: The paper's five rows, then the ``oracle-map`` ceiling (an upper bound printed beside them).
+ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg", ORACLE_MAP)
 NOVISUAL = "dsg-novisual"
 
 
@@ -76,9 +79,9 @@ class BenchConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def validate(self) -> BenchConfig:
-        unknown = [m for m in self.methods if m not in METHODS]
+        unknown = [m for m in self.methods if m not in METHODS and m not in CEILING_METHODS]
         if unknown:
-            raise ValueError(f"unknown method(s) {unknown}; choose from {sorted(METHODS)}")
+            raise ValueError(f"unknown method(s) {unknown}; choose from {sorted(METHODS) + list(CEILING_METHODS)}")
         if not self.methods:
             raise ValueError("no methods to run")
         if self.stride < 1:
@@ -109,21 +112,58 @@ def edge_triples(graph) -> list[tuple[str, str, str]]:
     return [tuple(t) for t in graph.edges()]
 
 
-def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchConfig) -> tuple[dict, dict, object]:
-    """Node and edge metrics of one final scene graph against the sequence's last stage."""
+def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchConfig,
+                   culled_ids: Sequence[str] = ()) -> tuple[dict, dict, object]:
+    """Node and edge metrics of one final scene graph against the sequence's last stage; the node dict
+    carries the loss attribution (:mod:`dsg_env.eval.attribution`) under ``"attribution"``."""
     gt = seq.gt_graph(-1, observed_only=cfg.observed_only)
     # a method that culls nothing keeps the objects it flagged Missing in its map: they count as predictions
-    keep_flagged = not METHODS[pred_graph.meta.get("method", "dsg")].remove
+    method = pred_graph.meta.get("method", "dsg")
+    keep_flagged = method in METHODS and not METHODS[method].remove
     preds = pred_objects_from_graph(pred_graph, points=points, include_missing=keep_flagged)
-    nm = evaluate_nodes(preds, gt_objects_from_graph(gt), cfg.eval)
+    gts = gt_objects_from_graph(gt)
+    nm = evaluate_nodes(preds, gts, cfg.eval)
     em = evaluate_edges(edge_triples(pred_graph), edge_triples(gt), nm, cfg.eval)
-    return nm.to_dict(), em.to_dict(), nm
+    nodes = nm.to_dict()
+    nodes["attribution"] = attribute_nodes(preds, gts, nm, cfg.eval, culled_ids=culled_ids).to_dict()
+    return nodes, em.to_dict(), nm
+
+
+def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
+    """The ``oracle-map`` ceiling on one sequence (:mod:`dsg_env.bench.ceiling`), scored like a method."""
+    from dsg_env.relations.describe import RuleDescriber
+    from dsg_env.relations.objects import RelationObject
+    from dsg_env.relations.reason import GeometricReasoner, reason_relations
+
+    seq = DynThorSequence(seq_root)
+    dcfg = cfg.dsg_config("dsg")
+    t0 = time.perf_counter()
+    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height)
+    t_map = time.perf_counter() - t0
+    # the same geometric reasoner on perfect nodes: Table III's ceiling
+    objs = [RelationObject(nd.id, nd.label, points[nd.id], nd.box, None) for nd in graph.nodes()]
+    rels, report = reason_relations(objs, GeometricReasoner(), RuleDescriber(), dcfg.relations)
+    for r in rels:
+        graph.add_edge(r.subject, r.predicate, r.object, confidence=r.confidence, source=r.source)
+    nodes, edges, _ = evaluate_graph(graph, points, seq, cfg)
+    return {"sequence": seq.name, "kind": seq.kind, "scene": seq.scene, "method": method,
+            "nodes": nodes, "edges": edges, "changes": {"removed": [], "checks": {}, "audit": None},
+            "timing": {"mapping_s": t_map, "relations_s": time.perf_counter() - t0 - t_map, "stages": [],
+                       "keyframes": n, "per_keyframe_s": t_map / max(1, n), "components_s": {}},
+            "relations": {"n_candidates": report.n_candidates, "n_relations": report.n_relations,
+                          "predicates": dict(report.predicates)},
+            "run_info": {"package_version": __version__, "method": method, "config": dcfg.to_dict(),
+                         "perception": dcfg.perception, "rasterizer_backend": None, "reasoner": "geometric",
+                         "describer": "rule"},
+            "graph": graph.to_json()}
 
 
 def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = False) -> dict:
     """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
     import torch
 
+    if method in CEILING_METHODS:
+        return run_ceiling(seq_root, method, cfg)
     if os.environ.get("DSG_BENCH_THREADS"):  # parallel workers: one thread pool size for torch and numba
         n = int(os.environ["DSG_BENCH_THREADS"])
         torch.set_num_threads(n)
@@ -157,11 +197,13 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     rel_report = dsg.last_relation_report
     t_rel = time.perf_counter() - t0 - t_map
     points = dsg.points_by_node()
-    nodes, edges, nm = evaluate_graph(graph, points, seq, cfg)
+    audit = relocation_audit(dsg, seq)
+    nodes, edges, nm = evaluate_graph(graph, points, seq, cfg,
+                                      culled_ids=(audit or {}).get("stable_culled_ids", ()))
     record = {
         "sequence": seq.name, "kind": seq.kind, "scene": seq.scene, "method": method,
         "nodes": nodes, "edges": edges,
-        "changes": {**_change_summary(dsg), "audit": relocation_audit(dsg, seq)},
+        "changes": {**_change_summary(dsg), "audit": audit},
         "timing": {"mapping_s": t_map, "relations_s": t_rel, "stages": per_stage,
                    "keyframes": sum(s["keyframes"] for s in per_stage),
                    "per_keyframe_s": t_map / max(1, sum(s["keyframes"] for s in per_stage)),
@@ -174,7 +216,7 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     if method == "dsg" and cfg.novisual:
         dsg.config.visual_context = False
         g2 = dsg.scene_graph(relations=True)
-        _, edges2, _ = evaluate_graph(g2, points, seq, cfg)
+        _, edges2, _ = evaluate_graph(g2, points, seq, cfg, culled_ids=(audit or {}).get("stable_culled_ids", ()))
         record["edges_novisual"] = edges2
         record["graph_novisual"] = g2.to_json()
     return record
@@ -221,7 +263,8 @@ def relocation_audit(dsg: DSG, seq: DynThorSequence) -> dict | None:
     return {"relocated": len(moved), "relocated_mapped": len(moved & set(old)),
             "relocated_culled": len(moved & culled), "stable_mapped": len(set(old) - moved),
             "stable_culled": len(culled - moved),
-            "stable_lost": len({g for g in culled - moved if g not in kept_any})}
+            "stable_lost": len({g for g in culled - moved if g not in kept_any}),
+            "stable_culled_ids": sorted(culled - moved)}
 
 
 def _change_summary(dsg: DSG) -> dict:

@@ -41,6 +41,7 @@ NODE_METHOD_NAMES: dict[str, str] = {
     "dsg-noremove": "Ours w/o Remove Object",
     "dsg-single": "Ours w/ Single-view Remove",
     "dsg": "Ours w/ Dual-view Remove (Full)",
+    "oracle-map": "Ceiling: oracle map (upper bound)",
 }
 #: Paper row names of Table III.
 EDGE_METHOD_NAMES: dict[str, str] = {
@@ -48,10 +49,13 @@ EDGE_METHOD_NAMES: dict[str, str] = {
     "dynamicgsg": "DynamicGSG",
     "dsg-novisual": "Ours w/o Visual Context",
     "dsg": "Ours w/ Visual Context (Full)",
+    "oracle-map": "Ceiling: oracle map (upper bound)",
 }
 TABLE1_ORDER: tuple[str, ...] = tuple(NODE_METHOD_NAMES)
 TABLE3_ORDER: tuple[str, ...] = tuple(EDGE_METHOD_NAMES)
 BASELINES: frozenset[str] = frozenset({"conceptgraphs", "dynamicgsg"})
+#: Rows that bound what any method can score (printed below a rule, never bold): not the paper's rows.
+CEILINGS: frozenset[str] = frozenset({"oracle-map"})
 
 # (key in the metric dict, header, higher is better, scale)
 _NODE_COLS = (("precision", "P", True, 100.0), ("recall", "R", True, 100.0), ("f1", "F1", True, 100.0),
@@ -149,19 +153,22 @@ def _method_table(results: Mapping[str, Mapping], cols, names: Mapping[str, str]
     cells = {m: [_fmt_value(results[m][k], s) for k, _, _, s in cols] for m in methods}
     best = {}  # best printed value per column (ties at print precision are all bold, as in the paper)
     for c, (_, _, up, _) in enumerate(cols):
-        vals = [float(cells[m][c]) for m in methods if cells[m][c] != "-"]
+        vals = [float(cells[m][c]) for m in methods if cells[m][c] != "-" and m not in CEILINGS]
         if up is not None and vals:
             best[c] = max(vals) if up else min(vals)
     rows: list = []
     bold = []
     prev_baseline = None
+    methods = [m for m in methods if m not in CEILINGS] + [m for m in methods if m in CEILINGS]
     for m in methods:
         is_base = m in BASELINES
-        if prev_baseline is True and not is_base:
+        if (prev_baseline is True and not is_base) or (m in CEILINGS and prev_baseline is not None
+                                                       and rows and rows[-1] is not None):
             rows.append(None)
         prev_baseline = is_base
         rows.append([names.get(m, m)] + cells[m])
-        bold.append([False] + [c in best and v != "-" and float(v) == best[c] for c, v in enumerate(cells[m])])
+        bold.append([False] + [m not in CEILINGS and c in best and v != "-" and float(v) == best[c]
+                               for c, v in enumerate(cells[m])])
     return format_table(header, rows, fmt=fmt, caption=caption, bold=bold)
 
 

@@ -77,6 +77,23 @@ class PruneConfig:
 
 
 @dataclass
+class MergeConfig:
+    """Merging duplicate fragments (:mod:`dsg_env.mapping.merge`; ConceptGraphs' merge step, not in the DSG paper).
+
+    Measured reason: on Dyn-THOR small (oracle perception, 160x120) duplicates of matched objects were
+    the largest class of false positives once node boxes came from their supports (12 of 21 for DSG).
+    """
+
+    enabled: bool = True
+    overlap: float = 0.5  # fraction of the smaller support's points near the other support
+    semantic: float = 0.8  # feature cosine similarity
+    # metres; ConceptGraphs uses 2.5 cm at 640x480, but at 160x120 a pixel spans ~3 cm at 2 m, so two views of
+    # one surface sample points up to a pixel apart
+    radius: float = 0.05
+    every: int = 1  # keyframes between merge passes
+
+
+@dataclass
 class MapConfig:
     """Everything the semantic Gaussian map needs; defaults from the paper where it gives them."""
 
@@ -85,10 +102,18 @@ class MapConfig:
     device: str = "cpu"
     backend: str = "auto"  # rasterizer backend: auto | torch | cpu | gsplat
     max_pose_jump: float = 6.0  # metres between consecutive keyframes of a stage before a frame is rejected
+    # What a node's points (its box, relations, evaluation) are: "support" = the back-projected depth of the
+    # detections associated to the object, voxel-downsampled (a departure from the paper, measured: on Dyn-THOR
+    # small with oracle perception the boxes of the Gaussian means were under half the object's volume for 23 of
+    # 30 lost objects -- the means of a stride-2 seeding at 160x120 are sparse and DBSCAN keeps a fragment);
+    # "gaussians" = the opaque Gaussian means, as the paper's GPU map at 640x480.
+    node_points: str = "support"
+    support_voxel: float = 0.01  # metres; the evaluation's own voxel size (0.01 m)
     association: AssociationConfig = field(default_factory=AssociationConfig)
     seeding: SeedingConfig = field(default_factory=SeedingConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     prune: PruneConfig = field(default_factory=PruneConfig)
+    merge: MergeConfig = field(default_factory=MergeConfig)
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -102,5 +127,6 @@ class MapConfig:
             seeding=SeedingConfig(**d.pop("seeding", {})),
             optim=OptimConfig(**d.pop("optim", {})),
             prune=PruneConfig(**d.pop("prune", {})),
+            merge=MergeConfig(**d.pop("merge", {})),
             **d,
         )

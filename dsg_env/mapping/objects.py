@@ -44,6 +44,7 @@ class MapObject:
     best_view: BestView | None = None
     source_ids: Counter = field(default_factory=Counter)  # GT ids of oracle detections (debugging only)
     cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
+    support: np.ndarray | None = None  # [P, 3] back-projected points of the associated detections (node points)
 
     @property
     def label(self) -> str:

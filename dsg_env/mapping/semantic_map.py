@@ -25,10 +25,11 @@ import cv2
 import numpy as np
 import torch
 
-from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project
+from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project, voxel_downsample
 from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
+from dsg_env.mapping.merge import merge_pairs
 from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
 from dsg_env.perception.detection import Detection, validate_detections
@@ -119,6 +120,7 @@ class SemanticGaussianMap:
         self.keyframes: list[Keyframe] = []
         self._stage_start = 0  # first keyframe of the current stage
         self.removed: list[dict] = []  # history of removed objects (change detection records why)
+        self.merged: list[dict] = []  # duplicate fragments folded into another object (mapping.merge)
         self.stage = 0
         self._next_id = 1
         self._rng = np.random.default_rng(self.config.seed)
@@ -131,6 +133,15 @@ class SemanticGaussianMap:
     def __len__(self) -> int:
         return len(self.objects_by_id)
 
+    def node_points(self, obj_id: int, min_opacity: float = 0.1) -> np.ndarray:
+        """The points a node is evaluated and reasoned on (``MapConfig.node_points``)."""
+        if self.config.node_points == "support":
+            sup = self.objects_by_id[obj_id].support
+            return np.zeros((0, 3)) if sup is None else sup
+        if self.config.node_points != "gaussians":
+            raise ValueError(f"unknown MapConfig.node_points {self.config.node_points!r} (support | gaussians)")
+        return self.object_points(obj_id, min_opacity)
+
     def object_points(self, obj_id: int, min_opacity: float = 0.1) -> np.ndarray:
         sel = self.store.obj_ids == obj_id
         sel &= self.store.opacities.detach() >= min_opacity
@@ -141,7 +152,7 @@ class SemanticGaussianMap:
         out = []
         for oid in sorted(self.objects_by_id):
             o = self.objects_by_id[oid]
-            pts = self.object_points(oid, min_opacity)
+            pts = self.node_points(oid, min_opacity)
             out.append(ObjectInfo(oid, o.label, o.feature, o.n_obs, counts.get(oid, 0), pts,
                                   aabb_from_points(pts) if len(pts) else None, o.first_seen, o.last_seen, o.state))
         return out
@@ -280,6 +291,8 @@ class SemanticGaussianMap:
                 self.objects_by_id[oid].source_ids[d.source_id] += 1
             if det_pts is not None:
                 self._grow_cloud(self.objects_by_id[oid], det_pts[i])
+            if cfg.node_points == "support":
+                self._grow_support(self.objects_by_id[oid], f, m)
             labels[m] = oid
             small = int(m.sum()) < cfg.seeding.small_object_fraction * W * H  # small objects: every pixel seeds
             self._seed(f, seed, oid, 1 if small else cfg.seeding.object_stride, footprint=cfg.seeding.object_stride)
@@ -291,6 +304,13 @@ class SemanticGaussianMap:
         rep.added_gaussians = len(self.store) - before
         self.keyframes.append(Keyframe(f.index, f.rgb, f.depth.astype(np.float32), f.K, np.asarray(f.T_wc),
                                        labels, self.stage))
+        if cfg.merge.enabled and len(self.keyframes) % max(1, cfg.merge.every) == 0:
+            for keep, drop in merge_pairs(self.objects_by_id, cfg.merge):
+                self.merge_objects(keep, drop)
+                for d in (rep.matched, rep.created):
+                    for k, v in d.items():
+                        if v == drop:
+                            d[k] = keep
         rep.seconds = time.perf_counter() - t0
         self.timings["integrate"] += rep.seconds
         return rep
@@ -311,6 +331,16 @@ class SemanticGaussianMap:
         allp = pts if o.cloud is None else np.concatenate([o.cloud, pts])
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(allp))
         o.cloud = np.asarray(pc.voxel_down_sample(self.config.association.point_radius).points)
+
+    def _grow_support(self, o: MapObject, f: Frame, mask: np.ndarray) -> None:
+        """Add a detection's back-projected depth (in the seeding depth range) to the object's support."""
+        s = self.config.seeding
+        valid = mask & (f.depth >= s.min_depth) & (f.depth <= s.max_depth)
+        pts = backproject(f.depth, f.K, f.T_wc, mask=valid)
+        if len(pts) == 0:
+            return
+        allp = pts if o.support is None else np.concatenate([o.support, pts])
+        o.support = voxel_downsample(allp, self.config.support_voxel)
 
     def _update_best_view(self, oid: int, f: Frame, mask: np.ndarray, labels: np.ndarray) -> None:
         o = self.objects_by_id[oid]
@@ -444,6 +474,32 @@ class SemanticGaussianMap:
         for oid in [o for o in self.objects_by_id if counts.get(o, 0) == 0]:
             self.remove_object(oid, reason="pruned: no Gaussians left")
         return n
+
+    def merge_objects(self, keep: int, drop: int) -> None:
+        """Fold object ``drop`` into ``keep``: Gaussians, support, votes, features (Eq. 4 weights), views."""
+        a, b = self.objects_by_id[keep], self.objects_by_id.pop(drop)
+        self.store.relabel(drop, keep)
+        for kf in self.keyframes:
+            kf.labels[kf.labels == drop] = keep
+        for o in (*self.objects_by_id.values(), b):
+            if o.best_view is not None:
+                o.best_view.labels_image[o.best_view.labels_image == drop] = keep
+        f = a.n_obs * a.feature + b.n_obs * b.feature  # Eq. 4 over both objects' observations
+        n = float(np.linalg.norm(f))
+        a.feature = (f / n if n > 0 else a.feature).astype(np.float32)
+        a.n_obs += b.n_obs
+        a.label_votes.update(b.label_votes)
+        a.source_ids.update(b.source_ids)
+        a.first_seen, a.last_seen = min(a.first_seen, b.first_seen), max(a.last_seen, b.last_seen)
+        if b.support is not None:
+            allp = b.support if a.support is None else np.concatenate([a.support, b.support])
+            a.support = voxel_downsample(allp, self.config.support_voxel)
+        if b.cloud is not None:
+            a.cloud = b.cloud if a.cloud is None else np.concatenate([a.cloud, b.cloud])
+        if b.best_view is not None and (a.best_view is None or b.best_view.area > a.best_view.area):
+            a.best_view = b.best_view
+            a.best_view.mask = a.best_view.mask | (a.best_view.labels_image == keep)
+        self.merged.append({"kept": keep, "dropped": drop, "stage": self.stage, "label": b.label})
 
     def remove_object(self, obj_id: int, reason: str, extra_gaussians: torch.Tensor | None = None) -> int:
         """Delete an object and its Gaussians (plus ``extra_gaussians`` [N] bool); record it in ``removed``."""

@@ -99,7 +99,7 @@ def test_relocation_audit_traces_culled_objects_to_ground_truth():
                {"source_ids": {"Table|b": 2}, "stage_created": 0}]  # a table fragment; the table survives
     a = relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)
     assert a == {"relocated": 2, "relocated_mapped": 1, "relocated_culled": 1, "stable_mapped": 2,
-                 "stable_culled": 2, "stable_lost": 0}
+                 "stable_culled": 2, "stable_lost": 0, "stable_culled_ids": ["Chair|c", "Table|b"]}
     objs.pop(12)  # the chair flagged Missing is gone too, with nothing left of it: lost
     removed.append({"source_ids": {"3": 4}, "stage_created": 0})
     assert relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)["stable_lost"] == 1

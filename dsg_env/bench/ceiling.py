@@ -1,0 +1,67 @@
+"""The ``oracle-map`` ceiling: what a perfect map scores on the same inputs a method gets.
+
+Every detection of every keyframe (the run's perception, at the map's resolution and stride) is
+back-projected to world points (:func:`dsg_env.geometry.backproject`, pixel centres at +0.5) and
+associated *perfectly*, by the ground-truth object id the oracle records as ``source_id``. A moved
+object keeps only the points of the stages after its relocation (its old instance is dropped, as a
+perfect change detector would), detections without a source id (spurious blobs) are dropped, and a
+node's label is its detections' top-scored label. The node points then go through the same
+evaluation as every method's, so the node F1 of this map is the ceiling of any map built from
+these detections: it is printed beside Table I as an upper bound, never as one of the paper's rows.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+
+import numpy as np
+
+from dsg_env.data.dynthor import DynThorSequence
+from dsg_env.geometry import aabb_from_points, backproject
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.mapping.semantic_map import resize_frame, resize_mask
+from dsg_env.perception import make_detector
+
+__all__ = ["CEILING_METHODS", "ORACLE_MAP", "oracle_map"]
+
+ORACLE_MAP = "oracle-map"
+CEILING_METHODS: tuple[str, ...] = (ORACLE_MAP,)
+
+
+def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1, width: int = 160,
+               height: int = 120, detector=None) -> tuple[SceneGraph, dict[str, np.ndarray], int]:
+    """The perfect-association map of ``seq`` after its last stage.
+
+    Returns:
+        ``(graph, points, keyframes)``: one node per ground-truth object with detections (node id =
+        the object id), its world points, and the number of keyframes read.
+    """
+    det = detector if detector is not None else make_detector(perception)
+    last = len(seq.stages) - 1  # Dyn-THOR relocates objects between the stages: before the last one
+    moved_at = {r["objectId"]: last for r in seq.relocations}
+    pts: dict[tuple[str, int], list[np.ndarray]] = defaultdict(list)
+    votes: dict[str, Counter] = defaultdict(Counter)
+    n = 0
+    for k, stage in enumerate(seq.stages):
+        for frame in seq.frames(stage, stride=stride):
+            n += 1
+            dets = det.detect(frame)
+            f = resize_frame(frame, width, height)
+            for d in dets:
+                if not d.source_id:
+                    continue
+                p = backproject(f.depth, f.K, f.T_wc, mask=resize_mask(d.mask, width, height))
+                if len(p):
+                    pts[(str(d.source_id), k)].append(p)
+                    votes[str(d.source_id)][d.label] += float(d.score)
+    g = SceneGraph(name=f"{ORACLE_MAP}:{seq.name}", meta={"method": ORACLE_MAP, "perception": perception})
+    points: dict[str, np.ndarray] = {}
+    for oid in sorted(votes):
+        first = moved_at.get(oid, 0)  # a moved object: only what was seen after its relocation
+        chunks = [c for (o, k), cs in pts.items() if o == oid and k >= first for c in cs]
+        if not chunks:
+            continue
+        p = np.concatenate(chunks)
+        points[oid] = p
+        g.add_node(oid, votes[oid].most_common(1)[0][0], state="stable", box=aabb_from_points(p))
+    return g, points, n
