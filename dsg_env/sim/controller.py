@@ -150,25 +150,27 @@ class Controller:
         self._t0 = time.perf_counter()
         self.reset(scene=scene)
 
-    def _make_sim(self):
-        p = self._init
+    def _make_sim(self, p: dict):
         cfg = BuiltinConfig(width=int(p["width"]), height=int(p["height"]), fov=float(p["fieldOfView"]),
                             grid_size=float(p["gridSize"]), rotate_step=float(p["rotateStepDegrees"]),
                             visibility_distance=float(p["visibilityDistance"]), shadows=bool(p["shadows"]))
         return BuiltinSimulator(cfg)
 
     def reset(self, scene: str | None = None, seed: int | None = None, **init_params) -> Event:
-        """(Re)load a scene, optionally changing constructor parameters; returns the Initialize event."""
+        """(Re)load a scene, optionally changing constructor parameters; returns the Initialize event.
+
+        A bad scene name, seed or parameter raises before anything changes: the loaded scene stays.
+        """
         bad = set(init_params) - set(self._init) - _IGNORED_INIT
         if bad:
             raise TypeError(f"reset got unknown parameters {sorted(bad)}")
-        self._init.update({k: v for k, v in init_params.items() if k in self._init})
+        init = {**self._init, **{k: v for k, v in init_params.items() if k in self._init}}
         if scene is None:
             scene = self.simulator.scene_name if self.simulator is not None else "FloorPlan1"
-        if seed is not None:
-            self._seed = seed
-        self.simulator = self._make_sim()
-        self.simulator.reset(scene, self._seed)
+        seed = self._seed if seed is None else seed
+        sim = self._make_sim(init)  # validates the parameters
+        sim.reset(scene, seed)  # validates the scene name and the seed
+        self._init, self._seed, self.simulator = init, seed, sim
         self.last_event = self._event("Initialize", True, "", {"cameraFarPlane": 20.0, "cameraNearPlane": 0.1})
         return self.last_event
 

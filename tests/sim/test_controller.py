@@ -171,3 +171,21 @@ def test_relocation_actions_through_the_facade():
 def test_bad_constructor_arguments(kw, err, msg):
     with pytest.raises(err, match=msg):
         Controller(**{"width": 32, "height": 32, **kw})
+
+
+def test_one_bad_call_does_not_corrupt_the_simulator_facade():
+    """A NaN pose fails without touching the scene; a failed reset keeps the loaded scene and its parameters."""
+    c = Controller(scene="FloorPlan401", width=32, height=24, renderInstanceSegmentation=True)
+    sim = c.simulator
+    small = next(o for o in c.last_event.metadata["objects"] if o["pickupable"])
+    ev = c.step(action="SetObjectPoses", objectPoses=[{"objectId": small["objectId"],
+                                                       "position": {"x": float("nan"), "y": 1.0, "z": 1.0}}])
+    assert not ev.metadata["lastActionSuccess"] and "finite" in ev.metadata["errorMessage"]
+    assert c.step(action="Pass").metadata["lastActionSuccess"]
+    assert ev.get_object(small["objectId"])["position"] == small["position"]
+    for kw in (dict(scene="FloorPlan9999"), dict(scene="FloorPlan1", width=0), dict(scene="FloorPlan1", seed="x")):
+        with pytest.raises(ValueError):
+            c.reset(**kw)
+        assert c.simulator is sim and c.scene_name == "FloorPlan401"
+        ev = c.step(action="MoveAhead")
+        assert ev.frame.shape == (24, 32, 3) and ev.metadata["sceneName"] == "FloorPlan401"

@@ -104,6 +104,49 @@ def test_bad_input_fails_with_a_message(fresh_sim, action, kw, msg):
     np.testing.assert_array_equal(sim.agent_position(), pos)
 
 
+def _layout(sim):
+    return {o.object_id: (o.pos.copy(), o.yaw, o.parent) for o in sim.scene.objects}
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize("pose, msg", [
+    ({"position": {"x": NAN, "y": 1.0, "z": 1.0}}, "finite"),
+    ({"position": {"x": 1.0, "y": INF, "z": 1.0}}, "finite"),
+    ({"position": [1.0, -INF, 1.0]}, "finite"),
+    ({"position": {"x": "left", "y": 1.0, "z": 1.0}}, "numbers"),
+    ({"position": [1000.0, 1000.0, 1.0]}, "outside the room"),
+    ({"position": [2.0, 2.0, -1000.0]}, "outside the room"),
+    ({"position": [2.0, 2.0, 1.0], "yaw_deg": NAN}, "finite"),
+    ({"position": [2.0, 2.0, 1.0], "yaw_deg": "north"}, "number"),
+    ({"position": [2.0, 2.0, 1.0], "rotation": {"y": INF}}, "finite"),
+])
+def test_one_bad_call_does_not_corrupt_the_simulator(fresh_sim, pose, msg):
+    """A bad pose fails before anything moves (all poses of the call are checked first), and the
+    simulator keeps working; a failed reset keeps the loaded scene."""
+    sim = fresh_sim("FloorPlan1", width=32, height=24)
+    small = [o for o in sim.scene.objects if o.category == "small"]
+    before, version = _layout(sim), sim.scene.version
+    good = {"objectId": small[0].object_id, "position": (small[0].center() + [0.0, 0.0, 0.05]).tolist()}
+    r = sim.step("SetObjectPoses", objectPoses=[good, {"objectId": small[1].object_id, **pose}])
+    assert not r.success and msg in r.error_message, r.error_message
+    after = _layout(sim)
+    assert sim.scene.version == version and after.keys() == before.keys()
+    for oid, (pos, yaw, parent) in before.items():
+        np.testing.assert_array_equal(after[oid][0], pos)
+        assert after[oid][1:] == (yaw, parent)
+    assert all(np.all(np.isfinite(o.aabb.min)) for o in sim.objects())
+    assert sim.step("Pass").success and sim.step("RotateLeft").success
+    agent = sim.agent_position().copy()
+    r = sim.step("Teleport", position={"x": 1.0, "y": 0.9, "z": NAN})
+    assert not r.success
+    np.testing.assert_array_equal(sim.agent_position(), agent)
+    with pytest.raises(ValueError, match="unknown scene"):
+        sim.reset("FloorPlan9999")
+    assert sim.scene_name == "FloorPlan1" and sim.step("MoveAhead").frame is sim.frame()
+
+
 def test_teleport_into_furniture_fails(fresh_sim):
     sim = fresh_sim("FloorPlan1")
     fridge = next(o for o in sim.objects() if o.object_type == "Fridge")

@@ -88,18 +88,21 @@ class ActionError(Exception):
 
 
 def _to_world_position(position, default_z: float) -> np.ndarray:
-    """AI2-THOR Unity dict ``{x, y, z}`` or a world ``[2]`` / ``[3]`` array -> world ``[3]``."""
+    """AI2-THOR Unity dict ``{x, y, z}`` or a world ``[2]`` / ``[3]`` array -> world ``[3]`` (finite)."""
     if isinstance(position, dict):
+        if not all(k in position for k in "xyz"):
+            raise ActionError(f"position must have keys x, y, z, got {sorted(position)}")
         try:
-            return unity_to_world(position)
-        except KeyError as e:
-            raise ActionError(f"position must have keys x, y, z, got {sorted(position)}") from e
-    try:
-        p = np.asarray(position, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise ActionError(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
-    if p.size == 2:
-        p = np.array([p[0], p[1], default_z])
+            p = unity_to_world(np.array([float(position[k]) for k in "xyz"]))
+        except (TypeError, ValueError) as e:
+            raise ActionError(f"position values must be numbers, got {position!r}") from e
+    else:
+        try:
+            p = np.asarray(position, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as e:
+            raise ActionError(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
+        if p.size == 2:
+            p = np.array([p[0], p[1], default_z])
     if p.size != 3 or not np.all(np.isfinite(p)):
         raise ActionError(f"position must be 3 finite numbers, got {position!r}")
     return p
@@ -160,8 +163,18 @@ class BuiltinSimulator(Simulator):
             seed: None for the scene's canonical layout; an integer for a different seeded layout
                 of the same kind.
         """
-        kind, n = scene_kind(scene)
+        kind, n = scene_kind(scene)  # a bad name or seed fails here, before anything changes
         gen_seed = n if seed is None else int(n) * 100003 + int(seed) + 1
+        saved = dict(self.__dict__)
+        try:
+            return self._load(scene, seed, kind, gen_seed)
+        except BaseException:
+            self.__dict__.clear()  # a failed load keeps the scene that was loaded before
+            self.__dict__.update(saved)
+            self._cache.clear()  # may hold renders of the scene that failed to load
+            raise
+
+    def _load(self, scene: str, seed: int | None, kind: str, gen_seed: int) -> Frame:
         self.scene = generate(kind, gen_seed)
         self.scene_name = str(scene)
         self.seed = seed
@@ -528,11 +541,22 @@ class BuiltinSimulator(Simulator):
             if "position" not in p:
                 raise ActionError(f"objectPoses[{k}] has no position")
             center = _to_world_position(p["position"], 0.0)
-            yaw = float(p["yaw_deg"]) if "yaw_deg" in p else (_unity_yaw(p["rotation"]) if "rotation" in p else o.yaw)
+            if "yaw_deg" in p:
+                yaw = self._deg(p["yaw_deg"], 0.0) % 360.0
+            else:
+                yaw = _unity_yaw(p["rotation"]) if "rotation" in p else o.yaw
+            sc = self.scene
+            room = np.array([sc.width, sc.depth, sc.height])
+            if np.any(center < 0.0) or np.any(center > room):
+                raise ActionError(f"SetObjectPoses: objectPoses[{k}] position {np.round(center, 3).tolist()} (world) "
+                                  f"is outside the room [0, {sc.width:.2f}] x [0, {sc.depth:.2f}] x [0, {sc.height:.2f}]")
             lo, hi = o.mesh.bounds()
             pos = center - yaw_matrix(yaw) @ ((lo + hi) / 2)
             rec, z, inside = reloc.support_below(self.scene, o, pos, yaw)
             v = o.mesh.vertices @ yaw_matrix(yaw).T + pos
+            if np.any(v[:, :2].min(0) < -0.01) or np.any(v[:, :2].max(0) > room[:2] + 0.01):
+                raise ActionError(f"SetObjectPoses: {oid} at {np.round(center, 3).tolist()} (world) would stick "
+                                  "out of the room")
             pos[2] += z - v[:, 2].min()  # rest on the support below (no floating)
             staged.append((o, pos, yaw, rec, inside))
         moved = []
