@@ -26,6 +26,7 @@ import json
 import math
 import multiprocessing
 import os
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -83,6 +84,8 @@ class BenchConfig:
             raise ValueError("no methods to run")
         if self.stride < 1:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
+        if self.map_iterations is not None and int(self.map_iterations) < 0:
+            raise ValueError(f"map iterations per keyframe (--iterations) must be >= 0, got {self.map_iterations}")
         return self
 
     def to_dict(self) -> dict:
@@ -270,6 +273,23 @@ def _worker(args):
     return run_task(seq_root, method, cfg)
 
 
+def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Worker initializer: a thread that ends the worker once its parent is gone (``kill -9`` included)."""
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)  # orphaned: nobody collects the result
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _process_pool(workers: int) -> ProcessPoolExecutor:
+    """Local worker processes that exit with this one."""
+    # spawn, not fork: forking a process whose OpenMP / torch thread pools are running can crash the child
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_exit_with_parent, initargs=(os.getpid(),))
+
+
 def run_benchmark(
     data: str | os.PathLike,
     out: str | os.PathLike,
@@ -339,8 +359,7 @@ def run_benchmark(
     else:
         env = {"DSG_BENCH_THREADS": str(max(1, (os.cpu_count() or 1) // workers))}
         os.environ.update(env)
-        # spawn, not fork: forking a process whose OpenMP / torch thread pools are running can crash the child
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with _process_pool(workers) as pool:
             futs = [pool.submit(_worker, t) for t in tasks]
             for fu in as_completed(futs):
                 done(fu.result())

@@ -229,3 +229,23 @@ def _cached(scene):
     if scene not in _SIMS:
         _SIMS[scene] = BuiltinSimulator(BuiltinConfig(width=48, height=48), scene=scene)
     return _SIMS[scene]
+
+
+def test_unbounded_work_huge_move_magnitude(fresh_sim):
+    """``moveMagnitude=1e12`` collides with a wall without sampling 5e13 path points."""
+    import tracemalloc
+
+    sim = fresh_sim("FloorPlan1", width=32, height=24)
+    pos = sim.agent_position().copy()
+    tracemalloc.start()
+    try:
+        for a in ("MoveAhead", "MoveBack", "MoveLeft", "MoveRight"):
+            r = sim.step(a, moveMagnitude=1e12)
+            assert not r.success and r.error_message.startswith("Collided with"), r.error_message
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 20e6, peak
+    np.testing.assert_array_equal(sim.agent_position(), pos)
+    r = sim.step("MoveAhead", moveMagnitude="far")
+    assert not r.success and "number" in r.error_message

@@ -377,17 +377,24 @@ class BuiltinSimulator(Simulator):
     last_action, last_success, last_error = "Initialize", True, ""
 
     def _move(self, heading_deg: float, magnitude: float | None):
-        m = self.config.grid_size if magnitude is None else float(magnitude)
+        try:
+            m = self.config.grid_size if magnitude is None else float(magnitude)
+        except (TypeError, ValueError) as e:
+            raise ActionError(f"moveMagnitude must be a number, got {magnitude!r}") from e
         if not np.isfinite(m) or m <= 0:
             raise ActionError(f"moveMagnitude must be positive, got {magnitude}")
         a = np.deg2rad(heading_deg)
         d = np.array([np.cos(a), np.sin(a)])
-        ts = np.linspace(0, 1, max(2, int(np.ceil(m / 0.02)) + 1))
-        pts = self.agent_xy[None] + ts[:, None] * m * d[None]
+        # the walls enclose the room: a move longer than its diagonal collides on the way, so the
+        # swept path is sampled (every 2 cm) only that far, however large moveMagnitude is
+        sc = self._require()
+        length = min(m, float(np.hypot(sc.width, sc.depth)) + 4 * OCC_RES)
+        ts = np.linspace(0, 1, max(2, int(np.ceil(length / 0.02)) + 1))
+        pts = self.agent_xy[None] + ts[:, None] * length * d[None]
         clear = self.clearance(pts)
         bad = clear < self.config.agent_radius - 1e-9
-        if bad.any():
-            k = int(np.argmax(bad))
+        if bad.any() or length < m:
+            k = int(np.argmax(bad)) if bad.any() else len(pts) - 1
             raise ActionError(f"Collided with: {self._blocker(pts[k])}")
         self.agent_xy = pts[-1].copy()
 
