@@ -66,12 +66,15 @@ class StepResult:
         error_message: AI2-THOR-style ``errorMessage`` ("" on success).
         frame: the observation after the action.
         action_return: AI2-THOR's ``actionReturn`` (e.g. reachable positions), or None.
+        error_code: AI2-THOR's ``errorCode``: None on success and for an action that ran and
+            failed (a collision), else e.g. ``InvalidAction``, ``MissingArguments``, ``InvalidArgument``.
     """
 
     success: bool
     error_message: str
     frame: Frame
     action_return: object = None
+    error_code: str | None = None
 
 
 @dataclass

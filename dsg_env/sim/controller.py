@@ -6,9 +6,19 @@ renderInstanceSegmentation=True, gridSize=0.25, rotateStepDegrees=90)`` behaves 
 and ``reset(scene=...)`` return an :class:`Event` whose ``metadata`` follows AI2-THOR's schema in
 AI2-THOR's own Unity coordinates (left-handed, y up), so code written for AI2-THOR runs on it.
 
+Failed actions follow ``ai2thor.controller.Controller.step`` (ai2thor 5.0): ``metadata["errorCode"]``
+is AI2-THOR's code (None on success and for an action that ran and failed, such as a collision;
+``InvalidAction``, ``MissingArguments``, ``InvalidArgument``, ``LookUpCantExceedMax``, ...
+otherwise); ``step`` raises ``ValueError(errorMessage)`` for the codes in :data:`RAISING_ERROR_CODES`
+and, called with ``raise_for_failure=True``, ``RuntimeError(errorMessage)`` for any other failure.
+``Controller(..., lenient=True)`` never raises the ``ValueError``: every failure is only reported
+in the event (``raise_for_failure=True`` still raises).
+
 Differences from AI2-THOR (documented, deliberate): ``SetObjectPoses`` moves only the objects it
 lists (AI2-THOR removes unlisted pickupables); ``InitialRandomSpawn`` relocates up to
-``numObjects`` (default: a random count in 1..10) objects instead of all of them.
+``numObjects`` (default: a random count in 1..10) objects instead of all of them; arguments of the
+wrong type (``degrees="a lot"``) fail with ``InvalidArgument`` where Unity may coerce them; the
+built-in simulator has no overloaded actions, so ``AmbiguousAction`` never occurs.
 """
 
 from __future__ import annotations
@@ -30,6 +40,9 @@ _IGNORED_INIT = {"agentMode", "visibilityScheme", "snapToGrid", "platform", "loc
                  "agentCount", "download_only", "include_private_scenes", "start_unity", "port", "host",
                  "server_timeout", "server_start_timeout", "fullscreen", "action_hook_runner", "massThreshold",
                  "fastActionEmit", "autoSimulation", "antiAliasing", "scene_kwargs"}
+
+# errorCodes for which ai2thor.controller.Controller.step raises ValueError(errorMessage) (ai2thor 5.0)
+RAISING_ERROR_CODES = ("InvalidAction", "MissingArguments", "AmbiguousAction", "InvalidArgument")
 
 
 def _v(p) -> dict:
@@ -131,13 +144,15 @@ class Controller:
         visibilityDistance: distance for the ``visible`` flag.
         seed: layout seed for the built-in rooms (None = the scene's canonical layout).
         shadows: ray-cast shadows (slower).
+        lenient: report every failed action in the event only, never raising AI2-THOR's
+            ``ValueError`` for an invalid action or argument (``raise_for_failure`` still raises).
         **kwargs: other AI2-THOR constructor parameters are accepted and ignored.
     """
 
     def __init__(self, scene: str = "FloorPlan1", width: int = 300, height: int = 300, fieldOfView: float = 90.0,
                  renderDepthImage: bool = False, renderInstanceSegmentation: bool = False, gridSize: float = 0.25,
                  rotateStepDegrees: float = 90.0, visibilityDistance: float = 1.5, seed: int | None = None,
-                 shadows: bool = False, **kwargs):
+                 shadows: bool = False, lenient: bool = False, **kwargs):
         unknown = set(kwargs) - _IGNORED_INIT
         if unknown:
             raise TypeError(f"Controller got unknown parameters {sorted(unknown)}")
@@ -147,6 +162,7 @@ class Controller:
         self.simulator: BuiltinSimulator | None = None
         self.last_event: Event | None = None
         self._seed = seed
+        self.lenient = bool(lenient)
         self._t0 = time.perf_counter()
         self.reset(scene=scene)
 
@@ -175,7 +191,14 @@ class Controller:
         return self.last_event
 
     def step(self, action: str | dict | None = None, **kwargs) -> Event:
-        """Run an action: ``step(action="MoveAhead")``, ``step("RotateLeft", degrees=30)`` or ``step(dict(action=...))``."""
+        """Run an action: ``step(action="MoveAhead")``, ``step("RotateLeft", degrees=30)`` or ``step(dict(action=...))``.
+
+        Raises:
+            ValueError: the action failed with an errorCode of :data:`RAISING_ERROR_CODES` (not when
+                ``lenient``), or no action was given.
+            RuntimeError: the action failed and ``raise_for_failure=True`` was passed.
+        """
+        raise_for_failure = bool(kwargs.pop("raise_for_failure", False))
         if isinstance(action, dict):
             kwargs = {**action, **kwargs}
             action = kwargs.pop("action", None)
@@ -188,7 +211,12 @@ class Controller:
         kwargs.pop("forceAction", None)
         kwargs.pop("renderImage", None)
         r = self.simulator.step(action, **kwargs)
-        self.last_event = self._event(action, r.success, r.error_message, r.action_return)
+        self.last_event = self._event(action, r.success, r.error_message, r.action_return, r.error_code)
+        if not r.success:  # ai2thor.controller.Controller.step's rules
+            if r.error_code in RAISING_ERROR_CODES and not self.lenient:
+                raise ValueError(r.error_message)
+            if raise_for_failure:
+                raise RuntimeError(r.error_message or f"{action} failed")
         return self.last_event
 
     def stop(self) -> None:
@@ -199,7 +227,7 @@ class Controller:
         return self.simulator.scene_name
 
     # -- metadata ---------------------------------------------------------------------------
-    def _event(self, action: str, success: bool, error: str, action_return) -> Event:
+    def _event(self, action: str, success: bool, error: str, action_return, error_code: str | None = None) -> Event:
         sim = self.simulator
         f = sim.frame()
         objs = sim.objects()
@@ -233,7 +261,7 @@ class Controller:
             "colors": colors,
             "currentTime": float(time.perf_counter() - self._t0),
             "distances": [],
-            "errorCode": None if success else "ActionFailed",
+            "errorCode": None if success else error_code,
             "errorMessage": error,
             "flatSurfacesOnGrid": [],
             "fov": float(self._init["fieldOfView"]),

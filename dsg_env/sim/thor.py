@@ -195,7 +195,7 @@ class ThorSimulator(Simulator):
         self._index += 1
         md = self._event.metadata
         return StepResult(bool(md["lastActionSuccess"]), str(md["errorMessage"] or ""), self.frame(),
-                          md.get("actionReturn"))
+                          md.get("actionReturn"), md.get("errorCode") or None)
 
     def frame(self) -> Frame:
         if self._event is None:

@@ -1,11 +1,15 @@
+import ast
+import importlib.util
 import json
 import re
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dsg_env.geometry import unity_to_world
-from dsg_env.sim.controller import Controller, Event
+from dsg_env.sim.controller import RAISING_ERROR_CODES, Controller, Event
 
 ID_RE = re.compile(r"^[A-Za-z]+\|[+-]\d\d\.\d\d\|[+-]\d\d\.\d\d\|[+-]\d\d\.\d\d$")
 
@@ -121,7 +125,9 @@ def test_event_images_masks_and_detections(controller):
 
 
 def test_failed_actions_and_dict_form(controller):
-    ev = controller.step(action="Jump")
+    with pytest.raises(ValueError, match="Invalid action"):
+        controller.step(action="Jump")
+    ev = controller.last_event
     assert not ev.metadata["lastActionSuccess"] and "Invalid action" in ev.metadata["errorMessage"]
     ev = controller.step(dict(action="RotateLeft", degrees=30))
     assert ev.metadata["lastActionSuccess"] and ev.metadata["lastAction"] == "RotateLeft"
@@ -189,3 +195,86 @@ def test_one_bad_call_does_not_corrupt_the_simulator_facade():
         assert c.simulator is sim and c.scene_name == "FloorPlan401"
         ev = c.step(action="MoveAhead")
         assert ev.frame.shape == (24, 32, 3) and ev.metadata["sceneName"] == "FloorPlan401"
+
+
+def _ai2thor_raising_codes() -> set[str] | None:
+    """The errorCodes for which the installed ai2thor's ``Controller.step`` raises ValueError (read off its source)."""
+    spec = importlib.util.find_spec("ai2thor")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    src = Path(next(iter(spec.submodule_search_locations))) / "controller.py"
+    with warnings.catch_warnings():  # its source has invalid escape sequences in docstrings
+        warnings.simplefilter("ignore", SyntaxWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        tree = ast.parse(src.read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Controller")
+    step = next(n for n in cls.body if isinstance(n, ast.FunctionDef) and n.name == "step")
+    for node in ast.walk(step):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Compare) and isinstance(node.test.ops[0], ast.In) \
+                and "errorCode" in ast.unparse(node.test.left) \
+                and any(isinstance(n, ast.Raise) and "ValueError" in ast.unparse(n) for n in node.body):
+            return {e.value for e in node.test.comparators[0].elts}
+    raise AssertionError(f"no errorCode -> ValueError rule found in {src}")
+
+
+def test_ai2thor_contract_raising_codes_match_the_installed_ai2thor():
+    codes = _ai2thor_raising_codes()
+    if codes is None:
+        pytest.skip("ai2thor is not installed")
+    assert codes == set(RAISING_ERROR_CODES)
+
+
+_BAD_ID = "Apple|+09.99|+09.99|+09.99"
+
+
+@pytest.mark.parametrize("action, kw, code", [
+    ("Jump", {}, "InvalidAction"),
+    (5, {}, "InvalidAction"),
+    ("TeleportFull", {"position": {"x": 1.0, "y": 0.9, "z": 1.0}}, "MissingArguments"),
+    ("DisableObject", {}, "MissingArguments"),
+    ("RelocateObject", {}, "MissingArguments"),
+    ("CreateObject", {}, "MissingArguments"),
+    ("SetObjectPoses", {}, "MissingArguments"),
+    ("RotateLeft", {"degrees": "a lot"}, "InvalidArgument"),
+    ("MoveAhead", {"moveMagnitude": "far"}, "InvalidArgument"),
+    ("Teleport", {"position": "here"}, "InvalidArgument"),
+    ("Teleport", {"position": {"x": 1.0, "y": 0.9}}, "InvalidArgument"),
+    ("SetObjectPoses", {"objectPoses": "nope"}, "InvalidArgument"),
+    ("DisableObject", {"objectId": 5}, "InvalidArgument"),
+    ("InitialRandomSpawn", {"randomSeed": "abc"}, "InvalidArgument"),
+    ("CreateObject", {"objectType": "Mug", "randomSeed": 1.5}, "InvalidArgument"),
+    # actions that ran and failed: errorCode None (AI2-THOR's Undefined), ValueError never
+    ("MoveAhead", {"moveMagnitude": 100.0}, None),
+    ("Teleport", {"position": {"x": -5.0, "y": 0.9, "z": 1.0}}, None),
+    ("Teleport", {"position": {"x": float("nan"), "y": 0.9, "z": 1.0}}, None),
+    ("DisableObject", {"objectId": _BAD_ID}, None),
+    ("CreateObject", {"objectType": "Spaceship"}, None),
+    ("LookUp", {"degrees": 90}, "LookUpCantExceedMax"),
+    ("LookDown", {"degrees": 90}, "LookDownCantExceedMin"),
+])
+def test_ai2thor_contract_error_codes_and_raising(action, kw, code):
+    """Each failure gets AI2-THOR's errorCode and raises as ai2thor's Controller.step would:
+    ValueError for the codes of RAISING_ERROR_CODES, RuntimeError for any other failure only
+    with raise_for_failure=True; ``lenient=True`` reports without the ValueError."""
+    c = Controller(scene="FloorPlan401", width=24, height=16)
+    lenient = Controller(scene="FloorPlan401", width=24, height=16, lenient=True)
+    raises = code in RAISING_ERROR_CODES
+    if raises:
+        with pytest.raises(ValueError) as e:
+            c.step(action=action, **kw)
+        md = c.last_event.metadata
+        assert str(e.value) == md["errorMessage"]
+    else:
+        md = c.step(action=action, **kw).metadata
+        with pytest.raises(RuntimeError) as e:
+            c.step(action=action, raise_for_failure=True, **kw)
+        assert str(e.value) == c.last_event.metadata["errorMessage"]
+    assert not md["lastActionSuccess"] and md["errorCode"] == code and md["errorMessage"]
+    assert md["lastAction"] == str(action)
+    ev = lenient.step(action=action, **kw)
+    assert not ev.metadata["lastActionSuccess"] and ev.metadata["errorCode"] == code
+    with pytest.raises(RuntimeError):
+        lenient.step(action=action, raise_for_failure=True, **kw)
+    # the controller keeps working; a success never raises and has errorCode None
+    ok = c.step(action="Pass", raise_for_failure=True).metadata
+    assert ok["lastActionSuccess"] and ok["errorCode"] is None and ok["errorMessage"] == ""

@@ -92,7 +92,7 @@ def test_rotate_step_is_configurable(fresh_sim):
     ("RelocateObject", {"objectId": 5}, "must be a string"),
     ("MoveAhead", {"moveMagnitude": -1}, "positive"),
     ("RotateLeft", {"degrees": "a lot"}, "number"),
-    ("TeleportFull", {"position": {"x": 1.0, "y": 0.9, "z": 1.0}}, "requires"),
+    ("TeleportFull", {"position": {"x": 1.0, "y": 0.9, "z": 1.0}}, "missing the following arguments"),
     ("SetObjectPoses", {"objectPoses": "nope"}, "list"),
     ("CreateObject", {"objectType": "Spaceship"}, "cannot add"),
 ])

@@ -84,28 +84,64 @@ class BuiltinConfig:
 
 
 class ActionError(Exception):
-    """A failed action (becomes ``lastActionSuccess=False`` with this message)."""
+    """A failed action (becomes ``lastActionSuccess=False`` with this message).
+
+    ``code`` is AI2-THOR's ``errorCode`` for it: ``InvalidAction`` (no such action),
+    ``MissingArguments`` (a required argument is absent), ``InvalidArgument`` (an argument of the
+    wrong type or form), ``LookUpCantExceedMax`` / ``LookDownCantExceedMin``, or None for an action
+    that ran and failed (a collision, an unknown object id, a pose outside the room, a non-finite
+    number, as AI2-THOR reports a failure raised inside the action).
+    """
+
+    def __init__(self, message: str, code: str | None = None):
+        super().__init__(message)
+        self.code = code
+
+
+def _invalid(message: str) -> ActionError:
+    return ActionError(message, "InvalidArgument")
+
+
+def _missing(action: str, names) -> ActionError:
+    """AI2-THOR's message for absent required arguments."""
+    return ActionError(f"action: {action} is missing the following arguments: {','.join(names)}", "MissingArguments")
 
 
 def _to_world_position(position, default_z: float) -> np.ndarray:
     """AI2-THOR Unity dict ``{x, y, z}`` or a world ``[2]`` / ``[3]`` array -> world ``[3]`` (finite)."""
     if isinstance(position, dict):
         if not all(k in position for k in "xyz"):
-            raise ActionError(f"position must have keys x, y, z, got {sorted(position)}")
+            raise _invalid(f"position must have keys x, y, z, got {sorted(position)}")
         try:
             p = unity_to_world(np.array([float(position[k]) for k in "xyz"]))
         except (TypeError, ValueError) as e:
-            raise ActionError(f"position values must be numbers, got {position!r}") from e
+            raise _invalid(f"position values must be numbers, got {position!r}") from e
     else:
         try:
             p = np.asarray(position, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError) as e:
-            raise ActionError(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
+            raise _invalid(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
         if p.size == 2:
             p = np.array([p[0], p[1], default_z])
-    if p.size != 3 or not np.all(np.isfinite(p)):
+    if p.size != 3:
+        raise _invalid(f"position must be 3 numbers, got {position!r}")
+    if not np.all(np.isfinite(p)):
         raise ActionError(f"position must be 3 finite numbers, got {position!r}")
     return p
+
+
+def _int(name: str, value) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float, np.floating)) or (
+            isinstance(value, (float, np.floating)) and not float(value).is_integer()):
+        raise _invalid(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
+def _rng(seed) -> np.random.Generator:
+    s = _int("randomSeed", seed)
+    if s < 0:
+        raise ActionError(f"randomSeed must be >= 0, got {seed}")
+    return np.random.default_rng(s)
 
 
 def _unity_yaw(rotation) -> float:
@@ -117,7 +153,7 @@ def _unity_yaw(rotation) -> float:
     try:
         y = float(y)
     except (TypeError, ValueError) as e:
-        raise ActionError(f"rotation must be a number or a dict with 'y', got {rotation!r}") from e
+        raise _invalid(f"rotation must be a number or a dict with 'y', got {rotation!r}") from e
     if not np.isfinite(y):
         raise ActionError(f"rotation must be finite, got {rotation!r}")
     return (90.0 - y) % 360.0
@@ -363,16 +399,16 @@ class BuiltinSimulator(Simulator):
         ret = None
         try:
             if not isinstance(action, str) or action not in self.ACTIONS:
-                raise ActionError(f"Invalid action: {action!r}. Valid actions: {list(self.ACTIONS)}")
+                raise ActionError(f"Invalid action: {action!r}. Valid actions: {list(self.ACTIONS)}", "InvalidAction")
             ret = getattr(self, f"_a_{action}")(**kwargs)
-            ok, msg = True, ""
+            ok, msg, code = True, "", None
         except ActionError as e:
-            ok, msg = False, str(e)
+            ok, msg, code = False, str(e), e.code
         except TypeError as e:  # unexpected keyword arguments
-            ok, msg = False, f"{action}: bad arguments ({e})"
+            ok, msg, code = False, f"{action}: bad arguments ({e})", "InvalidArgument"
         self._render()
         self.last_action, self.last_success, self.last_error = action, ok, msg
-        return StepResult(ok, msg, self._frame, ret)
+        return StepResult(ok, msg, self._frame, ret, code)
 
     last_action, last_success, last_error = "Initialize", True, ""
 
@@ -380,7 +416,7 @@ class BuiltinSimulator(Simulator):
         try:
             m = self.config.grid_size if magnitude is None else float(magnitude)
         except (TypeError, ValueError) as e:
-            raise ActionError(f"moveMagnitude must be a number, got {magnitude!r}") from e
+            raise _invalid(f"moveMagnitude must be a number, got {magnitude!r}") from e
         if not np.isfinite(m) or m <= 0:
             raise ActionError(f"moveMagnitude must be positive, got {magnitude}")
         a = np.deg2rad(heading_deg)
@@ -415,7 +451,7 @@ class BuiltinSimulator(Simulator):
         try:
             d = float(d)
         except (TypeError, ValueError) as e:
-            raise ActionError(f"degrees must be a number, got {degrees!r}") from e
+            raise _invalid(f"degrees must be a number, got {degrees!r}") from e
         if not np.isfinite(d):
             raise ActionError(f"degrees must be finite, got {degrees!r}")
         return d
@@ -430,7 +466,8 @@ class BuiltinSimulator(Simulator):
         h = self.horizon + delta
         if h < self.config.min_horizon - 1e-6 or h > self.config.max_horizon + 1e-6:
             raise ActionError(f"can't look beyond the horizon limits [{self.config.min_horizon}, "
-                              f"{self.config.max_horizon}]: requested {h}")
+                              f"{self.config.max_horizon}]: requested {h}",
+                              "LookUpCantExceedMax" if delta < 0 else "LookDownCantExceedMin")
         self.horizon = float(h)
 
     def _a_LookUp(self, degrees=None, **_):
@@ -460,8 +497,10 @@ class BuiltinSimulator(Simulator):
         self.agent_xy = np.asarray(xy, dtype=np.float64).copy()
 
     def _a_TeleportFull(self, position=None, rotation=None, horizon=None, standing=True, yaw_deg=None, **_):
-        if position is None or (rotation is None and yaw_deg is None) or horizon is None:
-            raise ActionError("TeleportFull requires position, rotation and horizon")
+        missing = [n for n, v in (("position", position), ("rotation", yaw_deg if rotation is None else rotation),
+                                  ("horizon", horizon)) if v is None]
+        if missing:
+            raise _missing("TeleportFull", missing)  # it requires position, rotation and horizon
         self._a_Teleport(position=position, rotation=rotation, horizon=horizon, yaw_deg=yaw_deg)
 
     def _a_GetReachablePositions(self, **_):
@@ -475,9 +514,11 @@ class BuiltinSimulator(Simulator):
         return None
 
     # -- object actions -----------------------------------------------------------------------
-    def _obj(self, object_id):
+    def _obj(self, object_id, action: str = "", name: str = "objectId"):
+        if object_id is None and action:
+            raise _missing(action, [name])
         if not isinstance(object_id, str):
-            raise ActionError(f"objectId must be a string, got {object_id!r}")
+            raise _invalid(f"{name} must be a string, got {object_id!r}")
         try:
             o = self.scene.get(object_id)
         except KeyError as e:
@@ -488,21 +529,22 @@ class BuiltinSimulator(Simulator):
 
     def _a_InitialRandomSpawn(self, randomSeed=0, numObjects=None, excludedObjectIds=(), excludedReceptacles=(),
                               **_):
-        if numObjects is not None and int(numObjects) < 0:
+        numObjects = None if numObjects is None else _int("numObjects", numObjects)
+        if numObjects is not None and numObjects < 0:
             raise ActionError(f"numObjects must be >= 0, got {numObjects}")
-        rng = np.random.default_rng(int(randomSeed))
-        rel = reloc.relocate_random(self.scene, rng, None if numObjects is None else int(numObjects),
+        rng = _rng(randomSeed)
+        rel = reloc.relocate_random(self.scene, rng, numObjects,
                                     reachable_xy=self._reachable, exclude_ids=excludedObjectIds or (),
                                     exclude_receptacle_types=excludedReceptacles or ())
         self.last_relocations = rel
         return [r.to_dict() for r in rel]
 
     def _a_RelocateObject(self, objectId=None, receptacleObjectId=None, randomSeed=0, **_):
-        o = self._obj(objectId)
+        o = self._obj(objectId, "RelocateObject")
         if receptacleObjectId is not None:
-            self._obj(receptacleObjectId)
+            self._obj(receptacleObjectId, name="receptacleObjectId")
         try:
-            r = reloc.relocate_object(self.scene, o.object_id, np.random.default_rng(int(randomSeed)),
+            r = reloc.relocate_object(self.scene, o.object_id, _rng(randomSeed),
                                       receptacle_id=receptacleObjectId, reachable_xy=self._reachable)
         except ValueError as e:
             raise ActionError(str(e)) from e
@@ -512,7 +554,7 @@ class BuiltinSimulator(Simulator):
         return r.to_dict()
 
     def _a_DisableObject(self, objectId=None, **_):
-        o = self._obj(objectId)
+        o = self._obj(objectId, "DisableObject")
         try:
             reloc.remove_object(self.scene, o.object_id)
         except ValueError as e:
@@ -523,10 +565,14 @@ class BuiltinSimulator(Simulator):
     _a_RemoveFromScene = _a_DisableObject
 
     def _a_CreateObject(self, objectType=None, receptacleObjectId=None, randomSeed=0, **_):
+        if objectType is None:
+            raise _missing("CreateObject", ["objectType"])
+        if not isinstance(objectType, str):
+            raise _invalid(f"objectType must be a string, got {objectType!r}")
         if receptacleObjectId is not None:
-            self._obj(receptacleObjectId)
+            self._obj(receptacleObjectId, name="receptacleObjectId")
         try:
-            o = reloc.add_object(self.scene, str(objectType), np.random.default_rng(int(randomSeed)),
+            o = reloc.add_object(self.scene, objectType, _rng(randomSeed),
                                  receptacle_id=receptacleObjectId, reachable_xy=self._reachable)
         except ValueError as e:
             raise ActionError(str(e)) from e
@@ -535,18 +581,20 @@ class BuiltinSimulator(Simulator):
         return o.object_id
 
     def _a_SetObjectPoses(self, objectPoses=None, **_):
+        if objectPoses is None:
+            raise _missing("SetObjectPoses", ["objectPoses"])
         if not isinstance(objectPoses, (list, tuple)):
-            raise ActionError("SetObjectPoses requires objectPoses: a list of {objectId|objectName, position, rotation}")
+            raise _invalid("SetObjectPoses requires objectPoses: a list of {objectId|objectName, position, rotation}")
         staged = []
         for k, p in enumerate(objectPoses):
             if not isinstance(p, dict):
-                raise ActionError(f"objectPoses[{k}] must be a dict")
+                raise _invalid(f"objectPoses[{k}] must be a dict")
             oid = p.get("objectId", p.get("objectName"))
-            o = self._obj(oid)
+            o = self._obj(oid, name=f"objectPoses[{k}].objectName")
             if o.category != "small":
                 raise ActionError(f"SetObjectPoses: {oid} is not a pickupable object")
             if "position" not in p:
-                raise ActionError(f"objectPoses[{k}] has no position")
+                raise _invalid(f"objectPoses[{k}] has no position")
             center = _to_world_position(p["position"], 0.0)
             if "yaw_deg" in p:
                 yaw = self._deg(p["yaw_deg"], 0.0) % 360.0
