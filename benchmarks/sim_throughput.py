@@ -12,9 +12,14 @@ Each configuration runs with the render cache off (``--caches 0``: every step ra
 (default size 16: steps that return to a recent camera pose reuse the frame); the digests of the
 two must match.
 
+``--facade`` also runs the same steps through the AI2-THOR facade (``dsg_env.sim.controller.Controller``
+with depth and instance segmentation, on a simulator of the same settings) in the same process,
+once reading only the event's images and once reading ``event.metadata`` every step as well, and
+prints each one's steps/s as a ratio of the raw simulator's (target: >= 0.9 at 224x224).
+
 Target: >= 150 steps/s at 224x224 on 2 cores.
 
-Run: ``python benchmarks/sim_throughput.py [--steps 300] [--sizes 224x224,300x300] [--threads 0]``
+Run: ``python benchmarks/sim_throughput.py [--steps 300] [--sizes 224x224,300x300] [--threads 0] [--facade]``
 """
 
 from __future__ import annotations
@@ -104,6 +109,25 @@ def run_scene(scene: str, width: int, height: int, steps: int, threads: int, cac
             "hit": hits / max(1, hits + misses)}
 
 
+def run_facade(scene: str, width: int, height: int, steps: int, threads: int, cache: int,
+               read_metadata: bool) -> float:
+    """Steps/s of the same action sequence through the AI2-THOR facade (depth + instances)."""
+    from dsg_env.sim.controller import Controller
+
+    c = Controller(scene=scene, width=width, height=height, renderDepthImage=True, renderInstanceSegmentation=True)
+    c.simulator = c.simulator.with_config(nthreads=threads, render_cache=cache)  # the raw run's settings
+    for a in action_sequence(10, seed=99):
+        c.step(action=a)
+    c.simulator.reset(scene)
+    t0 = time.perf_counter()
+    for a in action_sequence(steps, seed=1):
+        ev = c.step(action=a)
+        ev.frame, ev.depth_frame  # noqa: B018 - what a navigation loop reads
+        if read_metadata:
+            ev.metadata["lastActionSuccess"]  # noqa: B018 - builds the whole metadata dict
+    return steps / (time.perf_counter() - t0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=300)
@@ -111,6 +135,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="open3d ray-casting threads (0 = all cores)")
     ap.add_argument("--caches", default="0,16",
                     help="BuiltinConfig.render_cache sizes to run (0 = every step ray casts)")
+    ap.add_argument("--facade", action="store_true",
+                    help="also time the AI2-THOR facade (images only / with metadata) against the raw simulator")
     args = ap.parse_args()
     t0 = time.perf_counter()
     rmod.textures()
@@ -124,10 +150,13 @@ def main() -> None:
         # the 150 steps/s target is stated at 224x224; other sizes scale it by the pixel count
         target = TARGET_224 * (224 * 224) / (width * height)
         for cache in (int(c) for c in args.caches.split(",")):
-            per, cpus = [], []
+            per, cpus, fac = [], [], {False: [], True: []}
             digest = digests.setdefault(cache, hashlib.sha256())
             for kind, scene in SCENES.items():
                 r = run_scene(scene, width, height, args.steps, args.threads, cache, digest)
+                if args.facade:  # right after the raw run of the same scene: the same load on the cores
+                    for read_md in (False, True):
+                        fac[read_md].append(run_facade(scene, width, height, args.steps, args.threads, cache, read_md))
                 per.append(r["sps"])
                 cpus.append(r["cpu_ms"])
                 other = r["step_ms"] - r["cast_ms"] - r["shade_ms"]
@@ -137,6 +166,12 @@ def main() -> None:
             hm = len(per) / sum(1.0 / s for s in per)
             print(f"{size:>8} {cache:>5} {'all (hmean)':>12} {hm:>8.1f} {target:>7.0f} {hm / target:>6.2f} "
                   f"{'':>7} {'':>8} {'':>9} {'':>9} {statistics.mean(cpus):>7.2f}", flush=True)
+            if args.facade:
+                for read_md, sps in fac.items():
+                    fm = len(sps) / sum(1.0 / s for s in sps)
+                    label = "facade+md" if read_md else "facade"
+                    print(f"{size:>8} {cache:>5} {label:>12} {fm:>8.1f} {'':>7} {'':>6}  facade/raw {fm / hm:.2f} "
+                          f"(per kind: {' '.join(f'{f / r:.2f}' for f, r in zip(sps, per))})", flush=True)
     for cache, digest in digests.items():
         print(f"frames digest, cache={cache} (sha256 of all rgb/depth/instance): {digest.hexdigest()[:16]}")
     print(f"cast/shade ms: mean wall per step inside open3d cast_rays / the shading kernel; cpu ms: process CPU "

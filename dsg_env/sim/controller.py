@@ -5,6 +5,9 @@ renderInstanceSegmentation=True, gridSize=0.25, rotateStepDegrees=90)`` behaves 
 ``ai2thor.controller.Controller`` for navigation and relocation: ``step(action="MoveAhead")``
 and ``reset(scene=...)`` return an :class:`Event` whose ``metadata`` follows AI2-THOR's schema in
 AI2-THOR's own Unity coordinates (left-handed, y up), so code written for AI2-THOR runs on it.
+An event builds its ``metadata`` on first access, from the state of its own step; the object
+dicts are cached per scene version (an object's boxes are computed once per pose), so a step
+costs about what the simulator's own step costs.
 
 Failed actions follow ``ai2thor.controller.Controller.step`` (ai2thor 5.0): ``metadata["errorCode"]``
 is AI2-THOR's code (None on success and for an action that ran and failed, such as a collision;
@@ -23,15 +26,19 @@ built-in simulator has no overloaded actions, so ``AmbiguousAction`` never occur
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import math
 import time
+from collections.abc import Callable
 
 import numpy as np
+from scipy import ndimage
 
 from dsg_env.geometry import Frame, world_to_unity
 from dsg_env.sim.base import SimObject
 from dsg_env.sim.builtin import catalogue as cat
-from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
+from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator, instances_in
 
 # Constructor parameters of ai2thor.controller.Controller that the built-in simulator accepts and ignores.
 _IGNORED_INIT = {"agentMode", "visibilityScheme", "snapToGrid", "platform", "local_executable_path", "quality",
@@ -62,6 +69,15 @@ def _box_dict(lo_w, hi_w) -> dict:
     return {"center": _v((lo + hi) / 2), "cornerPoints": corners, "size": _v(hi - lo)}
 
 
+def _color_maps(colors: list[dict]) -> tuple[dict, dict]:
+    """``(object_id_to_color, color_to_object_id)`` of a metadata ``colors`` list."""
+    to_color, to_id = {}, {}
+    for c in colors:
+        to_color[c["name"]] = tuple(c["color"])
+        to_id[tuple(c["color"])] = c["name"]
+    return to_color, to_id
+
+
 def object_color(object_id: str) -> tuple[int, int, int]:
     """Deterministic segmentation colour of an object id (AI2-THOR-style ``object_id_to_color``)."""
     h = hashlib.md5(object_id.encode()).digest()
@@ -80,39 +96,61 @@ class Event:
         instance_detections2D: ``{objectId: (x1, y1, x2, y2)}`` pixel boxes (inclusive).
         object_id_to_color / color_to_object_id: segmentation colours.
         sim_frame: the project's :class:`~dsg_env.geometry.Frame` (world z up, instance ids).
+
+    ``metadata`` (when given as a builder) and the instance outputs are computed on first access.
     """
 
-    def __init__(self, metadata: dict, sim_frame: Frame, depth: bool, instances: bool):
-        self.metadata = metadata
+    @functools.cached_property
+    def metadata(self) -> dict:
+        return self._build_metadata()
+
+    def __init__(self, metadata: dict | Callable[[], dict], sim_frame: Frame, depth: bool, instances: bool,
+                 colors: tuple[dict, dict] | None = None):
+        if callable(metadata):
+            self._build_metadata = metadata
+        else:
+            self.metadata = metadata
         self.sim_frame = sim_frame
         self.frame = sim_frame.rgb
         self.depth_frame = sim_frame.depth if depth else None
-        self.object_id_to_color: dict[str, tuple[int, int, int]] = {}
-        self.color_to_object_id: dict[tuple[int, int, int], str] = {}
-        self.instance_segmentation_frame = None
-        self.instance_masks: dict[str, np.ndarray] = {}
-        self.instance_detections2D: dict[str, tuple[int, int, int, int]] = {}
-        for c in metadata["colors"]:
-            self.object_id_to_color[c["name"]] = tuple(c["color"])
-            self.color_to_object_id[tuple(c["color"])] = c["name"]
-        if instances and sim_frame.instance is not None:
-            inst = sim_frame.instance
-            ids = np.unique(inst)
-            lut = np.zeros((int(ids.max()) + 1, 3), np.uint8)
-            for i in ids:
-                if i == 0:
-                    continue
-                oid = sim_frame.instance_ids.get(int(i))
-                if oid is None:
-                    continue
-                col = self.object_id_to_color.get(oid, object_color(oid))
-                lut[i] = col
-                mask = inst == i
-                self.instance_masks[oid] = mask
-                rows = np.nonzero(mask.any(axis=1))[0]
-                cols = np.nonzero(mask.any(axis=0))[0]
-                self.instance_detections2D[oid] = (int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1]))
-            self.instance_segmentation_frame = lut[inst]
+        if colors is None:
+            colors = _color_maps(metadata["colors"])
+        self.object_id_to_color: dict[str, tuple[int, int, int]] = dict(colors[0])
+        self.color_to_object_id: dict[tuple[int, int, int], str] = dict(colors[1])
+        self._instances = bool(instances) and sim_frame.instance is not None
+
+    @functools.cached_property
+    def _instance_ids(self) -> list[tuple[int, str]]:
+        """``(instance id, objectId)`` of the instances in the frame, ascending."""
+        f = self.sim_frame
+        return [(int(i), f.instance_ids[int(i)]) for i in np.flatnonzero(np.bincount(f.instance.ravel()))
+                if i != 0 and int(i) in f.instance_ids]
+
+    @functools.cached_property
+    def instance_segmentation_frame(self) -> np.ndarray | None:
+        if not self._instances:
+            return None
+        inst = self.sim_frame.instance
+        lut = np.zeros((int(inst.max()) + 1, 3), np.uint8)
+        for i, oid in self._instance_ids:
+            lut[i] = self.object_id_to_color.get(oid, object_color(oid))
+        return lut[inst]
+
+    @functools.cached_property
+    def instance_masks(self) -> dict[str, np.ndarray]:
+        inst = self.sim_frame.instance
+        return {oid: inst == i for i, oid in self._instance_ids} if self._instances else {}
+
+    @functools.cached_property
+    def instance_detections2D(self) -> dict[str, tuple[int, int, int, int]]:
+        if not self._instances:
+            return {}
+        boxes = ndimage.find_objects(self.sim_frame.instance)
+        out = {}
+        for i, oid in self._instance_ids:
+            rows, cols = boxes[i - 1]
+            out[oid] = (int(cols.start), int(rows.start), int(cols.stop) - 1, int(rows.stop) - 1)
+        return out
 
     @property
     def cv2img(self) -> np.ndarray:
@@ -186,7 +224,7 @@ class Controller:
         seed = self._seed if seed is None else seed
         sim = self._make_sim(init)  # validates the parameters
         sim.reset(scene, seed)  # validates the scene name and the seed
-        self._init, self._seed, self.simulator = init, seed, sim
+        self._init, self._seed, self.simulator, self._meta = init, seed, sim, None
         self.last_event = self._event("Initialize", True, "", {"cameraFarPlane": 20.0, "cameraNearPlane": 0.1})
         return self.last_event
 
@@ -227,69 +265,31 @@ class Controller:
         return self.simulator.scene_name
 
     # -- metadata ---------------------------------------------------------------------------
+    def _scene_meta(self) -> _SceneMeta:
+        """The metadata parts that change only with the scene (cached per scene version)."""
+        truth = self.simulator.static_truth()  # the same list until the scene changes
+        if self._meta is None or self._meta.truth is not truth:
+            self._meta = _SceneMeta(truth, self._meta)
+        return self._meta
+
+    _meta: _SceneMeta | None = None
+
     def _event(self, action: str, success: bool, error: str, action_return, error_code: str | None = None) -> Event:
+        """The event of the current state; its metadata is built on first access, from this moment's state."""
         sim = self.simulator
         f = sim.frame()
-        objs = sim.objects()
-        cam = sim.camera_pose()[:3, 3]
-        metas = [self._object_meta(o, cam) for o in objs if not o.structural or o.object_type == "Floor"]
-        colors = []
-        for o in objs:
-            colors.append({"color": list(object_color(o.object_id)), "name": o.object_id})
-        for t in sorted({o.object_type for o in objs}):
-            colors.append({"color": list(object_color(t)), "name": t})
-        agent_pos = sim.agent_position()
-        bb = sim.scene_aabb()
-        sb = _box_dict(bb.min, bb.max)
-        sim_yaw_unity = (90.0 - sim.agent_yaw) % 360.0
-        md = {
-            "actionFloatReturn": 0.0,
-            "actionFloatsReturn": None,
-            "actionIntReturn": 0,
-            "actionReturn": action_return,
-            "actionStringsReturn": None,
-            "actionVector3sReturn": None,
-            "agent": {"cameraHorizon": float(sim.horizon), "inHighFrictionArea": False, "isStanding": True,
-                      "name": "agent", "position": _unity(agent_pos),
-                      "rotation": {"x": 0.0, "y": float(sim_yaw_unity), "z": 0.0}},
-            "agentId": 0,
-            "arm": None,
-            "cameraOrthSize": 0.0,
-            "cameraPosition": _unity(cam),
-            "collided": (not success) and error.startswith("Collided"),
-            "collidedObjects": [error.split(": ", 1)[1]] if (not success and error.startswith("Collided")) else [],
-            "colors": colors,
-            "currentTime": float(time.perf_counter() - self._t0),
-            "distances": [],
-            "errorCode": None if success else error_code,
-            "errorMessage": error,
-            "flatSurfacesOnGrid": [],
-            "fov": float(self._init["fieldOfView"]),
-            "heldObjectPose": {"localPosition": {"x": 0.0, "y": -0.16, "z": 0.38},
-                               "localRotation": {"x": 0.0, "y": 0.0, "z": 0.0},
-                               "position": _unity(cam + np.array([0.38 * np.cos(np.deg2rad(sim.agent_yaw)),
-                                                                  0.38 * np.sin(np.deg2rad(sim.agent_yaw)), -0.16])),
-                               "rotation": {"x": 0.0, "y": float(sim_yaw_unity), "z": 0.0}},
-            "inventoryObjects": [],
-            "isOpenableGrid": [],
-            "isSceneAtRest": True,
-            "lastAction": str(action),
-            "lastActionSuccess": bool(success),
-            "normals": [],
-            "objectIdsInBox": [],
-            "objects": metas,
-            "sceneBounds": sb,
-            "sceneName": sim.scene_name,
-            "screenHeight": int(self._init["height"]),
-            "screenWidth": int(self._init["width"]),
-            "segmentedObjectIds": [],
-            "thirdPartyCameras": [],
-            "visibleRange": None,
-        }
-        return Event(md, f, bool(self._init["renderDepthImage"]), bool(self._init["renderInstanceSegmentation"]))
+        sm = self._scene_meta()
+        build = functools.partial(
+            _metadata, sm=sm, frame=f, agent_pos=sim.agent_position(), agent_yaw=float(sim.agent_yaw),
+            horizon=float(sim.horizon), visibility_distance=float(sim.config.visibility_distance),
+            scene_name=sim.scene_name, init=dict(self._init), action=action, success=success, error=error,
+            error_code=error_code, action_return=action_return, current_time=float(time.perf_counter() - self._t0))
+        return Event(build, f, bool(self._init["renderDepthImage"]), bool(self._init["renderInstanceSegmentation"]),
+                     colors=sm.color_maps)
 
     @staticmethod
-    def _object_meta(o: SimObject, cam) -> dict:
+    def _object_meta(o: SimObject) -> dict:
+        """An object's metadata dict; ``distance`` and the visibility flags are filled in per event."""
         sp = cat.CATALOGUE.get(o.object_type)
         small = o.object_type in cat.SMALL
         h = hashlib.md5(o.object_id.encode()).hexdigest()[:8]
@@ -308,7 +308,7 @@ class Controller:
             "controlledObjects": None,
             "cookable": o.object_type in ("Bread", "Tomato"),
             "dirtyable": o.object_type in ("Mug", "Cup", "Bowl", "Plate", "Pot", "Pan"),
-            "distance": float(np.linalg.norm(o.position - cam)),
+            "distance": 0.0,
             "fillLiquid": None,
             "isBroken": False,
             "isColdSource": o.object_type == "Fridge",
@@ -316,7 +316,7 @@ class Controller:
             "isDirty": False,
             "isFilledWithLiquid": False,
             "isHeatSource": o.object_type == "StoveBurner",
-            "isInteractable": bool(o.visible),
+            "isInteractable": False,
             "isMoving": False,
             "isOpen": False,
             "isPickedUp": False,
@@ -341,5 +341,118 @@ class Controller:
             "sliceable": o.object_type in ("Apple", "Bread", "Tomato"),
             "temperature": "RoomTemp",
             "toggleable": o.object_type in ("StoveBurner", "Laptop", "Television", "FloorLamp"),
-            "visible": bool(o.visible),
+            "visible": False,
         }
+
+
+def _metadata(sm: _SceneMeta, frame: Frame, agent_pos: np.ndarray, agent_yaw: float, horizon: float,
+              visibility_distance: float, scene_name: str, init: dict, action, success: bool, error: str,
+              error_code: str | None, action_return, current_time: float) -> dict:
+    """AI2-THOR metadata of one event: the scene version's cached object dicts (fresh copies) with
+    the distances and visibility of this frame."""
+    cam = frame.T_wc[:3, 3]
+    visible_ids = instances_in(frame)
+    metas = []
+    for so, half, static in sm.entries:
+        d = so.position - cam
+        dist = math.sqrt(d.dot(d))  # = np.linalg.norm, bit for bit
+        vis = so.instance_id in visible_ids and (so.structural or dist <= visibility_distance + half)
+        m = _fresh_object(static)
+        m["distance"], m["isInteractable"], m["visible"] = dist, vis, vis
+        metas.append(m)
+    sim_yaw_unity = (90.0 - agent_yaw) % 360.0
+    md = {
+        "actionFloatReturn": 0.0,
+        "actionFloatsReturn": None,
+        "actionIntReturn": 0,
+        "actionReturn": action_return,
+        "actionStringsReturn": None,
+        "actionVector3sReturn": None,
+        "agent": {"cameraHorizon": horizon, "inHighFrictionArea": False, "isStanding": True,
+                  "name": "agent", "position": _unity(agent_pos),
+                  "rotation": {"x": 0.0, "y": float(sim_yaw_unity), "z": 0.0}},
+        "agentId": 0,
+        "arm": None,
+        "cameraOrthSize": 0.0,
+        "cameraPosition": _unity(cam),
+        "collided": (not success) and error.startswith("Collided"),
+        "collidedObjects": [error.split(": ", 1)[1]] if (not success and error.startswith("Collided")) else [],
+        "colors": [{"color": list(c["color"]), "name": c["name"]} for c in sm.colors],
+        "currentTime": current_time,
+        "distances": [],
+        "errorCode": None if success else error_code,
+        "errorMessage": error,
+        "flatSurfacesOnGrid": [],
+        "fov": float(init["fieldOfView"]),
+        "heldObjectPose": {"localPosition": {"x": 0.0, "y": -0.16, "z": 0.38},
+                           "localRotation": {"x": 0.0, "y": 0.0, "z": 0.0},
+                           "position": _unity(cam + np.array([0.38 * np.cos(np.deg2rad(agent_yaw)),
+                                                              0.38 * np.sin(np.deg2rad(agent_yaw)), -0.16])),
+                           "rotation": {"x": 0.0, "y": float(sim_yaw_unity), "z": 0.0}},
+        "inventoryObjects": [],
+        "isOpenableGrid": [],
+        "isSceneAtRest": True,
+        "lastAction": str(action),
+        "lastActionSuccess": bool(success),
+        "normals": [],
+        "objectIdsInBox": [],
+        "objects": metas,
+        "sceneBounds": {"center": sm.scene_bounds["center"].copy(),
+                        "cornerPoints": [c[:] for c in sm.scene_bounds["cornerPoints"]],
+                        "size": sm.scene_bounds["size"].copy()},
+        "sceneName": scene_name,
+        "screenHeight": int(init["height"]),
+        "screenWidth": int(init["width"]),
+        "segmentedObjectIds": [],
+        "thirdPartyCameras": [],
+        "visibleRange": None,
+    }
+    return md
+
+
+def _fresh_object(static: dict) -> dict:
+    """A copy of a cached object dict that shares nothing mutable with it (events stay independent)."""
+    m = static.copy()
+    b = static["axisAlignedBoundingBox"]
+    m["axisAlignedBoundingBox"] = {"center": b["center"].copy(), "cornerPoints": [c[:] for c in b["cornerPoints"]],
+                                   "size": b["size"].copy()}
+    b = static["objectOrientedBoundingBox"]
+    if b is not None:
+        m["objectOrientedBoundingBox"] = {"cornerPoints": [c[:] for c in b["cornerPoints"]]}
+    m["position"] = static["position"].copy()
+    m["rotation"] = static["rotation"].copy()
+    m["receptacleObjectIds"] = static["receptacleObjectIds"][:]
+    if static["parentReceptacles"] is not None:
+        m["parentReceptacles"] = static["parentReceptacles"][:]
+    if static["salientMaterials"] is not None:
+        m["salientMaterials"] = static["salientMaterials"][:]
+    return m
+
+
+class _SceneMeta:
+    """The metadata of one scene version: object dicts (without distance and visibility), colours, bounds.
+
+    An object dict is reused from ``previous`` while the simulator keeps the object's truth entry
+    (its pose, support and contents unchanged), so its boxes are computed once per pose.
+    """
+
+    def __init__(self, truth: list[tuple[SimObject, float]], previous: _SceneMeta | None):
+        self.truth = truth
+        old = previous.by_entry if previous is not None else {}
+        self.by_entry: dict[int, tuple] = {}
+        self.entries = []
+        for so, half in truth:
+            if so.structural and so.object_type != "Floor":
+                continue
+            hit = old.get(id(so))
+            static = hit[1] if hit is not None and hit[0] is so else Controller._object_meta(so)
+            self.by_entry[id(so)] = (so, static)
+            self.entries.append((so, half, static))
+        colors = [{"color": list(object_color(so.object_id)), "name": so.object_id} for so, _ in truth]
+        colors += [{"color": list(object_color(t)), "name": t} for t in sorted({so.object_type for so, _ in truth})]
+        self.colors = colors
+        self.color_maps = _color_maps(colors)
+        # = sim.scene_aabb() (the box of every enabled object), from the boxes the truth already holds
+        lo = np.min([so.aabb.min for so, _ in truth], axis=0)
+        hi = np.max([so.aabb.max for so, _ in truth], axis=0)
+        self.scene_bounds = _box_dict(lo, hi)

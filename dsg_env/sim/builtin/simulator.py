@@ -9,6 +9,7 @@ heading; a move whose swept disc would touch furniture or a wall fails with
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 
@@ -157,6 +158,13 @@ def _unity_yaw(rotation) -> float:
     if not np.isfinite(y):
         raise ActionError(f"rotation must be finite, got {rotation!r}")
     return (90.0 - y) % 360.0
+
+
+def instances_in(frame: Frame) -> set[int]:
+    """Instance ids (> 0) covering at least one pixel of ``frame`` (empty without an instance image)."""
+    if frame.instance is None:
+        return set()
+    return {int(i) for i in np.flatnonzero(np.bincount(np.asarray(frame.instance).ravel())) if i > 0}
 
 
 class BuiltinSimulator(Simulator):
@@ -629,36 +637,71 @@ class BuiltinSimulator(Simulator):
         return next(o.object_id for o in self.scene.objects if o.object_type == "Floor")
 
     # -- ground truth -------------------------------------------------------------------------
-    def objects(self) -> list[SimObject]:
+    def static_truth(self) -> list[tuple[SimObject, float]]:
+        """Ground truth of every enabled object but its visibility, with half its box's largest side.
+
+        Cached per scene version; an object that did not change (pose, support, what rests on it)
+        keeps its entry across versions, so its box and centre are computed once per pose. The
+        entries are shared: copy before changing one. ``visible`` is False in them.
+        """
         sc = self._require()
-        visible_ids = set()
-        if self._frame is not None and self._frame.instance is not None:
-            ids, counts = np.unique(self._frame.instance, return_counts=True)
-            visible_ids = {int(i) for i, c in zip(ids, counts) if i > 0 and c > 0}
-        cam = self.camera_pose()[:3, 3]
+        if self._truth_key == (id(sc), sc.version):
+            return self._truth
         children: dict[str, list[str]] = {}
         for o in sc.objects:
             if o.enabled and o.parent is not None:
                 children.setdefault(o.parent, []).append(o.object_id)
         floor = self._floor_id()
-        out = []
+        top = [c.object_id for c in sc.objects if c.enabled and c.category == "furniture" and c.parent is None]
+        old = self._truth_by_object if self._truth_key[0] == id(sc) else {}
+        by_object, out = {}, []
         for o in sc.objects:
             if not o.enabled:
                 continue
-            sp = cat.CATALOGUE.get(o.object_type)
-            structural = o.category == "structural"
-            center = o.center()
-            parent = [o.parent] if o.parent is not None else ([] if structural else [floor])
-            vis = o.instance_id in visible_ids and (structural or float(np.linalg.norm(center - cam)) <=
-                                                    self.config.visibility_distance + 0.5 * float(np.max(o.aabb().size)))
-            out.append(SimObject(
-                object_id=o.object_id, object_type=o.object_type, instance_id=o.instance_id, position=center,
-                yaw_deg=o.yaw, aabb=o.aabb(), parent_receptacles=parent,
-                receptacle_object_ids=list(children.get(o.object_id, [])) if o.object_type != "Floor" else
-                [c.object_id for c in sc.objects if c.enabled and c.category == "furniture" and c.parent is None],
-                pickupable=bool(sp.pickupable) if sp else False, moveable=bool(sp.moveable) if sp else False,
-                receptacle=bool(sp.receptacle) if sp else o.object_type == "Floor", visible=bool(vis),
-                inside=bool(o.parent_inside), structural=structural))
+            rec = children.get(o.object_id, []) if o.object_type != "Floor" else top
+            fp = (o.pos.tobytes(), o.yaw, o.parent, o.parent_inside, tuple(rec))
+            hit = old.get(o.object_id)
+            if hit is not None and hit[0] is o and hit[1] == fp:
+                entry = hit[2]
+            else:
+                sp = cat.CATALOGUE.get(o.object_type)
+                structural = o.category == "structural"
+                parent = [o.parent] if o.parent is not None else ([] if structural else [floor])
+                bb = o.aabb()
+                entry = (SimObject(
+                    object_id=o.object_id, object_type=o.object_type, instance_id=o.instance_id, position=o.center(),
+                    yaw_deg=o.yaw, aabb=bb, parent_receptacles=parent, receptacle_object_ids=list(rec),
+                    pickupable=bool(sp.pickupable) if sp else False, moveable=bool(sp.moveable) if sp else False,
+                    receptacle=bool(sp.receptacle) if sp else o.object_type == "Floor", visible=False,
+                    inside=bool(o.parent_inside), structural=structural), 0.5 * float(np.max(bb.size)))
+            by_object[o.object_id] = (o, fp, entry)
+            out.append(entry)
+        self._truth, self._truth_by_object, self._truth_key = out, by_object, (id(sc), sc.version)
+        return out
+
+    _truth_key: tuple = (None, None)
+
+    def visible_instances(self) -> set[int]:
+        """Instance ids (> 0) covering at least one pixel of the current frame."""
+        f = self._frame
+        if f is None:
+            return set()
+        if self._visible_frame is not f:
+            self._visible, self._visible_frame = instances_in(f), f
+        return self._visible
+
+    _visible_frame = None
+
+    def objects(self) -> list[SimObject]:
+        visible_ids = self.visible_instances()
+        cam = self.camera_pose()[:3, 3]
+        vd = self.config.visibility_distance
+        out = []
+        for t, half in self.static_truth():
+            d = t.position - cam
+            vis = t.instance_id in visible_ids and (t.structural or math.sqrt(d.dot(d)) <= vd + half)
+            out.append(replace(t, position=t.position.copy(), parent_receptacles=list(t.parent_receptacles),
+                               receptacle_object_ids=list(t.receptacle_object_ids), visible=bool(vis)))
         return out
 
     def set_object_poses(self, poses: list[dict]) -> StepResult:
