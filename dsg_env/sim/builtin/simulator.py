@@ -9,6 +9,7 @@ heading; a move whose swept disc would touch furniture or a wall fails with
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from dataclasses import dataclass, replace
 
@@ -84,25 +85,64 @@ class BuiltinConfig:
 
 
 class ActionError(Exception):
-    """A failed action (becomes ``lastActionSuccess=False`` with this message)."""
+    """A failed action (becomes ``lastActionSuccess=False`` with this message).
+
+    ``code`` is AI2-THOR's ``errorCode`` for it: ``InvalidAction`` (no such action),
+    ``MissingArguments`` (a required argument is absent), ``InvalidArgument`` (an argument of the
+    wrong type or form), ``LookUpCantExceedMax`` / ``LookDownCantExceedMin``, or None for an action
+    that ran and failed (a collision, an unknown object id, a pose outside the room, a non-finite
+    number, as AI2-THOR reports a failure raised inside the action).
+    """
+
+    def __init__(self, message: str, code: str | None = None):
+        super().__init__(message)
+        self.code = code
+
+
+def _invalid(message: str) -> ActionError:
+    return ActionError(message, "InvalidArgument")
+
+
+def _missing(action: str, names) -> ActionError:
+    """AI2-THOR's message for absent required arguments."""
+    return ActionError(f"action: {action} is missing the following arguments: {','.join(names)}", "MissingArguments")
 
 
 def _to_world_position(position, default_z: float) -> np.ndarray:
-    """AI2-THOR Unity dict ``{x, y, z}`` or a world ``[2]`` / ``[3]`` array -> world ``[3]``."""
+    """AI2-THOR Unity dict ``{x, y, z}`` or a world ``[2]`` / ``[3]`` array -> world ``[3]`` (finite)."""
     if isinstance(position, dict):
+        if not all(k in position for k in "xyz"):
+            raise _invalid(f"position must have keys x, y, z, got {sorted(position)}")
         try:
-            return unity_to_world(position)
-        except KeyError as e:
-            raise ActionError(f"position must have keys x, y, z, got {sorted(position)}") from e
-    try:
-        p = np.asarray(position, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise ActionError(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
-    if p.size == 2:
-        p = np.array([p[0], p[1], default_z])
-    if p.size != 3 or not np.all(np.isfinite(p)):
+            p = unity_to_world(np.array([float(position[k]) for k in "xyz"]))
+        except (TypeError, ValueError) as e:
+            raise _invalid(f"position values must be numbers, got {position!r}") from e
+    else:
+        try:
+            p = np.asarray(position, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as e:
+            raise _invalid(f"position must be a dict {{x, y, z}} or a numeric array, got {position!r}") from e
+        if p.size == 2:
+            p = np.array([p[0], p[1], default_z])
+    if p.size != 3:
+        raise _invalid(f"position must be 3 numbers, got {position!r}")
+    if not np.all(np.isfinite(p)):
         raise ActionError(f"position must be 3 finite numbers, got {position!r}")
     return p
+
+
+def _int(name: str, value) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float, np.floating)) or (
+            isinstance(value, (float, np.floating)) and not float(value).is_integer()):
+        raise _invalid(f"{name} must be an integer, got {value!r}")
+    return int(value)
+
+
+def _rng(seed) -> np.random.Generator:
+    s = _int("randomSeed", seed)
+    if s < 0:
+        raise ActionError(f"randomSeed must be >= 0, got {seed}")
+    return np.random.default_rng(s)
 
 
 def _unity_yaw(rotation) -> float:
@@ -114,10 +154,17 @@ def _unity_yaw(rotation) -> float:
     try:
         y = float(y)
     except (TypeError, ValueError) as e:
-        raise ActionError(f"rotation must be a number or a dict with 'y', got {rotation!r}") from e
+        raise _invalid(f"rotation must be a number or a dict with 'y', got {rotation!r}") from e
     if not np.isfinite(y):
         raise ActionError(f"rotation must be finite, got {rotation!r}")
     return (90.0 - y) % 360.0
+
+
+def instances_in(frame: Frame) -> set[int]:
+    """Instance ids (> 0) covering at least one pixel of ``frame`` (empty without an instance image)."""
+    if frame.instance is None:
+        return set()
+    return {int(i) for i in np.flatnonzero(np.bincount(np.asarray(frame.instance).ravel())) if i > 0}
 
 
 class BuiltinSimulator(Simulator):
@@ -160,8 +207,18 @@ class BuiltinSimulator(Simulator):
             seed: None for the scene's canonical layout; an integer for a different seeded layout
                 of the same kind.
         """
-        kind, n = scene_kind(scene)
+        kind, n = scene_kind(scene)  # a bad name or seed fails here, before anything changes
         gen_seed = n if seed is None else int(n) * 100003 + int(seed) + 1
+        saved = dict(self.__dict__)
+        try:
+            return self._load(scene, seed, kind, gen_seed)
+        except BaseException:
+            self.__dict__.clear()  # a failed load keeps the scene that was loaded before
+            self.__dict__.update(saved)
+            self._cache.clear()  # may hold renders of the scene that failed to load
+            raise
+
+    def _load(self, scene: str, seed: int | None, kind: str, gen_seed: int) -> Frame:
         self.scene = generate(kind, gen_seed)
         self.scene_name = str(scene)
         self.seed = seed
@@ -350,31 +407,38 @@ class BuiltinSimulator(Simulator):
         ret = None
         try:
             if not isinstance(action, str) or action not in self.ACTIONS:
-                raise ActionError(f"Invalid action: {action!r}. Valid actions: {list(self.ACTIONS)}")
+                raise ActionError(f"Invalid action: {action!r}. Valid actions: {list(self.ACTIONS)}", "InvalidAction")
             ret = getattr(self, f"_a_{action}")(**kwargs)
-            ok, msg = True, ""
+            ok, msg, code = True, "", None
         except ActionError as e:
-            ok, msg = False, str(e)
+            ok, msg, code = False, str(e), e.code
         except TypeError as e:  # unexpected keyword arguments
-            ok, msg = False, f"{action}: bad arguments ({e})"
+            ok, msg, code = False, f"{action}: bad arguments ({e})", "InvalidArgument"
         self._render()
         self.last_action, self.last_success, self.last_error = action, ok, msg
-        return StepResult(ok, msg, self._frame, ret)
+        return StepResult(ok, msg, self._frame, ret, code)
 
     last_action, last_success, last_error = "Initialize", True, ""
 
     def _move(self, heading_deg: float, magnitude: float | None):
-        m = self.config.grid_size if magnitude is None else float(magnitude)
+        try:
+            m = self.config.grid_size if magnitude is None else float(magnitude)
+        except (TypeError, ValueError) as e:
+            raise _invalid(f"moveMagnitude must be a number, got {magnitude!r}") from e
         if not np.isfinite(m) or m <= 0:
             raise ActionError(f"moveMagnitude must be positive, got {magnitude}")
         a = np.deg2rad(heading_deg)
         d = np.array([np.cos(a), np.sin(a)])
-        ts = np.linspace(0, 1, max(2, int(np.ceil(m / 0.02)) + 1))
-        pts = self.agent_xy[None] + ts[:, None] * m * d[None]
+        # the walls enclose the room: a move longer than its diagonal collides on the way, so the
+        # swept path is sampled (every 2 cm) only that far, however large moveMagnitude is
+        sc = self._require()
+        length = min(m, float(np.hypot(sc.width, sc.depth)) + 4 * OCC_RES)
+        ts = np.linspace(0, 1, max(2, int(np.ceil(length / 0.02)) + 1))
+        pts = self.agent_xy[None] + ts[:, None] * length * d[None]
         clear = self.clearance(pts)
         bad = clear < self.config.agent_radius - 1e-9
-        if bad.any():
-            k = int(np.argmax(bad))
+        if bad.any() or length < m:
+            k = int(np.argmax(bad)) if bad.any() else len(pts) - 1
             raise ActionError(f"Collided with: {self._blocker(pts[k])}")
         self.agent_xy = pts[-1].copy()
 
@@ -395,7 +459,7 @@ class BuiltinSimulator(Simulator):
         try:
             d = float(d)
         except (TypeError, ValueError) as e:
-            raise ActionError(f"degrees must be a number, got {degrees!r}") from e
+            raise _invalid(f"degrees must be a number, got {degrees!r}") from e
         if not np.isfinite(d):
             raise ActionError(f"degrees must be finite, got {degrees!r}")
         return d
@@ -410,7 +474,8 @@ class BuiltinSimulator(Simulator):
         h = self.horizon + delta
         if h < self.config.min_horizon - 1e-6 or h > self.config.max_horizon + 1e-6:
             raise ActionError(f"can't look beyond the horizon limits [{self.config.min_horizon}, "
-                              f"{self.config.max_horizon}]: requested {h}")
+                              f"{self.config.max_horizon}]: requested {h}",
+                              "LookUpCantExceedMax" if delta < 0 else "LookDownCantExceedMin")
         self.horizon = float(h)
 
     def _a_LookUp(self, degrees=None, **_):
@@ -440,8 +505,10 @@ class BuiltinSimulator(Simulator):
         self.agent_xy = np.asarray(xy, dtype=np.float64).copy()
 
     def _a_TeleportFull(self, position=None, rotation=None, horizon=None, standing=True, yaw_deg=None, **_):
-        if position is None or (rotation is None and yaw_deg is None) or horizon is None:
-            raise ActionError("TeleportFull requires position, rotation and horizon")
+        missing = [n for n, v in (("position", position), ("rotation", yaw_deg if rotation is None else rotation),
+                                  ("horizon", horizon)) if v is None]
+        if missing:
+            raise _missing("TeleportFull", missing)  # it requires position, rotation and horizon
         self._a_Teleport(position=position, rotation=rotation, horizon=horizon, yaw_deg=yaw_deg)
 
     def _a_GetReachablePositions(self, **_):
@@ -455,9 +522,11 @@ class BuiltinSimulator(Simulator):
         return None
 
     # -- object actions -----------------------------------------------------------------------
-    def _obj(self, object_id):
+    def _obj(self, object_id, action: str = "", name: str = "objectId"):
+        if object_id is None and action:
+            raise _missing(action, [name])
         if not isinstance(object_id, str):
-            raise ActionError(f"objectId must be a string, got {object_id!r}")
+            raise _invalid(f"{name} must be a string, got {object_id!r}")
         try:
             o = self.scene.get(object_id)
         except KeyError as e:
@@ -468,21 +537,22 @@ class BuiltinSimulator(Simulator):
 
     def _a_InitialRandomSpawn(self, randomSeed=0, numObjects=None, excludedObjectIds=(), excludedReceptacles=(),
                               **_):
-        if numObjects is not None and int(numObjects) < 0:
+        numObjects = None if numObjects is None else _int("numObjects", numObjects)
+        if numObjects is not None and numObjects < 0:
             raise ActionError(f"numObjects must be >= 0, got {numObjects}")
-        rng = np.random.default_rng(int(randomSeed))
-        rel = reloc.relocate_random(self.scene, rng, None if numObjects is None else int(numObjects),
+        rng = _rng(randomSeed)
+        rel = reloc.relocate_random(self.scene, rng, numObjects,
                                     reachable_xy=self._reachable, exclude_ids=excludedObjectIds or (),
                                     exclude_receptacle_types=excludedReceptacles or ())
         self.last_relocations = rel
         return [r.to_dict() for r in rel]
 
     def _a_RelocateObject(self, objectId=None, receptacleObjectId=None, randomSeed=0, **_):
-        o = self._obj(objectId)
+        o = self._obj(objectId, "RelocateObject")
         if receptacleObjectId is not None:
-            self._obj(receptacleObjectId)
+            self._obj(receptacleObjectId, name="receptacleObjectId")
         try:
-            r = reloc.relocate_object(self.scene, o.object_id, np.random.default_rng(int(randomSeed)),
+            r = reloc.relocate_object(self.scene, o.object_id, _rng(randomSeed),
                                       receptacle_id=receptacleObjectId, reachable_xy=self._reachable)
         except ValueError as e:
             raise ActionError(str(e)) from e
@@ -492,7 +562,7 @@ class BuiltinSimulator(Simulator):
         return r.to_dict()
 
     def _a_DisableObject(self, objectId=None, **_):
-        o = self._obj(objectId)
+        o = self._obj(objectId, "DisableObject")
         try:
             reloc.remove_object(self.scene, o.object_id)
         except ValueError as e:
@@ -503,10 +573,14 @@ class BuiltinSimulator(Simulator):
     _a_RemoveFromScene = _a_DisableObject
 
     def _a_CreateObject(self, objectType=None, receptacleObjectId=None, randomSeed=0, **_):
+        if objectType is None:
+            raise _missing("CreateObject", ["objectType"])
+        if not isinstance(objectType, str):
+            raise _invalid(f"objectType must be a string, got {objectType!r}")
         if receptacleObjectId is not None:
-            self._obj(receptacleObjectId)
+            self._obj(receptacleObjectId, name="receptacleObjectId")
         try:
-            o = reloc.add_object(self.scene, str(objectType), np.random.default_rng(int(randomSeed)),
+            o = reloc.add_object(self.scene, objectType, _rng(randomSeed),
                                  receptacle_id=receptacleObjectId, reachable_xy=self._reachable)
         except ValueError as e:
             raise ActionError(str(e)) from e
@@ -515,24 +589,37 @@ class BuiltinSimulator(Simulator):
         return o.object_id
 
     def _a_SetObjectPoses(self, objectPoses=None, **_):
+        if objectPoses is None:
+            raise _missing("SetObjectPoses", ["objectPoses"])
         if not isinstance(objectPoses, (list, tuple)):
-            raise ActionError("SetObjectPoses requires objectPoses: a list of {objectId|objectName, position, rotation}")
+            raise _invalid("SetObjectPoses requires objectPoses: a list of {objectId|objectName, position, rotation}")
         staged = []
         for k, p in enumerate(objectPoses):
             if not isinstance(p, dict):
-                raise ActionError(f"objectPoses[{k}] must be a dict")
+                raise _invalid(f"objectPoses[{k}] must be a dict")
             oid = p.get("objectId", p.get("objectName"))
-            o = self._obj(oid)
+            o = self._obj(oid, name=f"objectPoses[{k}].objectName")
             if o.category != "small":
                 raise ActionError(f"SetObjectPoses: {oid} is not a pickupable object")
             if "position" not in p:
-                raise ActionError(f"objectPoses[{k}] has no position")
+                raise _invalid(f"objectPoses[{k}] has no position")
             center = _to_world_position(p["position"], 0.0)
-            yaw = float(p["yaw_deg"]) if "yaw_deg" in p else (_unity_yaw(p["rotation"]) if "rotation" in p else o.yaw)
+            if "yaw_deg" in p:
+                yaw = self._deg(p["yaw_deg"], 0.0) % 360.0
+            else:
+                yaw = _unity_yaw(p["rotation"]) if "rotation" in p else o.yaw
+            sc = self.scene
+            room = np.array([sc.width, sc.depth, sc.height])
+            if np.any(center < 0.0) or np.any(center > room):
+                raise ActionError(f"SetObjectPoses: objectPoses[{k}] position {np.round(center, 3).tolist()} (world) "
+                                  f"is outside the room [0, {sc.width:.2f}] x [0, {sc.depth:.2f}] x [0, {sc.height:.2f}]")
             lo, hi = o.mesh.bounds()
             pos = center - yaw_matrix(yaw) @ ((lo + hi) / 2)
             rec, z, inside = reloc.support_below(self.scene, o, pos, yaw)
             v = o.mesh.vertices @ yaw_matrix(yaw).T + pos
+            if np.any(v[:, :2].min(0) < -0.01) or np.any(v[:, :2].max(0) > room[:2] + 0.01):
+                raise ActionError(f"SetObjectPoses: {oid} at {np.round(center, 3).tolist()} (world) would stick "
+                                  "out of the room")
             pos[2] += z - v[:, 2].min()  # rest on the support below (no floating)
             staged.append((o, pos, yaw, rec, inside))
         moved = []
@@ -550,36 +637,71 @@ class BuiltinSimulator(Simulator):
         return next(o.object_id for o in self.scene.objects if o.object_type == "Floor")
 
     # -- ground truth -------------------------------------------------------------------------
-    def objects(self) -> list[SimObject]:
+    def static_truth(self) -> list[tuple[SimObject, float]]:
+        """Ground truth of every enabled object but its visibility, with half its box's largest side.
+
+        Cached per scene version; an object that did not change (pose, support, what rests on it)
+        keeps its entry across versions, so its box and centre are computed once per pose. The
+        entries are shared: copy before changing one. ``visible`` is False in them.
+        """
         sc = self._require()
-        visible_ids = set()
-        if self._frame is not None and self._frame.instance is not None:
-            ids, counts = np.unique(self._frame.instance, return_counts=True)
-            visible_ids = {int(i) for i, c in zip(ids, counts) if i > 0 and c > 0}
-        cam = self.camera_pose()[:3, 3]
+        if self._truth_key == (id(sc), sc.version):
+            return self._truth
         children: dict[str, list[str]] = {}
         for o in sc.objects:
             if o.enabled and o.parent is not None:
                 children.setdefault(o.parent, []).append(o.object_id)
         floor = self._floor_id()
-        out = []
+        top = [c.object_id for c in sc.objects if c.enabled and c.category == "furniture" and c.parent is None]
+        old = self._truth_by_object if self._truth_key[0] == id(sc) else {}
+        by_object, out = {}, []
         for o in sc.objects:
             if not o.enabled:
                 continue
-            sp = cat.CATALOGUE.get(o.object_type)
-            structural = o.category == "structural"
-            center = o.center()
-            parent = [o.parent] if o.parent is not None else ([] if structural else [floor])
-            vis = o.instance_id in visible_ids and (structural or float(np.linalg.norm(center - cam)) <=
-                                                    self.config.visibility_distance + 0.5 * float(np.max(o.aabb().size)))
-            out.append(SimObject(
-                object_id=o.object_id, object_type=o.object_type, instance_id=o.instance_id, position=center,
-                yaw_deg=o.yaw, aabb=o.aabb(), parent_receptacles=parent,
-                receptacle_object_ids=list(children.get(o.object_id, [])) if o.object_type != "Floor" else
-                [c.object_id for c in sc.objects if c.enabled and c.category == "furniture" and c.parent is None],
-                pickupable=bool(sp.pickupable) if sp else False, moveable=bool(sp.moveable) if sp else False,
-                receptacle=bool(sp.receptacle) if sp else o.object_type == "Floor", visible=bool(vis),
-                inside=bool(o.parent_inside), structural=structural))
+            rec = children.get(o.object_id, []) if o.object_type != "Floor" else top
+            fp = (o.pos.tobytes(), o.yaw, o.parent, o.parent_inside, tuple(rec))
+            hit = old.get(o.object_id)
+            if hit is not None and hit[0] is o and hit[1] == fp:
+                entry = hit[2]
+            else:
+                sp = cat.CATALOGUE.get(o.object_type)
+                structural = o.category == "structural"
+                parent = [o.parent] if o.parent is not None else ([] if structural else [floor])
+                bb = o.aabb()
+                entry = (SimObject(
+                    object_id=o.object_id, object_type=o.object_type, instance_id=o.instance_id, position=o.center(),
+                    yaw_deg=o.yaw, aabb=bb, parent_receptacles=parent, receptacle_object_ids=list(rec),
+                    pickupable=bool(sp.pickupable) if sp else False, moveable=bool(sp.moveable) if sp else False,
+                    receptacle=bool(sp.receptacle) if sp else o.object_type == "Floor", visible=False,
+                    inside=bool(o.parent_inside), structural=structural), 0.5 * float(np.max(bb.size)))
+            by_object[o.object_id] = (o, fp, entry)
+            out.append(entry)
+        self._truth, self._truth_by_object, self._truth_key = out, by_object, (id(sc), sc.version)
+        return out
+
+    _truth_key: tuple = (None, None)
+
+    def visible_instances(self) -> set[int]:
+        """Instance ids (> 0) covering at least one pixel of the current frame."""
+        f = self._frame
+        if f is None:
+            return set()
+        if self._visible_frame is not f:
+            self._visible, self._visible_frame = instances_in(f), f
+        return self._visible
+
+    _visible_frame = None
+
+    def objects(self) -> list[SimObject]:
+        visible_ids = self.visible_instances()
+        cam = self.camera_pose()[:3, 3]
+        vd = self.config.visibility_distance
+        out = []
+        for t, half in self.static_truth():
+            d = t.position - cam
+            vis = t.instance_id in visible_ids and (t.structural or math.sqrt(d.dot(d)) <= vd + half)
+            out.append(replace(t, position=t.position.copy(), parent_receptacles=list(t.parent_receptacles),
+                               receptacle_object_ids=list(t.receptacle_object_ids), visible=bool(vis)))
         return out
 
     def set_object_poses(self, poses: list[dict]) -> StepResult:
