@@ -12,6 +12,10 @@ a root without it gets ``/v1`` added.
   up to the cap); other 4xx raise at once.
 - An on-disk cache keyed by the SHA-256 of ``(model, messages, generation parameters)``: a rerun
   sends no request. Entries are written atomically (temporary file + rename).
+- Credentials stay with the configured origin: a redirect to another scheme, host or port is
+  refused (never followed with the ``Authorization`` header), a key sent over plain ``http`` to a
+  host that is not the loopback warns once per host, and a base URL carrying ``user:password@`` is
+  rejected without echoing it.
 """
 
 from __future__ import annotations
@@ -20,19 +24,23 @@ import base64
 import hashlib
 import http.client
 import io
+import ipaddress
 import json
 import os
 import tempfile
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["ChatClient", "ChatResult", "LLMConfig", "LLMError", "image_data_url", "image_part", "text_part"]
+__all__ = ["ChatClient", "ChatResult", "InsecureKeyWarning", "LLMConfig", "LLMError", "image_data_url",
+           "image_part", "text_part"]
 
 ENV_BASE_URL = "DSG_LLM_BASE_URL"
 ENV_MODEL = "DSG_LLM_MODEL"
@@ -46,6 +54,74 @@ class LLMError(RuntimeError):
     def __init__(self, message: str, status: int | None = None):
         super().__init__(message)
         self.status = status
+
+
+class InsecureKeyWarning(UserWarning):
+    """An API key is sent unencrypted (plain ``http``) to a host that is not the loopback."""
+
+
+def _origin(url: str) -> tuple[str, str, int | None]:
+    """``(scheme, host, port)`` of a URL, the port defaulted by the scheme."""
+    u = urllib.parse.urlsplit(url)
+    try:
+        port = u.port
+    except ValueError:
+        port = None
+    scheme = u.scheme.lower()
+    return scheme, (u.hostname or "").lower(), port or {"http": 80, "https": 443}.get(scheme)
+
+
+def _redact(url: str) -> str:
+    """The URL with any ``user:password@`` replaced by ``***@`` (for error messages)."""
+    u = urllib.parse.urlsplit(url)
+    if "@" not in u.netloc:
+        return url
+    return urllib.parse.urlunsplit(u._replace(netloc="***@" + u.netloc.rsplit("@", 1)[1]))
+
+
+def _is_loopback(host: str) -> bool:
+    if host.lower() in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+_WARNED_PLAINTEXT: set[str] = set()
+
+
+def _warn_plaintext_key(base_url: str) -> None:
+    """Warn (once per host and process) when a key would travel over plain http off the machine."""
+    scheme, host, port = _origin(base_url)
+    if scheme != "http" or _is_loopback(host) or host in _WARNED_PLAINTEXT:
+        return
+    _WARNED_PLAINTEXT.add(host)
+    warnings.warn(f"the LLM API key is sent unencrypted over plain http to {host}:{port}; use https:// "
+                  "for a server that is not on this machine", InsecureKeyWarning, stacklevel=3)
+
+
+class _SameOriginRedirects(urllib.request.HTTPRedirectHandler):
+    """Follow redirects within the request's origin only; 307/308 keep the method and body.
+
+    A redirect to another origin is refused with :class:`LLMError`: following it would hand the
+    request and its ``Authorization`` header to a host the user did not configure.
+    """
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        newurl = urllib.parse.urljoin(req.full_url, newurl)
+        if _origin(newurl) != _origin(req.full_url) or urllib.parse.urlsplit(newurl).username is not None:
+            fp.close()
+            s, h, p = _origin(newurl)
+            raise LLMError(f"refusing to follow HTTP {code} redirect from {_redact(req.full_url)} to another "
+                           f"origin ({s}://{h}:{p}): the request and its API key stay with the configured "
+                           "server; set base_url to the new address if you trust it", status=code)
+        if code in (307, 308):
+            fp.close()
+            return urllib.request.Request(newurl, data=req.data, headers=dict(req.header_items()),
+                                          origin_req_host=req.origin_req_host, unverifiable=True,
+                                          method=req.get_method())
+        return super().redirect_request(req, fp, code, msg, headers, newurl)
 
 
 @dataclass
@@ -90,7 +166,10 @@ class LLMConfig:
         if not model:
             raise ValueError(f"no LLM model: set LLMConfig.model or ${ENV_MODEL}")
         if not base.startswith(("http://", "https://")):
-            raise ValueError(f"LLM base URL must start with http:// or https://, got {base!r}")
+            raise ValueError(f"LLM base URL must start with http:// or https://, got {_redact(base)!r}")
+        if "@" in urllib.parse.urlsplit(base).netloc:
+            raise ValueError(f"LLM base URL must not carry credentials (user:password@), got {_redact(base)!r}; "
+                             f"pass the key as LLMConfig.api_key or ${ENV_API_KEY}")
         base = base.rstrip("/")
         if not base.endswith("/v1") and "/v1/" not in base + "/":
             base += "/v1"
@@ -174,6 +253,9 @@ class ChatClient:
     def __init__(self, config: LLMConfig | None = None, sleep=time.sleep):
         self.config = (config or LLMConfig()).resolved()
         self._sleep = sleep
+        self._opener = urllib.request.build_opener(_SameOriginRedirects)
+        if self.config.api_key:
+            _warn_plaintext_key(self.config.base_url)
         self.requests_sent = 0
         self.cache_hits = 0
         self.retries = 0
@@ -234,7 +316,7 @@ class ChatClient:
         if self.config.api_key:
             headers["Authorization"] = f"Bearer {self.config.api_key}"
         req = urllib.request.Request(self.endpoint, data=body, headers=headers, method="POST")
-        with urllib.request.urlopen(req, timeout=self.config.timeout_s) as resp:
+        with self._opener.open(req, timeout=self.config.timeout_s) as resp:
             raw = resp.read()
         try:
             return json.loads(raw.decode("utf-8"))
@@ -259,8 +341,8 @@ class ChatClient:
             **params: generation parameters overriding the config (``temperature``, ``max_tokens``...).
 
         Raises:
-            LLMError: after ``max_retries`` retries on 5xx / 429 / timeouts, at once on other 4xx or
-                a response without ``choices[0].message.content``.
+            LLMError: after ``max_retries`` retries on 5xx / 429 / timeouts, at once on other 4xx,
+                a redirect to another origin or a response without ``choices[0].message.content``.
         """
         if not isinstance(messages, list) or not messages:
             raise ValueError("messages must be a non-empty list of {'role', 'content'} dicts")

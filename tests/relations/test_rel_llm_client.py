@@ -1,5 +1,7 @@
 import base64
 import io
+import json
+import threading
 
 import numpy as np
 import pytest
@@ -7,6 +9,7 @@ from PIL import Image
 
 from dsg_env.relations.llm_client import (
     ChatClient,
+    InsecureKeyWarning,
     LLMConfig,
     LLMError,
     image_data_url,
@@ -141,3 +144,121 @@ def test_response_without_text_is_an_error(chat_server, tmp_path):
     with pytest.raises(LLMError, match="not text"):
         _client(chat_server, tmp_path).chat(MSG)
     assert len(chat_server.requests) == 1  # a well-formed HTTP answer is not retried
+
+
+class _Redirector:
+    """A server on 127.0.0.1 that answers every POST with a redirect to ``target`` (a path or a URL)."""
+
+    def __init__(self, code: int, target: str):
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        outer = self
+        self.code, self.target, self.hits = code, target, 0
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                outer.hits += 1
+                self.send_response(outer.code)
+                self.send_header("Location", outer.target)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.mark.parametrize("code", [301, 302, 303, 307, 308])
+def test_llm_key_not_sent_on_cross_origin_redirect(chat_server, tmp_path, code):
+    # Two servers on two ports are two origins: the redirect to the other one must not be followed.
+    other = chat_server.base_url.replace("/v1", "/v1/chat/completions")
+    redirector = _Redirector(code, other)
+    try:
+        c = ChatClient(LLMConfig(base_url=redirector.base_url, model="m", api_key="sk-secret", max_retries=2,
+                                 timeout_s=2.0, cache_dir=""), sleep=lambda s: None)
+        with pytest.raises(LLMError, match="refusing to follow HTTP .* another origin") as e:
+            c.chat(MSG)
+        assert e.value.status == code
+        assert chat_server.requests == [] and chat_server.headers == []  # the key never reached it
+        assert redirector.hits == 1  # not retried
+        # A redirect to a URL with credentials in it is refused too, and they are not echoed.
+        port = chat_server.base_url.split(":")[2].split("/")[0]
+        redirector.target = f"http://user:pw-secret@127.0.0.1:{port}/v1/chat/completions"
+        with pytest.raises(LLMError) as e:
+            c.chat(MSG)
+        assert "pw-secret" not in str(e.value) and chat_server.requests == []
+    finally:
+        redirector.close()
+
+
+def test_llm_same_origin_307_redirect_keeps_the_post():
+    # A redirect within the origin (here to another path) is followed, with the same POST body.
+    seen = []
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+        def do_POST(self):
+            body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+            seen.append((self.path, self.headers.get("Authorization"), body))
+            if self.path == "/v1/chat/completions":
+                self.send_response(307)
+                self.send_header("Location", "/v2/chat/completions")
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+                return
+            raw = json.dumps({"choices": [{"message": {"content": "moved here"}}]}).encode()
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(raw)))
+            self.end_headers()
+            self.wfile.write(raw)
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+    try:
+        c = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{httpd.server_address[1]}/v1", model="m",
+                                 api_key="sk-k", cache_dir=""))
+        assert c.chat(MSG).text == "moved here"
+        assert [p for p, _, _ in seen] == ["/v1/chat/completions", "/v2/chat/completions"]
+        assert seen[1][1] == "Bearer sk-k" and seen[1][2] == seen[0][2]
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def test_llm_plain_http_key_to_remote_host_warns_once(recwarn):
+    from dsg_env.relations import llm_client
+
+    llm_client._WARNED_PLAINTEXT.discard("10.255.255.1")
+    # No request is sent: the warning comes when the client is made.
+    ChatClient(LLMConfig(base_url="http://127.0.0.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="http://localhost:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="https://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", cache_dir=""))  # no key
+    assert not [w for w in recwarn if issubclass(w.category, InsecureKeyWarning)]
+    with pytest.warns(InsecureKeyWarning, match="unencrypted.*10.255.255.1"):
+        ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    recwarn.clear()
+    ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    assert not [w for w in recwarn if issubclass(w.category, InsecureKeyWarning)]  # once
+
+
+def test_llm_url_userinfo_never_echoed():
+    for url in ("http://user:pw-secret@127.0.0.1:9/v1", "ftp://user:pw-secret@127.0.0.1:9/v1"):
+        with pytest.raises(ValueError) as e:
+            LLMConfig(base_url=url, model="m").resolved()
+        assert "pw-secret" not in str(e.value) and "***@127.0.0.1:9" in str(e.value)
