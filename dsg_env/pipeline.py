@@ -208,6 +208,7 @@ class DSG:
             describer = self.describer if self.config.visual_context else None
             rels, report = reason_relations(objs, self.reasoner, describer, self.config.relations)
             self.last_relation_report = report
+            g.meta["relations"] = report.graph_meta()
             for r in rels:
                 g.add_edge(r.subject, r.predicate, r.object, confidence=r.confidence, source=r.source)
         return g

@@ -7,9 +7,14 @@ or ``OPENAI_API_KEY``). ``base_url`` is the API root that ends in ``/v1`` (``htt
 a root without it gets ``/v1`` added.
 
 - Images go as base64 data URLs in ``image_url`` content parts (:func:`image_part`).
-- Timeouts per request; HTTP 5xx, 429 and timeouts / connection errors are retried with
-  exponential backoff (``backoff_s * 2**attempt``, capped; a 429's ``Retry-After`` is honoured
-  up to the cap); other 4xx raise at once.
+- Bounded calls: ``timeout_s`` is the total deadline of one attempt (connect, send, headers and
+  body: a server trickling bytes is cut at it, not per read), an answer larger than
+  ``max_response_bytes`` is refused, and a circuit breaker stops calling an endpoint after
+  ``breaker_threshold`` consecutive failed attempts for ``breaker_cooldown_s``
+  (:class:`LLMUnavailable`, no request sent).
+- HTTP 5xx, 429 and timeouts / connection errors are retried with exponential backoff
+  (``backoff_s * 2**attempt``, capped; a 429's ``Retry-After`` is honoured up to the cap); other
+  4xx raise at once.
 - An on-disk cache keyed by the SHA-256 of ``(model, messages, generation parameters)``: a rerun
   sends no request. Entries are written atomically (temporary file + rename).
 - Credentials stay with the configured origin: a redirect to another scheme, host or port is
@@ -27,20 +32,22 @@ import io
 import ipaddress
 import json
 import os
+import socket
 import tempfile
+import threading
 import time
 import urllib.error
 import urllib.parse
 import urllib.request
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["ChatClient", "ChatResult", "InsecureKeyWarning", "LLMConfig", "LLMError", "image_data_url",
-           "image_part", "text_part"]
+__all__ = ["ChatClient", "ChatResult", "InsecureKeyWarning", "LLMConfig", "LLMError", "LLMUnavailable",
+           "image_data_url", "image_part", "text_part"]
 
 ENV_BASE_URL = "DSG_LLM_BASE_URL"
 ENV_MODEL = "DSG_LLM_MODEL"
@@ -54,6 +61,88 @@ class LLMError(RuntimeError):
     def __init__(self, message: str, status: int | None = None):
         super().__init__(message)
         self.status = status
+
+
+class LLMUnavailable(LLMError):
+    """The circuit breaker is open: the endpoint failed repeatedly and is not called for a while."""
+
+
+class _DeadlineExceeded(TimeoutError):
+    pass
+
+
+class _Deadline:
+    """A wall-clock limit on one HTTP exchange: at ``seconds`` its sockets are shut down.
+
+    Per-operation socket timeouts do not bound a server that sends one byte per read; shutting the
+    socket down from a timer does: the blocked read returns and the exchange fails.
+    """
+
+    def __init__(self, seconds: float):
+        self.seconds = float(seconds)
+        self.end = time.monotonic() + self.seconds
+        self.expired = False
+        self._socks: list[socket.socket] = []
+        self._lock = threading.Lock()
+        self._timer = threading.Timer(self.seconds, self._expire)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def remaining(self) -> float:
+        return max(self.end - time.monotonic(), 1e-3)
+
+    def watch(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._socks.append(sock)
+            if not self.expired:
+                return
+        self._expire()
+
+    def _expire(self) -> None:
+        with self._lock:
+            self.expired = True
+            socks = list(self._socks)
+        for s in socks:
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def cancel(self) -> None:
+        self._timer.cancel()
+
+
+def _deadline_connection(base: type[http.client.HTTPConnection], deadline: _Deadline):
+    class Conn(base):  # type: ignore[valid-type, misc]
+        def __init__(self, *args, **kwargs):
+            t = kwargs.get("timeout")
+            t = float(t) if isinstance(t, (int, float)) else deadline.seconds
+            kwargs["timeout"] = min(t, deadline.remaining())
+            super().__init__(*args, **kwargs)
+
+            def create(*a, **k):
+                sock = socket.create_connection(*a, **k)
+                deadline.watch(sock)
+                return sock
+
+            self._create_connection = create
+
+        def connect(self):
+            super().connect()
+            deadline.watch(self.sock)  # the TLS socket, where there is one
+
+    return Conn
+
+
+class _DeadlineHTTPHandler(urllib.request.HTTPHandler):
+    def http_open(self, req):
+        return self.do_open(_deadline_connection(http.client.HTTPConnection, req.dsg_deadline), req)
+
+
+class _DeadlineHTTPSHandler(urllib.request.HTTPSHandler):
+    def https_open(self, req):
+        return self.do_open(_deadline_connection(http.client.HTTPSConnection, req.dsg_deadline), req,
+                            context=self._context)
 
 
 class InsecureKeyWarning(UserWarning):
@@ -118,10 +207,14 @@ class _SameOriginRedirects(urllib.request.HTTPRedirectHandler):
                            "server; set base_url to the new address if you trust it", status=code)
         if code in (307, 308):
             fp.close()
-            return urllib.request.Request(newurl, data=req.data, headers=dict(req.header_items()),
-                                          origin_req_host=req.origin_req_host, unverifiable=True,
-                                          method=req.get_method())
-        return super().redirect_request(req, fp, code, msg, headers, newurl)
+            new = urllib.request.Request(newurl, data=req.data, headers=dict(req.header_items()),
+                                         origin_req_host=req.origin_req_host, unverifiable=True,
+                                         method=req.get_method())
+        else:
+            new = super().redirect_request(req, fp, code, msg, headers, newurl)
+        if new is not None:
+            new.dsg_deadline = req.dsg_deadline
+        return new
 
 
 @dataclass
@@ -133,7 +226,8 @@ class LLMConfig:
         model: model name; ``None`` = ``$DSG_LLM_MODEL``.
         api_key: bearer token; ``None`` = ``$DSG_LLM_API_KEY`` or ``$OPENAI_API_KEY`` (may stay unset
             for local servers).
-        timeout_s: per-request timeout (seconds).
+        timeout_s: total deadline of one attempt (seconds): connecting, sending, the headers and the
+            whole body; a server trickling bytes is cut at it.
         max_retries: retries after the first attempt on 5xx / 429 / timeouts / connection errors.
         backoff_s: first backoff delay; doubles each retry.
         backoff_max_s: cap of one delay.
@@ -142,6 +236,11 @@ class LLMConfig:
         cache_dir: on-disk cache folder; ``None`` = ``$DSG_LLM_CACHE_DIR`` or
             ``~/.cache/dsg_env/llm``; ``""`` disables the cache.
         extra_body: extra JSON fields sent with every request (e.g. ``{"top_p": 1}``).
+        max_response_bytes: a larger answer is refused (not retried).
+        breaker_threshold: after this many consecutive failed attempts (timeouts, connection
+            errors, 5xx, 429) the endpoint is not called for ``breaker_cooldown_s``: every call
+            raises :class:`LLMUnavailable` at once (cached answers are still served); ``0`` disables.
+        breaker_cooldown_s: how long the breaker stays open; then one attempt is let through.
     """
 
     base_url: str | None = None
@@ -155,6 +254,9 @@ class LLMConfig:
     max_tokens: int | None = 512
     cache_dir: str | None = None
     extra_body: dict = field(default_factory=dict)
+    max_response_bytes: int = 8 * 2**20
+    breaker_threshold: int = 5
+    breaker_cooldown_s: float = 60.0
 
     def resolved(self) -> LLMConfig:
         """A copy with the environment filled in; raises ``ValueError`` naming what is missing."""
@@ -178,8 +280,10 @@ class LLMConfig:
             cache = os.environ.get(ENV_CACHE_DIR) or str(Path.home() / ".cache" / "dsg_env" / "llm")
         if self.timeout_s <= 0 or self.max_retries < 0 or self.backoff_s < 0:
             raise ValueError("timeout_s must be > 0, max_retries and backoff_s >= 0")
-        return LLMConfig(base, model, key, self.timeout_s, self.max_retries, self.backoff_s,
-                         self.backoff_max_s, self.temperature, self.max_tokens, cache, dict(self.extra_body))
+        if self.max_response_bytes < 1 or self.breaker_threshold < 0 or self.breaker_cooldown_s < 0:
+            raise ValueError("max_response_bytes must be >= 1, breaker_threshold and breaker_cooldown_s >= 0")
+        return replace(self, base_url=base, model=model, api_key=key, cache_dir=cache,
+                       extra_body=dict(self.extra_body))
 
 
 def text_part(text: str) -> dict:
@@ -248,12 +352,16 @@ class ChatClient:
         requests_sent: HTTP requests sent (attempts included).
         cache_hits: answers served from the cache.
         retries: attempts that were retried.
+        consecutive_failures: failed attempts since the last answer (the circuit breaker's count).
     """
 
     def __init__(self, config: LLMConfig | None = None, sleep=time.sleep):
         self.config = (config or LLMConfig()).resolved()
         self._sleep = sleep
-        self._opener = urllib.request.build_opener(_SameOriginRedirects)
+        self.consecutive_failures = 0
+        self._open_until = 0.0
+        self._opener = urllib.request.build_opener(_SameOriginRedirects, _DeadlineHTTPHandler,
+                                                   _DeadlineHTTPSHandler)
         if self.config.api_key:
             _warn_plaintext_key(self.config.base_url)
         self.requests_sent = 0
@@ -316,12 +424,60 @@ class ChatClient:
         if self.config.api_key:
             headers["Authorization"] = f"Bearer {self.config.api_key}"
         req = urllib.request.Request(self.endpoint, data=body, headers=headers, method="POST")
-        with self._opener.open(req, timeout=self.config.timeout_s) as resp:
-            raw = resp.read()
+        cap = int(self.config.max_response_bytes)
+        deadline = _Deadline(self.config.timeout_s)
+        req.dsg_deadline = deadline
+        try:
+            with self._opener.open(req, timeout=self.config.timeout_s) as resp:
+                n = resp.headers.get("Content-Length")
+                if n is not None and n.strip().isdigit() and int(n) > cap:
+                    raise LLMError(f"chat response of {int(n)} bytes from {self.endpoint} exceeds "
+                                   f"max_response_bytes={cap}")
+                chunks, size = [], 0
+                while True:
+                    chunk = resp.read(min(65536, cap + 1 - size))
+                    if not chunk:
+                        break
+                    chunks.append(chunk)
+                    size += len(chunk)
+                    if size > cap:
+                        raise LLMError(f"chat response from {self.endpoint} exceeds max_response_bytes={cap}")
+                raw = b"".join(chunks)
+        except LLMError:
+            raise
+        except urllib.error.HTTPError as e:
+            try:  # the start of the error body, read within the deadline
+                e.dsg_detail = e.read(200).decode("utf-8", "replace") if e.fp is not None else ""
+            except (OSError, http.client.HTTPException):
+                e.dsg_detail = ""
+            if deadline.expired:
+                raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
+            raise
+        except Exception as e:
+            if deadline.expired:
+                raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
+            raise
+        finally:
+            deadline.cancel()
+        if deadline.expired:  # the shutdown looked like the end of a body without a length
+            raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline")
         try:
             return json.loads(raw.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise LLMError(f"chat response is not JSON: {raw[:200]!r}") from e
+
+    def _trip_breaker(self) -> bool:
+        n = self.config.breaker_threshold
+        if n and self.consecutive_failures >= n:
+            self._open_until = time.monotonic() + self.config.breaker_cooldown_s
+            return True
+        return False
+
+    def _check_breaker(self) -> None:
+        wait = self._open_until - time.monotonic()
+        if wait > 0:
+            raise LLMUnavailable(f"{self.endpoint} failed {self.consecutive_failures} times in a row; circuit "
+                                 f"open, not calling it for another {wait:.1f}s")
 
     def _delay(self, attempt: int, retry_after: str | None) -> float:
         d = min(self.config.backoff_s * (2.0**attempt), self.config.backoff_max_s)
@@ -353,6 +509,7 @@ class ChatClient:
             if hit is not None and isinstance(hit.get("text"), str):
                 self.cache_hits += 1
                 return ChatResult(hit["text"], True, 0, time.perf_counter() - t0, key, hit.get("usage") or {})
+        self._check_breaker()
         body = json.dumps({"model": self.model, "messages": messages, **self._params(params)}).encode("utf-8")
         last: str = ""
         for attempt in range(self.config.max_retries + 1):
@@ -360,15 +517,17 @@ class ChatClient:
             retry_after = None
             try:
                 data = self._post(body)
+                self.consecutive_failures = 0
                 text = _message_text(data)
                 usage = data.get("usage") or {}
                 if use_cache:
                     self._cache_write(key, {"model": self.model, "text": text, "usage": usage})
                 return ChatResult(text, False, attempt + 1, time.perf_counter() - t0, key, usage)
             except urllib.error.HTTPError as e:
-                detail = e.read()[:200].decode("utf-8", "replace") if e.fp is not None else ""
+                detail = getattr(e, "dsg_detail", "")
                 last = f"HTTP {e.code} from {self.endpoint}: {detail}"
                 if not (e.code >= 500 or e.code == 429):
+                    self.consecutive_failures = 0  # the server is there and answered
                     raise LLMError(last, status=e.code) from e
                 retry_after = e.headers.get("Retry-After") if e.headers else None
                 status = e.code
@@ -382,6 +541,11 @@ class ChatClient:
                 status = None
             except (ConnectionError, http.client.HTTPException) as e:
                 last, status = f"connection error from {self.endpoint}: {e!r}", None
+            self.consecutive_failures += 1
+            if self._trip_breaker():
+                raise LLMUnavailable(f"{self.endpoint} failed {self.consecutive_failures} times in a row "
+                                     f"(last: {last}); not calling it for {self.config.breaker_cooldown_s:g}s",
+                                     status=status)
             if attempt < self.config.max_retries:
                 self.retries += 1
                 self._sleep(self._delay(attempt, retry_after))

@@ -373,20 +373,27 @@ class LLMReasoner:
     labels as given (a label only when the two labels differ), the predicate from the vocabulary
     or ``none``. A malformed answer (bad JSON, unknown predicate, foreign object) is re-asked
     ``format_retries`` times with the error, then recorded in ``failures``; HTTP errors and
-    timeouts are retried by the client and, when they persist, recorded too.
+    timeouts are retried by the client and, when they persist (or the client's circuit breaker is
+    open), recorded too, and the pair is decided by ``fallback`` instead: its relations carry the
+    fallback's name as ``source`` and are counted in ``fallback_count``.
 
     Args:
         client: the chat client (its on-disk cache makes reruns free).
         config: prompt settings.
+        fallback: the reasoner of the pairs the LLM could not be asked about (default: a
+            :class:`GeometricReasoner`); ``None``: such pairs get no relation.
     """
 
     wants_descriptions = True
+    _DEFAULT = object()
 
-    def __init__(self, client: ChatClient, config: LLMReasonerConfig | None = None):
+    def __init__(self, client: ChatClient, config: LLMReasonerConfig | None = None, fallback=_DEFAULT):
         self.client = client
         self.config = config or LLMReasonerConfig()
         self.failures: list[Failure] = []
         self.wants_descriptions = self.config.visual_context
+        self.fallback = GeometricReasoner() if fallback is LLMReasoner._DEFAULT else fallback
+        self.fallback_count = 0
 
     @property
     def name(self) -> str:
@@ -479,8 +486,12 @@ class LLMReasoner:
             try:
                 raw = self.client.chat(msgs).text
             except LLMError as e:
-                self.failures.append(Failure("reason", ids, f"http: {e}", raw))
-                return None
+                via = f" (decided by {self.fallback.name})" if self.fallback is not None else ""
+                self.failures.append(Failure("reason", ids, f"http: {e}{via}", raw))
+                if self.fallback is None:
+                    return None
+                self.fallback_count += 1
+                return self.fallback.reason(pair, a, b, desc_a, desc_b)
             try:
                 parsed = self.parse(raw, a, b)
             except AnswerError as e:
@@ -496,6 +507,15 @@ class LLMReasoner:
             s, p, o, conf = parsed
             return Relation(s, p, o, conf, self.name)
         return None
+
+    def refine(self, relations: list[Relation]) -> list[Relation]:
+        """The fallback's clean-up, applied to the relations it decided only."""
+        refine = getattr(self.fallback, "refine", None)
+        name = getattr(self.fallback, "name", None)
+        if not callable(refine) or not any(r.source == name for r in relations):
+            return list(relations)
+        keep = {id(r) for r in refine(relations)}
+        return [r for r in relations if r.source != name or id(r) in keep]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -526,6 +546,9 @@ class RelationReport:
         failures: describer and reasoner failures.
         timings: seconds for ``candidates``, ``describe``, ``reason`` and ``total``.
         llm: ``requests_sent``, ``cache_hits`` and ``retries`` of the chat clients involved.
+        fallback: name of the reasoner that decided the pairs the main one could not (``None``
+            when there is none).
+        n_fallback: pairs decided by it in this call.
     """
 
     reasoner: str
@@ -538,11 +561,18 @@ class RelationReport:
     failures: list[Failure]
     timings: dict[str, float]
     llm: dict[str, int]
+    fallback: str | None = None
+    n_fallback: int = 0
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["failures"] = [f.to_dict() for f in self.failures]
         return d
+
+    def graph_meta(self) -> dict:
+        """What a scene graph records of how its edges were made (``SceneGraph.meta["relations"]``)."""
+        return {"reasoner": self.reasoner, "fallback": self.fallback, "n_fallback": self.n_fallback,
+                "n_candidates": self.n_candidates, "n_failures": len(self.failures)}
 
 
 def _clients(*components) -> list[ChatClient]:
@@ -581,6 +611,7 @@ def reason_relations(
     before = [(c.requests_sent, c.cache_hits, c.retries) for c in clients]
     n_fail_r = len(reasoner.failures)
     n_fail_d = len(getattr(describer, "failures", []))
+    n_fallback0 = int(getattr(reasoner, "fallback_count", 0))
     t0 = time.perf_counter()
     pairs = candidate_pairs(objects, cfg.candidates)
     t1 = time.perf_counter()
@@ -617,5 +648,7 @@ def reason_relations(
         failures=failures,
         timings={"candidates": t1 - t0, "describe": t2 - t1, "reason": t3 - t2, "total": t3 - t0},
         llm=llm,
+        fallback=getattr(getattr(reasoner, "fallback", None), "name", None),
+        n_fallback=int(getattr(reasoner, "fallback_count", 0)) - n_fallback0,
     )
     return rels, report

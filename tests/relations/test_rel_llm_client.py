@@ -2,6 +2,7 @@ import base64
 import io
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from dsg_env.relations.llm_client import (
     InsecureKeyWarning,
     LLMConfig,
     LLMError,
+    LLMUnavailable,
     image_data_url,
     image_part,
     text_part,
@@ -262,3 +264,120 @@ def test_llm_url_userinfo_never_echoed():
         with pytest.raises(ValueError) as e:
             LLMConfig(base_url=url, model="m").resolved()
         assert "pw-secret" not in str(e.value) and "***@127.0.0.1:9" in str(e.value)
+
+
+class _RawServer:
+    """A server on 127.0.0.1 whose handler ``serve(wfile)`` writes the raw HTTP response bytes."""
+
+    def __init__(self, serve):
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                try:
+                    serve(self.wfile)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.httpd.block_on_close = False
+        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def _trickle(data: bytes, every: float = 0.5):
+    def serve(wfile):
+        for i in range(len(data)):
+            wfile.write(data[i:i + 1])
+            wfile.flush()
+            time.sleep(every)
+    return serve
+
+
+_ANSWER = json.dumps({"choices": [{"message": {"content": "slow"}}]}).encode()
+
+
+@pytest.mark.parametrize("part", ["body", "headers"])
+def test_llm_total_deadline_cuts_a_trickling_server(tmp_path, part):
+    # One byte per 0.5 s never trips a per-read timeout; the 1 s deadline of the attempt must.
+    head = b"HTTP/1.1 200 OK\r\nContent-Length: %d\r\n\r\n" % len(_ANSWER)
+    if part == "body":
+        def serve(wfile):
+            wfile.write(head)
+            _trickle(_ANSWER)(wfile)
+    else:
+        serve = _trickle(head + _ANSWER)
+    srv = _RawServer(serve)
+    try:
+        c = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=1.0, max_retries=0, cache_dir=""))
+        t0 = time.perf_counter()
+        with pytest.raises(LLMError, match="timeout.*deadline"):
+            c.chat(MSG)
+        assert time.perf_counter() - t0 < 1.8
+    finally:
+        srv.close()
+
+
+@pytest.mark.parametrize("with_length", [True, False])
+def test_llm_response_size_is_capped(tmp_path, with_length):
+    big = json.dumps({"choices": [{"message": {"content": "x" * 300_000}}]}).encode()
+
+    def serve(wfile):
+        wfile.write(b"HTTP/1.1 200 OK\r\n" + (b"Content-Length: %d\r\n" % len(big) if with_length else b"")
+                    + b"Connection: close\r\n\r\n" + big)
+
+    srv = _RawServer(serve)
+    try:
+        c = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=5.0, max_retries=3,
+                                 max_response_bytes=100_000, cache_dir=""), sleep=lambda s: None)
+        with pytest.raises(LLMError, match="exceeds max_response_bytes=100000"):
+            c.chat(MSG)
+        assert c.requests_sent == 1  # not retried
+        ok = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=5.0, cache_dir=""))
+        assert len(ok.chat(MSG).text) == 300_000  # the default cap (8 MiB) lets it through
+    finally:
+        srv.close()
+
+
+def test_llm_circuit_breaker_after_repeated_failures(chat_server, tmp_path):
+    chat_server.responder = lambda req, h: (503, "down")
+    sleeps = []
+    c = _client(chat_server, tmp_path, sleeps, max_retries=5, breaker_threshold=3, breaker_cooldown_s=0.3)
+    with pytest.raises(LLMUnavailable, match="failed 3 times in a row"):
+        c.chat(MSG)
+    assert len(chat_server.requests) == 3 and len(sleeps) == 2  # stopped retrying at the threshold
+    t0 = time.perf_counter()
+    with pytest.raises(LLMUnavailable, match="circuit open"):
+        c.chat([{"role": "user", "content": "another question"}])
+    assert len(chat_server.requests) == 3 and time.perf_counter() - t0 < 0.1  # no request sent
+    time.sleep(0.35)  # after the cooldown one attempt goes through; an answer closes the breaker
+    chat_server.responder = lambda req, h: (200, "back")
+    assert c.chat(MSG).text == "back" and c.consecutive_failures == 0
+    # A dead endpoint: every pair after the first costs nothing.
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    dead = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{port}", model="m", max_retries=4, cache_dir=""),
+                      sleep=lambda s: None)
+    with pytest.raises(LLMUnavailable):
+        dead.chat(MSG)
+    assert dead.requests_sent == 5  # the default threshold is one call's attempts
+    for _ in range(3):
+        with pytest.raises(LLMUnavailable):
+            dead.chat(MSG)
+    assert dead.requests_sent == 5

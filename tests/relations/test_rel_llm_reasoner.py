@@ -167,11 +167,48 @@ def test_persistent_http_errors_are_recorded_and_the_rest_goes_on(chat_server, t
     down = frozenset((IDS["book"], IDS["lamp"]))
     chat_server.responder = make_responder({down: [(503, "overloaded")] * 10})
     client = _client(chat_server, tmp_path / "cache", max_retries=2)
-    rels, report = reason_relations(objects, LLMReasoner(client, LLMReasonerConfig(visual_context=False)))
+    rels, report = reason_relations(objects, LLMReasoner(client, LLMReasonerConfig(visual_context=False),
+                                                         fallback=None))
     (fail,) = report.failures
     assert set(fail.ids) == down and fail.reason.startswith("http:") and "503" in fail.reason
-    assert _triples(rels) == EXPECTED
+    assert _triples(rels) == EXPECTED and report.fallback is None and report.n_fallback == 0
     assert len(chat_server.requests) == 6 + 3  # 3 attempts on the failing pair
+
+
+def test_llm_fallback_to_geometric_recorded_in_graph_meta(chat_server, tmp_path):
+    import socket
+
+    from dsg_env.pipeline import DSG
+    from dsg_env.relations.reason import GeometricReasoner
+
+    objects = list(tabletop_objects().values())
+    geo, _ = reason_relations(objects, GeometricReasoner())
+    # One pair's server errors: that pair is decided geometrically, the others by the LLM.
+    down = frozenset((IDS["book"], IDS["lamp"]))
+    chat_server.responder = make_responder({down: [(503, "overloaded")] * 10})
+    rels, report = reason_relations(objects, LLMReasoner(_client(chat_server, tmp_path / "c1", max_retries=2),
+                                                         LLMReasonerConfig(visual_context=False)))
+    assert _triples(rels) == EXPECTED | {TRUTH[down]}
+    (fb,) = [r for r in rels if r.source == "geometric"]
+    assert frozenset((fb.subject, fb.object)) == down and "decided by geometric" in report.failures[0].reason
+    assert report.graph_meta() == {"reasoner": "llm:test-vlm:no-context", "fallback": "geometric", "n_fallback": 1,
+                                   "n_candidates": 7, "n_failures": 1}
+    # A dead endpoint: the circuit breaker opens after the first pair and the rest costs nothing; the
+    # relations are the geometric reasoner's, not nothing.
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    dead = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{port}", model="m", cache_dir="", max_retries=4),
+                      sleep=lambda s: None)
+    rels, report = reason_relations(objects, LLMReasoner(dead, LLMReasonerConfig(visual_context=False)))
+    assert sorted(r.triple() for r in rels) == sorted(r.triple() for r in geo)
+    assert report.n_fallback == report.n_candidates == 7 and dead.requests_sent == 5
+    assert all(f.reason.startswith("http:") for f in report.failures)
+    # The pipeline writes the record into the graph's metadata.
+    d = DSG(reasoner=LLMReasoner(dead, LLMReasonerConfig(visual_context=False)))
+    assert d.scene_graph().meta["relations"] == {"reasoner": "llm:m:no-context", "fallback": "geometric", "n_fallback": 0,
+                                                 "n_candidates": 0, "n_failures": 0}
 
 
 @pytest.fixture
