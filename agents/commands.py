@@ -67,7 +67,10 @@ def add_parser(subparsers) -> None:
     e.add_argument("--graph-sources", default="oracle,stale,none")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--agent", default="planner", choices=["planner", "random", "ppo"])
-    e.add_argument("--model", default=None, help="model.zip for --agent ppo")
+    e.add_argument("--model", default=None,
+                   help="model.zip for --agent ppo; its weights-only model.policy.pt is used when present, "
+                        "otherwise the zip is loaded with PPO.load, which runs pickled code: load only files "
+                        "you trust")
     e.add_argument("--workers", type=int, default=1)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--graph-every", type=int, default=None)

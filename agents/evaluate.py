@@ -25,7 +25,8 @@ AGENTS = ("planner", "random", "ppo")
 
 
 def make_agent(name: str, env, seed: int = 0, model_path: str | None = None):
-    """``planner`` | ``random`` | ``ppo`` (needs ``model_path``)."""
+    """``planner`` | ``random`` | ``ppo`` (needs ``model_path``; see :func:`agents.ppo.load_policy`: a
+    model without its ``.policy.pt`` loads through ``PPO.load``, which runs pickled code)."""
     if name == "planner":
         from agents.planner import GraphPlannerAgent
 
@@ -37,11 +38,10 @@ def make_agent(name: str, env, seed: int = 0, model_path: str | None = None):
     if name == "ppo":
         if not model_path:
             raise ValueError("agent 'ppo' needs model_path (a model.zip saved by agents.ppo.train)")
-        from stable_baselines3 import PPO
+        from agents.ppo import PPOAgent, load_policy
 
-        from agents.ppo import PPOAgent
-
-        return PPOAgent(PPO.load(model_path, device="cpu"))
+        # the weights-only state dict beside the zip when there is one; PPO.load (unpickling) otherwise
+        return PPOAgent(load_policy(model_path, env))
     raise ValueError(f"unknown agent {name!r}; choose one of {AGENTS}")
 
 

@@ -4,8 +4,15 @@
 
     model = train("DSG/ObjectSearch-Kitchen-v0", total_timesteps=100_000, graph_source="oracle",
                   log_dir="runs/ppo")
-    model.save("runs/ppo/model.zip")
-    stats = evaluate_model(PPO.load("runs/ppo/model.zip"), "DSG/ObjectSearch-Kitchen-v0", episodes=20)
+    save_model(model, "runs/ppo/model.zip")     # model.zip + model.policy.pt (weights) + model.policy.json
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0")
+    agent = PPOAgent(load_policy("runs/ppo/model.zip", env))  # torch.load(weights_only=True), no pickle
+
+Loading a model: ``PPO.load`` of a ``.zip`` unpickles Python objects from it, i.e. runs code the
+file's author chose; load only files you trust. :func:`save_model` also writes the policy's state
+dict (``<name>.policy.pt``) and its JSON constructor settings (``<name>.policy.json``);
+:func:`load_policy` prefers them (``torch.load(weights_only=True)``: tensors only) and falls back
+to ``PPO.load`` only for a model without them.
 
 Logs go to ``log_dir`` as TensorBoard event files when ``tensorboard`` is installed, and as CSV
 (``progress.csv``) always; training shows a tqdm bar. Training envs drop ``rgb`` (the extractor
@@ -16,6 +23,7 @@ shaping is on by default for training (see ``tasks.object_search``).
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -31,7 +39,8 @@ from tqdm.auto import tqdm
 from agents.extractors import SceneGraphExtractor
 from dsg_env.envs.wrappers import DropKeys
 
-__all__ = ["PPOAgent", "TqdmCallback", "evaluate_model", "make_env_fn", "make_ppo", "make_vec_env", "train"]
+__all__ = ["PPOAgent", "TqdmCallback", "evaluate_model", "load_policy", "make_env_fn", "make_ppo", "make_vec_env",
+           "save_model", "train"]
 
 
 def make_env_fn(task: str, seed: int = 0, drop_rgb: bool = True, **env_kwargs):
@@ -112,15 +121,91 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
     model = make_ppo(venv, seed=seed, log_dir=log_dir, **(ppo_kwargs or {}))
     model.learn(total_timesteps=int(total_timesteps), callback=TqdmCallback(total_timesteps) if progress else None)
     if log_dir is not None:
-        model.save(str(Path(log_dir) / "model.zip"))
+        save_model(model, Path(log_dir) / "model.zip")
     venv.close()
     return model
 
 
-class PPOAgent:
-    """A trained model behind the agents' ``reset`` / ``act`` interface (drops ``rgb`` itself)."""
+#: JSON-able constructor settings of the policy that :func:`save_model` records.
+_POLICY_SETTINGS = ("net_arch", "ortho_init", "use_sde", "log_std_init", "full_std", "use_expln", "squash_output",
+                    "share_features_extractor", "normalize_images", "features_extractor_kwargs")
 
-    def __init__(self, model: PPO, deterministic: bool = True, torch_threads: int | None = 1):
+
+def _policy_files(path: str | Path) -> tuple[Path, Path, Path]:
+    """``(model.zip, model.policy.pt, model.policy.json)`` for a path naming any of the three."""
+    p = Path(path)
+    name = p.name
+    for suffix in (".policy.pt", ".policy.json", ".zip"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+            break
+    return p.with_name(name + ".zip"), p.with_name(name + ".policy.pt"), p.with_name(name + ".policy.json")
+
+
+def save_model(model: PPO, path: str | Path) -> Path:
+    """``model.save(path)`` plus the policy's weights (``<name>.policy.pt``, a state dict of tensors)
+    and its settings (``<name>.policy.json``), so that :func:`load_policy` needs no unpickling.
+
+    The weights are skipped when the policy's settings are not plain JSON (a custom activation or
+    extractor): such a model loads through ``PPO.load`` only.
+    """
+    zip_path, pt, js = _policy_files(path)
+    zip_path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(str(zip_path))
+    params = model.policy._get_constructor_parameters()
+    act = params.get("activation_fn")
+    meta = {"format": 1, "obs_keys": list(model.observation_space.spaces),
+            "n_actions": int(model.action_space.n), "activation_fn": getattr(act, "__name__", None),
+            **{k: params.get(k) for k in _POLICY_SETTINGS}}
+    ok = (params.get("features_extractor_class") is SceneGraphExtractor
+          and getattr(torch.nn, str(meta["activation_fn"]), None) is act)
+    try:
+        text = json.dumps(meta, indent=2)
+    except TypeError:
+        ok = False
+    if ok:
+        torch.save(model.policy.state_dict(), pt)
+        js.write_text(text)
+    else:
+        for f in (pt, js):
+            f.unlink(missing_ok=True)
+    return zip_path
+
+
+def load_policy(path: str | Path, env):
+    """The trained policy for ``env`` (it has ``predict`` and ``observation_space``, like a PPO model).
+
+    Prefers the weights :func:`save_model` wrote beside ``path`` (``torch.load(weights_only=True)``:
+    no code runs); without them falls back to ``PPO.load(path)``, which unpickles the file: load only
+    models you trust.
+    """
+    from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+
+    zip_path, pt, js = _policy_files(path)
+    if not (pt.exists() and js.exists()):
+        if not zip_path.exists():
+            raise FileNotFoundError(f"no model at {zip_path} (nor {pt.name})")
+        return PPO.load(str(zip_path), device="cpu").policy
+    meta = json.loads(js.read_text())
+    keys = list(meta["obs_keys"])
+    missing = [k for k in keys if k not in env.observation_space.spaces]
+    if missing or env.action_space.n != meta["n_actions"]:
+        raise ValueError(f"{pt} was trained on observation keys {keys} and {meta['n_actions']} actions; this env "
+                         f"has {list(env.observation_space.spaces)} and {env.action_space.n}")
+    policy = MultiInputActorCriticPolicy(
+        gym.spaces.Dict({k: env.observation_space[k] for k in keys}), env.action_space, lambda _: 0.0,
+        activation_fn=getattr(torch.nn, meta["activation_fn"]), features_extractor_class=SceneGraphExtractor,
+        **{k: meta[k] for k in _POLICY_SETTINGS})
+    policy.load_state_dict(torch.load(pt, map_location="cpu", weights_only=True))
+    policy.set_training_mode(False)
+    return policy
+
+
+class PPOAgent:
+    """A trained model (a PPO model or its policy, :func:`load_policy`) behind the agents' ``reset`` /
+    ``act`` interface (keeps only the observation keys the model was trained on)."""
+
+    def __init__(self, model, deterministic: bool = True, torch_threads: int | None = 1):
         if torch_threads is not None:
             torch.set_num_threads(int(torch_threads))
         self.model = model

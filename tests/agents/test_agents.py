@@ -108,6 +108,7 @@ def test_ppo_learns_saves_and_loads(tmp_path):
                   scene="FloorPlan1", max_steps=40, ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1},
                   **CHEAP)
     assert (tmp_path / "model.zip").exists() and (tmp_path / "progress.csv").exists()
+    assert (tmp_path / "model.policy.pt").exists()  # the weights-only copy (see test_sb3_model_loads_weights_only)
     if importlib.util.find_spec("tensorboard"):
         assert list(tmp_path.glob("events.out.tfevents.*"))
     loaded = PPO.load(tmp_path / "model.zip", device="cpu")
@@ -168,3 +169,41 @@ def test_rllib_helper_needs_ray():
             register_rllib_envs()
         return
     assert "DSG/ObjectSearch-v0" in register_rllib_envs()  # pragma: no cover - ray is an optional extra
+
+
+def test_sb3_model_loads_weights_only(tmp_path, capsys):
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from agents.evaluate import make_agent
+    from agents.ppo import PPOAgent, load_policy, make_ppo, save_model
+    from dsg_env.envs.wrappers import DropKeys
+
+    def make():
+        return DropKeys(gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", scene="FloorPlan1",
+                                 max_steps=40, info_graph=False, **CHEAP), ("rgb",))
+
+    model = make_ppo(DummyVecEnv([make]), seed=3, features_dim=32)
+    path = save_model(model, tmp_path / "run" / "model.zip")
+    assert path.exists() and (tmp_path / "run" / "model.policy.pt").exists()
+    assert json.loads((tmp_path / "run" / "model.policy.json").read_text())["features_extractor_kwargs"] == {
+        "features_dim": 32}
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", scene="FloorPlan1", max_steps=40, **CHEAP)
+    obs, _ = env.reset(seed=0)
+    keys = list(model.observation_space.spaces)
+    want, _ = model.predict({k: obs[k] for k in keys}, deterministic=True)
+    # The zip is never unpickled when the weights are there: a zip that is not even a zip loads fine.
+    path.write_bytes(b"not a zip: PPO.load would fail")
+    policy = load_policy(path, env)
+    assert PPOAgent(policy).act(obs) == int(want)
+    assert make_agent("ppo", env, model_path=str(path)).act(obs) == int(want)
+    # Without the weights file the zip is what loads (PPO.load, pickled: the documented fallback).
+    other = tmp_path / "model.zip"
+    model.save(str(other))
+    assert PPOAgent(load_policy(other, env)).act(obs) == int(want)
+    # The CLI says what loading a zip means.
+    from dsg_env.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["agents", "eval", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "runs pickled code: load only files you trust" in help_text
