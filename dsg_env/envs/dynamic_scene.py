@@ -34,7 +34,11 @@ Task-defined (0 here).
 
 ## Termination
 
-``Stop`` terminates; ``max_steps`` truncates.
+``Stop`` terminates; ``max_steps`` truncates. The episode contract: ``step`` after a
+``terminated`` or ``truncated`` step raises ``gymnasium.error.ResetNeeded`` until ``reset``; an
+action must be an integer in the action space (a bool such as ``True`` is refused); ``step`` or
+``reset`` after ``close()`` raises ``gymnasium.error.ClosedEnvironmentError`` (``close`` itself may
+be called again).
 
 ## Registered Configurations
 
@@ -48,7 +52,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
+from gymnasium import error, spaces
 
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
 from dsg_env.envs.navigation import NavGrid
@@ -179,6 +183,8 @@ class DynamicSceneEnv(gym.Env):
         self.nav: NavGrid | None = None
         self.step_count = 0
         self._frame: Frame | None = None
+        self._needs_reset = False
+        self._closed = False
 
     # -- seeding helpers (all randomness from self.np_random) --------------------------------
     def _rand_int(self, low: int, high: int) -> int:
@@ -226,7 +232,10 @@ class DynamicSceneEnv(gym.Env):
         return poses
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if self._closed:
+            raise error.ClosedEnvironmentError("reset() on a closed environment; make a new one")
         super().reset(seed=seed)
+        self._needs_reset = True  # until this reset has finished
         c = self.config
         self.scene_name = self._choose_scene()
         self.sim.reset(self.scene_name, self._rand_seed() if c.random_layout else None)
@@ -261,14 +270,24 @@ class DynamicSceneEnv(gym.Env):
         self._graph = self.source.graph()
         self.goal_index = 0
         self._task_reset()
+        self._needs_reset = False
         return self._obs(), self._info()
 
-    def step(self, action):
-        if self.nav is None:
-            raise RuntimeError("call reset() before step()")
-        if not self.action_space.contains(action):
+    def _check_action(self, action) -> int:
+        """The action as an int; raises ``ValueError`` for anything but an integer in the action space."""
+        if isinstance(action, (bool, np.bool_)) or (isinstance(action, np.ndarray) and action.dtype == bool) \
+                or not self.action_space.contains(action):
             raise ValueError(f"action must be an int in [0, {len(ACTIONS)}), got {action!r}")
-        a = int(action)
+        return int(action)
+
+    def step(self, action):
+        if self._closed:
+            raise error.ClosedEnvironmentError("step() on a closed environment; make a new one")
+        if self.nav is None:
+            raise error.ResetNeeded("call reset() before step()")
+        if self._needs_reset:
+            raise error.ResetNeeded("the episode is over (terminated or truncated): call reset() before step()")
+        a = self._check_action(action)
         name = ACTIONS[a]
         self.step_count += 1
         if name == "Stop":
@@ -293,6 +312,7 @@ class DynamicSceneEnv(gym.Env):
         reward, terminated, extra = self._task_step(name)
         terminated = bool(terminated or name == "Stop")
         truncated = bool(not terminated and self.step_count >= self.config.max_steps)
+        self._needs_reset = terminated or truncated
         info = self._info()
         info.update(extra)
         return self._obs(), float(reward), terminated, truncated, info
@@ -375,7 +395,9 @@ class DynamicSceneEnv(gym.Env):
         return render_panel(self)
 
     def close(self):
-        self.sim.close()
+        if not self._closed:
+            self._closed = True
+            self.sim.close()
 
     def config_dict(self) -> dict:
         return asdict(self.config)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from gymnasium import spaces
+from gymnasium.error import ClosedEnvironmentError, ResetNeeded
 
 from dsg_env.envs import ACTIONS, DynamicSceneEnv, NavGrid, ground_truth_graph
 from dsg_env.envs.wrappers import DropKeys, GymGraphObservation
@@ -158,11 +159,39 @@ def test_bad_options_are_named():
     with pytest.raises(ValueError, match="graph_every"):
         DynamicSceneEnv(graph_every=0)
     env = DynamicSceneEnv(graph_source="none", **FAST)
-    with pytest.raises(RuntimeError, match="reset"):
+    with pytest.raises(ResetNeeded, match="reset"):
         env.step(0)
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
         env.step(17)
+
+
+def test_episode_contract_reset_needed_bool_action_and_close():
+    env = DynamicSceneEnv(graph_source="none", max_steps=3, **FAST)
+    env.reset(seed=0)
+    for bad in (True, False, np.bool_(True), np.array(True), 1.0, "0", None):
+        with pytest.raises(ValueError, match="action must be an int"):
+            env.step(bad)
+    assert env.step(np.int64(1))[0] is not None  # numpy integers are fine
+    # after termination (Stop) the next step needs a reset; terminated does not flip back
+    *_, term, trunc, _ = env.step(5)
+    assert term and not trunc
+    with pytest.raises(ResetNeeded, match="episode is over"):
+        env.step(0)
+    # after truncation too
+    env.reset(seed=1)
+    outs = [env.step(1) for _ in range(3)]
+    assert [o[3] for o in outs] == [False, False, True]
+    with pytest.raises(ResetNeeded):
+        env.step(1)
+    env.reset(seed=1)
+    env.step(1)  # a reset starts a new episode
+    env.close()
+    env.close()  # closing twice is allowed
+    with pytest.raises(ClosedEnvironmentError):
+        env.step(0)
+    with pytest.raises(ClosedEnvironmentError):
+        env.reset(seed=0)
 
 
 def test_nav_grid_paths():
