@@ -1,7 +1,14 @@
 """Embodied tasks in changing rooms, registered with Gymnasium on import (like Minigrid).
 
-``import tasks`` runs :func:`register_envs`; then ``gymnasium.make("DSG/ObjectSearch-v0")``.
-Without the import, ``gymnasium.make("tasks:DSG/ObjectSearch-v0")`` imports this package first.
+``import tasks`` runs :func:`register_envs` (the gymnasium 1.x idiom: ``import tasks;
+gymnasium.register_envs(tasks)``, which also keeps linters from dropping the import); then
+``gymnasium.make("DSG/ObjectSearch-v0")``. Without the import,
+``gymnasium.make("tasks:DSG/ObjectSearch-v0")`` imports this package first (gymnasium 1.x no longer
+loads plugin entry points, so nothing else does).
+
+``spec.max_episode_steps`` is each task's default ``max_steps`` (500; ChangeQuery 200), so
+``gymnasium.make`` wraps the env in a ``TimeLimit`` at the same step as its own truncation. A longer
+episode needs both: ``gymnasium.make(id, max_steps=1000, max_episode_steps=1000)``.
 Any :class:`~dsg_env.envs.EnvConfig` field is a ``make`` keyword, e.g. ``graph_source="oracle"``,
 ``graph_every=5``, ``scene="FloorPlan1"``.
 
@@ -15,7 +22,7 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-__all__ = ["ENV_IDS", "TASKS", "register_envs"]
+__all__ = ["ENV_IDS", "MAX_STEPS", "TASKS", "register_envs"]
 
 #: task name -> entry point.
 TASKS: dict[str, str] = {
@@ -23,6 +30,8 @@ TASKS: dict[str, str] = {
     "MovedObjectSearch": "tasks.object_search:MovedObjectSearchEnv",
     "ChangeQuery": "tasks.change_query:ChangeQueryEnv",
 }
+#: task name -> its default ``max_steps`` (the registered ``max_episode_steps``).
+MAX_STEPS: dict[str, int] = {"ObjectSearch": 500, "MovedObjectSearch": 500, "ChangeQuery": 200}
 _KINDS = {"": "any", "-Kitchen": "kitchen", "-LivingRoom": "living_room", "-Bedroom": "bedroom",
           "-Bathroom": "bathroom"}
 
@@ -36,7 +45,7 @@ def register_envs() -> list[str]:
         for suffix, kind in _KINDS.items():
             env_id = f"DSG/{task}{suffix}-v0"
             if env_id not in registry:
-                register(id=env_id, entry_point=entry, kwargs={"scene": kind})
+                register(id=env_id, entry_point=entry, kwargs={"scene": kind}, max_episode_steps=MAX_STEPS[task])
             ids.append(env_id)
     return ids
 

@@ -171,6 +171,8 @@ class DynamicSceneEnv(gym.Env):
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
         self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
         H, W = int(c.height), int(c.width)
+        #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
+        self.action_names: tuple[str, ...] = ACTIONS
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, shape=(H, W, 3), dtype=np.uint8),
@@ -277,7 +279,7 @@ class DynamicSceneEnv(gym.Env):
         """The action as an int; raises ``ValueError`` for anything but an integer in the action space."""
         if isinstance(action, (bool, np.bool_)) or (isinstance(action, np.ndarray) and action.dtype == bool) \
                 or not self.action_space.contains(action):
-            raise ValueError(f"action must be an int in [0, {len(ACTIONS)}), got {action!r}")
+            raise ValueError(f"action must be an int in [0, {self.action_space.n}), got {action!r}")
         return int(action)
 
     def step(self, action):
@@ -288,10 +290,12 @@ class DynamicSceneEnv(gym.Env):
         if self._needs_reset:
             raise error.ResetNeeded("the episode is over (terminated or truncated): call reset() before step()")
         a = self._check_action(action)
-        name = ACTIONS[a]
+        name = self.action_names[a]
         self.step_count += 1
         if name == "Stop":
             self.last_action_success = True
+        elif name not in ACTIONS:
+            self.last_action_success = bool(self._task_action(name))
         else:
             r = self.sim.step(name)
             self.last_action_success = bool(r.success)
@@ -305,7 +309,7 @@ class DynamicSceneEnv(gym.Env):
             self.source.set_moved(self.sim, self.moved_ids)
             self._on_event(rel)
         self._frame = self.sim.frame()
-        if name != "Stop" and self.step_count % self.config.graph_every == 0:
+        if name in ACTIONS and name != "Stop" and self.step_count % self.config.graph_every == 0:
             self.source.observe(self.sim, self._frame)
             self._graph = self.source.graph()
         self.trajectory.append(self._agent_state())
@@ -320,6 +324,10 @@ class DynamicSceneEnv(gym.Env):
     # -- task hooks (override in tasks/) -----------------------------------------------------
     def _task_reset(self) -> None:
         """Choose the goal (set ``self.goal_index``) after the relocation; nothing here."""
+
+    def _task_action(self, action_name: str) -> bool:
+        """Carry out a task's own action (one of ``action_names`` beyond :data:`ACTIONS`); its success."""
+        raise NotImplementedError(f"{type(self).__name__} has no action {action_name!r}")
 
     def _task_step(self, action_name: str) -> tuple[float, bool, dict]:
         """``(reward, terminated, info extras)`` after an action; reward 0, never terminates here."""

@@ -277,6 +277,11 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def _canonical(d: dict) -> str:
+    """One string per node-link content (sorted keys; floats by repr, so NaN compares equal)."""
+    return json.dumps(d, sort_keys=True, default=str, allow_nan=True)
+
+
 def _atomic_write_text(path: Path, text: str) -> None:
     # graph/ sits below data/, so it keeps its own tiny temp-file + rename writer.
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -342,6 +347,17 @@ class SceneGraph:
     def __repr__(self) -> str:
         return (f"SceneGraph(name={self.name!r}, nodes={len(self)}, edges={self._g.number_of_edges()}, "
                 f"stage={self._stage!r})")
+
+    def __eq__(self, other: object) -> bool:
+        """Structural equality: the same node-link content (:meth:`to_json`: nodes, edges, stages,
+        history, removed nodes, meta), NaNs equal to NaNs. Graphs are mutable, so not hashable."""
+        if not isinstance(other, SceneGraph):
+            return NotImplemented
+        if self is other:
+            return True
+        return _canonical(self.to_json()) == _canonical(other.to_json())
+
+    __hash__ = None  # type: ignore[assignment]
 
     @property
     def num_edges(self) -> int:

@@ -224,3 +224,20 @@ def test_round_trip_property(nodes, edges):
     h = SceneGraph.from_json(json.loads(json.dumps(g.to_json())))
     assert h.to_json() == g.to_json()
     assert g.diff(h).is_empty
+
+
+def test_gymnasium_conventions_scene_graph_equality():
+    # gymnasium's check_env compares info["scene_graph"] of two resets with the same seed with ==.
+    a = SceneGraph("g", meta={"score": float("nan")})
+    a.add_node("Mug|1", "Mug", centroid=[1, 0, 0.9], feature=np.array([0.5, 1.0], np.float32))
+    a.add_node("Table|1", "DiningTable", centroid=[1, 0, 0.4])
+    a.add_edge("Mug|1", "on", "Table|1", confidence=0.9, source="geometric")
+    b = a.copy()
+    assert a == b and a is not b  # a NaN in meta compares equal
+    b.add_edge("Table|1", "under", "Mug|1", confidence=0.5, source="geometric")
+    assert a != b
+    c = a.copy()
+    c.meta["x"] = 1
+    assert a != c and a != "not a graph"
+    with pytest.raises(TypeError):
+        hash(a)

@@ -28,22 +28,64 @@ def test_registry_lists_every_task_and_kind():
 
 @pytest.mark.parametrize("env_id", tasks.ENV_IDS)
 def test_gymnasium_check_env(env_id):
-    # info_graph=False: SceneGraph has no __eq__, so check_env's "same info for the same seed" would
-    # compare graph objects by identity; the graph content is checked for determinism below.
-    env = gym.make(env_id, render_mode="rgb_array", info_graph=False, **CHEAP)
+    # info["scene_graph"] is in info (the default): SceneGraph compares structurally.
+    env = gym.make(env_id, render_mode="rgb_array", **CHEAP)
     check_env(env.unwrapped)
     env.close()
 
 
-def test_sb3_check_env_warns_only_about_2d_graph_arrays():
+def _sb3_check_is_clean(env):
+    """SB3's checker passes; its only warnings are the documented advice about 2-D graph arrays and
+    the float depth image (see ``dsg_env/graph/encode.py``)."""
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
-    env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
         sb3_check(env.unwrapped, warn=True)
-    msgs = " ".join(str(w.message) for w in rec)
-    assert "unconventional shape" in msgs  # node_feats / edge_index are 2-D (documented)
+    advice = ("unconventional shape", "observation depth is an image", "observation space depth is an image")
+    other = [str(w.message) for w in rec if not any(a in str(w.message) for a in advice)]
+    assert other == []
+
+
+@pytest.mark.slow
+def test_gymnasium_conventions_check_env_with_defaults():
+    # One id with every argument at its default (graph_source="dsg", 96x96). check_env resets about a
+    # dozen times and a "dsg" reset maps the whole walkthrough again (no map cache yet): minutes on
+    # 2 cores, so slow; the default suite runs test_gymnasium_check_env (every id, the default
+    # info_graph=True, oracle graphs); the sweep over every id with defaults is below (slow).
+    env = gym.make("DSG/ChangeQuery-Kitchen-v0")
+    assert env.spec.max_episode_steps == 200 and env.unwrapped.config.graph_source == "dsg"
+    check_env(env.unwrapped)
+    _sb3_check_is_clean(env)
+    env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", tasks.ENV_IDS)
+def test_gymnasium_conventions_check_env_with_defaults_every_id(env_id):
+    env = gym.make(env_id)
+    check_env(env.unwrapped)
+    _sb3_check_is_clean(env)
+    env.close()
+
+
+def test_gymnasium_conventions_registration():
+    for env_id in tasks.ENV_IDS:
+        spec = gym.spec(env_id)
+        assert spec.max_episode_steps == (200 if "ChangeQuery" in env_id else 500)
+    # the registered limit is the env's own max_steps: TimeLimit and the env truncate at the same step
+    env = gym.make("DSG/ChangeQuery-v0", **CHEAP)
+    assert env.unwrapped.config.max_steps == env.spec.max_episode_steps == 200
+    assert gym.make("DSG/ObjectSearch-v0", **CHEAP).unwrapped.config.max_steps == 500
+    # gymnasium 1.x idiom: register_envs(tasks) is a no-op that keeps the import
+    gym.register_envs(tasks)
+    assert "tasks:DSG/ObjectSearch-v0" and gym.make("tasks:DSG/ObjectSearch-v0", **CHEAP).spec.id == \
+        "DSG/ObjectSearch-v0"
+
+
+@pytest.mark.parametrize("env_id", ["DSG/ObjectSearch-Kitchen-v0", "DSG/ChangeQuery-Kitchen-v0"])
+def test_sb3_check_env_warns_only_about_2d_graph_arrays(env_id):
+    _sb3_check_is_clean(gym.make(env_id, **CHEAP))
 
 
 @pytest.mark.parametrize("env_id", ["DSG/ObjectSearch-v0", "DSG/MovedObjectSearch-v0", "DSG/ChangeQuery-v0"])
@@ -124,6 +166,41 @@ def test_reward_shaping_rewards_progress():
     _, r, _, _, _ = env.step(ACTIONS.index("MoveAhead"))
     assert r == pytest.approx((d0 - base.distance_to_goal()) - 0.01)
     assert r > 0
+
+
+def test_gymnasium_conventions_change_query_answers_through_step_in_a_vector_env():
+    # A scripted policy (it reads the moved ids from info: an oracle) answers with the answer actions
+    # only, through step(), in a gymnasium vector env.
+    n_base = len(ACTIONS)
+    venv = gym.make_vec("DSG/ChangeQuery-Kitchen-v0", num_envs=2, vectorization_mode="sync", num_moved=2, **CHEAP)
+    assert venv.single_action_space.n == n_base + 48
+    obs, info = venv.reset(seed=[3, 4])
+    todo = []
+    for i in range(2):
+        slots = [k for k, c in enumerate(info["candidates"][i]) if c["id"] in set(info["moved_ids"][i])]
+        assert len(slots) == 2 and obs["candidate_mask"][i].sum() == len(info["candidates"][i])
+        todo.append([n_base + k for k in slots] + [STOP])
+    for t in range(3):
+        obs, reward, term, trunc, info = venv.step(np.array([todo[0][t], todo[1][t]]))
+        if t < 2:
+            assert not term.any() and obs["answer"].sum(axis=1).tolist() == [t + 1, t + 1]
+    assert term.all() and reward.tolist() == [1.0, 1.0] and info["success"].all()
+    assert [sorted(a) for a in info["answer"]] == [sorted(m) for m in info["moved_ids"]]
+    venv.close()
+    # Marking toggles; an empty slot is a failed no-op; a wrong answer scores below 1.
+    env = gym.make("DSG/ChangeQuery-Kitchen-v0", num_moved=1, **CHEAP)
+    obs, info = env.reset(seed=3)
+    n = len(info["candidates"])
+    moved_slot = next(k for k, c in enumerate(info["candidates"]) if c["id"] in info["moved_ids"])
+    other = (moved_slot + 1) % n
+    obs, *_, info = env.step(n_base + other)
+    obs, *_, info = env.step(n_base + other)  # unmarked again
+    assert obs["answer"].sum() == 0 and info["answer_marks"] == []
+    *_, info = env.step(n_base + 47)
+    assert not info["last_action_success"]
+    env.step(n_base + other)
+    _, r, term, _, info = env.step(STOP)
+    assert term and r == 0.0 and info["answer"] == [info["candidates"][other]["id"]]
 
 
 def test_change_query_answers():
