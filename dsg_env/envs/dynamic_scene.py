@@ -34,7 +34,11 @@ Task-defined (0 here).
 
 ## Termination
 
-``Stop`` terminates; ``max_steps`` truncates.
+``Stop`` terminates; ``max_steps`` truncates. The episode contract: ``step`` after a
+``terminated`` or ``truncated`` step raises ``gymnasium.error.ResetNeeded`` until ``reset``; an
+action must be an integer in the action space (a bool such as ``True`` is refused); ``step`` or
+``reset`` after ``close()`` raises ``gymnasium.error.ClosedEnvironmentError`` (``close`` itself may
+be called again).
 
 ## Registered Configurations
 
@@ -48,7 +52,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
+from gymnasium import error, spaces
 
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
 from dsg_env.envs.navigation import NavGrid
@@ -167,6 +171,8 @@ class DynamicSceneEnv(gym.Env):
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
         self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
         H, W = int(c.height), int(c.width)
+        #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
+        self.action_names: tuple[str, ...] = ACTIONS
         self.action_space = spaces.Discrete(len(ACTIONS))
         self.observation_space = spaces.Dict({
             "rgb": spaces.Box(0, 255, shape=(H, W, 3), dtype=np.uint8),
@@ -179,6 +185,8 @@ class DynamicSceneEnv(gym.Env):
         self.nav: NavGrid | None = None
         self.step_count = 0
         self._frame: Frame | None = None
+        self._needs_reset = False
+        self._closed = False
 
     # -- seeding helpers (all randomness from self.np_random) --------------------------------
     def _rand_int(self, low: int, high: int) -> int:
@@ -226,7 +234,10 @@ class DynamicSceneEnv(gym.Env):
         return poses
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if self._closed:
+            raise error.ClosedEnvironmentError("reset() on a closed environment; make a new one")
         super().reset(seed=seed)
+        self._needs_reset = True  # until this reset has finished
         c = self.config
         self.scene_name = self._choose_scene()
         self.sim.reset(self.scene_name, self._rand_seed() if c.random_layout else None)
@@ -261,18 +272,30 @@ class DynamicSceneEnv(gym.Env):
         self._graph = self.source.graph()
         self.goal_index = 0
         self._task_reset()
+        self._needs_reset = False
         return self._obs(), self._info()
 
+    def _check_action(self, action) -> int:
+        """The action as an int; raises ``ValueError`` for anything but an integer in the action space."""
+        if isinstance(action, (bool, np.bool_)) or (isinstance(action, np.ndarray) and action.dtype == bool) \
+                or not self.action_space.contains(action):
+            raise ValueError(f"action must be an int in [0, {self.action_space.n}), got {action!r}")
+        return int(action)
+
     def step(self, action):
+        if self._closed:
+            raise error.ClosedEnvironmentError("step() on a closed environment; make a new one")
         if self.nav is None:
-            raise RuntimeError("call reset() before step()")
-        if not self.action_space.contains(action):
-            raise ValueError(f"action must be an int in [0, {len(ACTIONS)}), got {action!r}")
-        a = int(action)
-        name = ACTIONS[a]
+            raise error.ResetNeeded("call reset() before step()")
+        if self._needs_reset:
+            raise error.ResetNeeded("the episode is over (terminated or truncated): call reset() before step()")
+        a = self._check_action(action)
+        name = self.action_names[a]
         self.step_count += 1
         if name == "Stop":
             self.last_action_success = True
+        elif name not in ACTIONS:
+            self.last_action_success = bool(self._task_action(name))
         else:
             r = self.sim.step(name)
             self.last_action_success = bool(r.success)
@@ -286,13 +309,14 @@ class DynamicSceneEnv(gym.Env):
             self.source.set_moved(self.sim, self.moved_ids)
             self._on_event(rel)
         self._frame = self.sim.frame()
-        if name != "Stop" and self.step_count % self.config.graph_every == 0:
+        if name in ACTIONS and name != "Stop" and self.step_count % self.config.graph_every == 0:
             self.source.observe(self.sim, self._frame)
             self._graph = self.source.graph()
         self.trajectory.append(self._agent_state())
         reward, terminated, extra = self._task_step(name)
         terminated = bool(terminated or name == "Stop")
         truncated = bool(not terminated and self.step_count >= self.config.max_steps)
+        self._needs_reset = terminated or truncated
         info = self._info()
         info.update(extra)
         return self._obs(), float(reward), terminated, truncated, info
@@ -300,6 +324,10 @@ class DynamicSceneEnv(gym.Env):
     # -- task hooks (override in tasks/) -----------------------------------------------------
     def _task_reset(self) -> None:
         """Choose the goal (set ``self.goal_index``) after the relocation; nothing here."""
+
+    def _task_action(self, action_name: str) -> bool:
+        """Carry out a task's own action (one of ``action_names`` beyond :data:`ACTIONS`); its success."""
+        raise NotImplementedError(f"{type(self).__name__} has no action {action_name!r}")
 
     def _task_step(self, action_name: str) -> tuple[float, bool, dict]:
         """``(reward, terminated, info extras)`` after an action; reward 0, never terminates here."""
@@ -375,7 +403,9 @@ class DynamicSceneEnv(gym.Env):
         return render_panel(self)
 
     def close(self):
-        self.sim.close()
+        if not self._closed:
+            self._closed = True
+            self.sim.close()
 
     def config_dict(self) -> dict:
         return asdict(self.config)

@@ -1,5 +1,8 @@
 import base64
 import io
+import json
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -7,8 +10,10 @@ from PIL import Image
 
 from dsg_env.relations.llm_client import (
     ChatClient,
+    InsecureKeyWarning,
     LLMConfig,
     LLMError,
+    LLMUnavailable,
     image_data_url,
     image_part,
     text_part,
@@ -141,3 +146,238 @@ def test_response_without_text_is_an_error(chat_server, tmp_path):
     with pytest.raises(LLMError, match="not text"):
         _client(chat_server, tmp_path).chat(MSG)
     assert len(chat_server.requests) == 1  # a well-formed HTTP answer is not retried
+
+
+class _Redirector:
+    """A server on 127.0.0.1 that answers every POST with a redirect to ``target`` (a path or a URL)."""
+
+    def __init__(self, code: int, target: str):
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        outer = self
+        self.code, self.target, self.hits = code, target, 0
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                outer.hits += 1
+                self.send_response(outer.code)
+                self.send_header("Location", outer.target)
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.mark.parametrize("code", [301, 302, 303, 307, 308])
+def test_llm_key_not_sent_on_cross_origin_redirect(chat_server, tmp_path, code):
+    # Two servers on two ports are two origins: the redirect to the other one must not be followed.
+    other = chat_server.base_url.replace("/v1", "/v1/chat/completions")
+    redirector = _Redirector(code, other)
+    try:
+        c = ChatClient(LLMConfig(base_url=redirector.base_url, model="m", api_key="sk-secret", max_retries=2,
+                                 timeout_s=2.0, cache_dir=""), sleep=lambda s: None)
+        with pytest.raises(LLMError, match="refusing to follow HTTP .* another origin") as e:
+            c.chat(MSG)
+        assert e.value.status == code
+        assert chat_server.requests == [] and chat_server.headers == []  # the key never reached it
+        assert redirector.hits == 1  # not retried
+        # A redirect to a URL with credentials in it is refused too, and they are not echoed.
+        port = chat_server.base_url.split(":")[2].split("/")[0]
+        redirector.target = f"http://user:pw-secret@127.0.0.1:{port}/v1/chat/completions"
+        with pytest.raises(LLMError) as e:
+            c.chat(MSG)
+        assert "pw-secret" not in str(e.value) and chat_server.requests == []
+    finally:
+        redirector.close()
+
+
+def test_llm_same_origin_307_redirect_keeps_the_post():
+    # A redirect within the origin (here to another path) is followed, with the same POST body.
+    seen = []
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+        def do_POST(self):
+            body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
+            seen.append((self.path, self.headers.get("Authorization"), body))
+            if self.path == "/v1/chat/completions":
+                self.send_response(307)
+                self.send_header("Location", "/v2/chat/completions")
+                self.send_header("Content-Length", "0")
+                self.end_headers()
+                return
+            raw = json.dumps({"choices": [{"message": {"content": "moved here"}}]}).encode()
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(raw)))
+            self.end_headers()
+            self.wfile.write(raw)
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+    try:
+        c = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{httpd.server_address[1]}/v1", model="m",
+                                 api_key="sk-k", cache_dir=""))
+        assert c.chat(MSG).text == "moved here"
+        assert [p for p, _, _ in seen] == ["/v1/chat/completions", "/v2/chat/completions"]
+        assert seen[1][1] == "Bearer sk-k" and seen[1][2] == seen[0][2]
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+
+
+def test_llm_plain_http_key_to_remote_host_warns_once(recwarn):
+    from dsg_env.relations import llm_client
+
+    llm_client._WARNED_PLAINTEXT.discard("10.255.255.1")
+    # No request is sent: the warning comes when the client is made.
+    ChatClient(LLMConfig(base_url="http://127.0.0.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="http://localhost:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="https://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", cache_dir=""))  # no key
+    assert not [w for w in recwarn if issubclass(w.category, InsecureKeyWarning)]
+    with pytest.warns(InsecureKeyWarning, match="unencrypted.*10.255.255.1"):
+        ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    recwarn.clear()
+    ChatClient(LLMConfig(base_url="http://10.255.255.1:9/v1", model="m", api_key="sk", cache_dir=""))
+    assert not [w for w in recwarn if issubclass(w.category, InsecureKeyWarning)]  # once
+
+
+def test_llm_url_userinfo_never_echoed():
+    for url in ("http://user:pw-secret@127.0.0.1:9/v1", "ftp://user:pw-secret@127.0.0.1:9/v1"):
+        with pytest.raises(ValueError) as e:
+            LLMConfig(base_url=url, model="m").resolved()
+        assert "pw-secret" not in str(e.value) and "***@127.0.0.1:9" in str(e.value)
+
+
+class _RawServer:
+    """A server on 127.0.0.1 whose handler ``serve(wfile)`` writes the raw HTTP response bytes."""
+
+    def __init__(self, serve):
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args):
+                pass
+
+            def do_POST(self):
+                self.rfile.read(int(self.headers.get("Content-Length", 0)))
+                try:
+                    serve(self.wfile)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.httpd.block_on_close = False
+        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+def _trickle(data: bytes, every: float = 0.5):
+    def serve(wfile):
+        for i in range(len(data)):
+            wfile.write(data[i:i + 1])
+            wfile.flush()
+            time.sleep(every)
+    return serve
+
+
+_ANSWER = json.dumps({"choices": [{"message": {"content": "slow"}}]}).encode()
+
+
+@pytest.mark.parametrize("part", ["body", "headers"])
+def test_llm_total_deadline_cuts_a_trickling_server(tmp_path, part):
+    # One byte per 0.5 s never trips a per-read timeout; the 1 s deadline of the attempt must.
+    head = b"HTTP/1.1 200 OK\r\nContent-Length: %d\r\n\r\n" % len(_ANSWER)
+    if part == "body":
+        def serve(wfile):
+            wfile.write(head)
+            _trickle(_ANSWER)(wfile)
+    else:
+        serve = _trickle(head + _ANSWER)
+    srv = _RawServer(serve)
+    try:
+        c = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=1.0, max_retries=0, cache_dir=""))
+        t0 = time.perf_counter()
+        with pytest.raises(LLMError, match="timeout.*deadline"):
+            c.chat(MSG)
+        assert time.perf_counter() - t0 < 1.8
+    finally:
+        srv.close()
+
+
+@pytest.mark.parametrize("with_length", [True, False])
+def test_llm_response_size_is_capped(tmp_path, with_length):
+    big = json.dumps({"choices": [{"message": {"content": "x" * 300_000}}]}).encode()
+
+    def serve(wfile):
+        wfile.write(b"HTTP/1.1 200 OK\r\n" + (b"Content-Length: %d\r\n" % len(big) if with_length else b"")
+                    + b"Connection: close\r\n\r\n" + big)
+
+    srv = _RawServer(serve)
+    try:
+        c = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=5.0, max_retries=3,
+                                 max_response_bytes=100_000, cache_dir=""), sleep=lambda s: None)
+        with pytest.raises(LLMError, match="exceeds max_response_bytes=100000"):
+            c.chat(MSG)
+        assert c.requests_sent == 1  # not retried
+        ok = ChatClient(LLMConfig(base_url=srv.base_url, model="m", timeout_s=5.0, cache_dir=""))
+        assert len(ok.chat(MSG).text) == 300_000  # the default cap (8 MiB) lets it through
+    finally:
+        srv.close()
+
+
+def test_llm_circuit_breaker_after_repeated_failures(chat_server, tmp_path):
+    chat_server.responder = lambda req, h: (503, "down")
+    sleeps = []
+    c = _client(chat_server, tmp_path, sleeps, max_retries=5, breaker_threshold=3, breaker_cooldown_s=0.3)
+    with pytest.raises(LLMUnavailable, match="failed 3 times in a row"):
+        c.chat(MSG)
+    assert len(chat_server.requests) == 3 and len(sleeps) == 2  # stopped retrying at the threshold
+    t0 = time.perf_counter()
+    with pytest.raises(LLMUnavailable, match="circuit open"):
+        c.chat([{"role": "user", "content": "another question"}])
+    assert len(chat_server.requests) == 3 and time.perf_counter() - t0 < 0.1  # no request sent
+    time.sleep(0.35)  # after the cooldown one attempt goes through; an answer closes the breaker
+    chat_server.responder = lambda req, h: (200, "back")
+    assert c.chat(MSG).text == "back" and c.consecutive_failures == 0
+    # A dead endpoint: every pair after the first costs nothing.
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    dead = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{port}", model="m", max_retries=4, cache_dir=""),
+                      sleep=lambda s: None)
+    with pytest.raises(LLMUnavailable):
+        dead.chat(MSG)
+    assert dead.requests_sent == 5  # the default threshold is one call's attempts
+    for _ in range(3):
+        with pytest.raises(LLMUnavailable):
+            dead.chat(MSG)
+    assert dead.requests_sent == 5
