@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 
 import gymnasium as gym
@@ -47,7 +48,15 @@ def _sb3_check_is_clean(env):
     assert other == []
 
 
+# Without the walkthrough map cache (issue 16) a default "dsg" reset maps the walkthrough again, and check_env
+# resets about a dozen times: one id took over 27 min on 2 cores, past CI's slow budget. Opt in to run them.
+_ENV_DEFAULTS = pytest.mark.skipif(not os.environ.get("DSG_TEST_ENV_DEFAULTS"),
+                                   reason="set DSG_TEST_ENV_DEFAULTS=1: check_env on the live dsg graph takes "
+                                          "~30 min an id until the walkthrough map cache lands (issue 16)")
+
+
 @pytest.mark.slow
+@_ENV_DEFAULTS
 def test_gymnasium_conventions_check_env_with_defaults():
     # One id with every argument at its default (graph_source="dsg", 96x96). check_env resets about a
     # dozen times and a "dsg" reset maps the whole walkthrough again (no map cache yet): minutes on
@@ -61,6 +70,7 @@ def test_gymnasium_conventions_check_env_with_defaults():
 
 
 @pytest.mark.slow
+@_ENV_DEFAULTS
 @pytest.mark.parametrize("env_id", tasks.ENV_IDS)
 def test_gymnasium_conventions_check_env_with_defaults_every_id(env_id):
     env = gym.make(env_id)
