@@ -59,3 +59,26 @@ def test_conceptgraphs_keeps_a_stale_duplicate(kettle_relocation):
     kettles = _kettles(d)
     assert len(kettles) == 2 and all(r.change is None for r in reps)
     assert any(_near(n, k["old"].position) and n.state == "stable" for n in kettles)
+
+
+def _kettle_mrr(d, k) -> float:
+    """MRR of the run's final graph on the kettle alone, with the runner's rule for flagged objects."""
+    from dsg_env.eval.config import EvalConfig
+    from dsg_env.eval.nodes import GTObject, evaluate_nodes, exact_label_similarity, pred_objects_from_graph
+    from dsg_env.pipeline import METHODS
+
+    g = d.scene_graph(relations=False)
+    keep_flagged = not METHODS[d.config.method].remove  # the ablation keeps what it flagged (paper, Table I)
+    preds = [p for p in pred_objects_from_graph(g, d.points_by_node(), include_missing=keep_flagged)
+             if p.label == "Kettle"]
+    gts = [GTObject("kettle", "Kettle", k["new"].aabb), GTObject("kettle#old", "Kettle", k["old"].aabb, "missing")]
+    return evaluate_nodes(preds, gts, EvalConfig(), label_sim=exact_label_similarity).mrr
+
+
+def test_noremove_ablation_has_a_higher_mrr_than_dual_view(kettle_relocation):
+    # the paper's ablation: without removal the flagged old instance stays in the map and in its evaluation
+    k = kettle_relocation
+    runs = {m: run_stages(DSGConfig(method=m, map=MapConfig(width=160, height=120)), k["stage1"], k["stage2"])[0]
+            for m in ("dsg", "dsg-noremove")}
+    mrr = {m: _kettle_mrr(d, k) for m, d in runs.items()}
+    assert mrr["dsg-noremove"] == 1.0 and mrr["dsg"] == 0.0, mrr
