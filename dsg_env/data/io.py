@@ -1,8 +1,9 @@
 """File helpers of the data layer: atomic writes (temp file + rename) and checked reads.
 
-Every writer puts the bytes into a temporary file in the target's folder, flushes and fsyncs it,
-then ``os.replace``-s it onto the target, so a reader (or a resumed generation) never sees a half
-written file. Encoders are deterministic: the same array gives byte-identical files.
+Every writer goes through :mod:`dsg_env.io`: the bytes go into a temporary file in the target's
+folder, flushed and fsynced, then ``os.replace``-d onto the target, so a reader (or a resumed
+generation) never sees a half written file; files get the usual umask-respecting mode. Encoders are
+deterministic: the same array gives byte-identical files.
 
 Every reader raises :class:`DataError` (a ``ValueError``) or ``FileNotFoundError`` whose message
 names the file and the problem.
@@ -15,12 +16,14 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+
+from dsg_env import io as _io
+from dsg_env.io import write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "DataError",
@@ -50,72 +53,26 @@ PathLike = str | os.PathLike
 
 
 # ---------------------------------------------------------------------------------------------
-# Atomic writes
+# Atomic writes (the project's one writer, :mod:`dsg_env.io`)
 # ---------------------------------------------------------------------------------------------
-def write_bytes_atomic(path: PathLike, data: bytes, fsync: bool = True) -> Path:
-    """Write ``data`` to ``path`` through a temp file in the same folder and a rename.
-
-    Args:
-        path: target file; parent folders are created.
-        data: the bytes.
-        fsync: flush the temp file to disk before the rename (crash safety; slower).
-
-    Returns:
-        The target path.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            if fsync:
-                os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def write_text_atomic(path: PathLike, text: str, fsync: bool = True) -> Path:
-    """UTF-8 text version of :func:`write_bytes_atomic`."""
-    return write_bytes_atomic(path, text.encode("utf-8"), fsync=fsync)
-
-
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, Path):
-        return str(o)
-    if hasattr(o, "to_dict"):
-        return o.to_dict()
-    raise TypeError(f"object of type {type(o).__name__} is not JSON serialisable")
-
-
 def write_json_atomic(path: PathLike, obj: Any, indent: int | None = 1, sort_keys: bool = True,
                       fsync: bool = True) -> Path:
-    """Serialise ``obj`` (numpy arrays/scalars and objects with ``to_dict`` allowed) atomically.
+    """:func:`dsg_env.io.write_json_atomic`, raising :class:`DataError` for NaN / inf.
 
     NaN and inf are refused (``allow_nan=False``): they are not JSON and would not read back.
     Keys are sorted by default so the same content gives the same bytes.
     """
     try:
-        text = json.dumps(obj, indent=indent, sort_keys=sort_keys, default=_json_default, allow_nan=False)
+        return _io.write_json_atomic(path, obj, indent=indent, sort_keys=sort_keys, fsync=fsync)
     except ValueError as e:
-        raise DataError(f"{path}: cannot write JSON: {e}") from e
-    return write_text_atomic(path, text + "\n", fsync=fsync)
+        raise DataError(str(e)) from e
 
 
 def save_npy_atomic(path: PathLike, array: np.ndarray, fsync: bool = True) -> Path:
     """``np.save`` through a temp file and a rename (no pickled objects)."""
-    import io as _io
+    import io
 
-    buf = _io.BytesIO()
+    buf = io.BytesIO()
     np.save(buf, np.asarray(array), allow_pickle=False)
     return write_bytes_atomic(path, buf.getvalue(), fsync=fsync)
 

@@ -55,7 +55,6 @@ from __future__ import annotations
 import copy
 import json
 import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +65,7 @@ import numpy as np
 
 from dsg_env.geometry import AABB
 from dsg_env.graph import vocab
+from dsg_env.io import jsonable, write_text_atomic
 
 __all__ = [
     "NODE_STATES",
@@ -131,7 +131,7 @@ class ObjectNode:
             "first_seen": self.first_seen,
             "last_seen": self.last_seen,
             "feature": None if self.feature is None else [float(v) for v in self.feature],
-            "attrs": _jsonable(self.attrs),
+            "attrs": jsonable(self.attrs),
         }
 
 
@@ -260,37 +260,6 @@ def _opt_int(v: Any, name: str) -> int | None:
     if isinstance(v, bool) or not float(v).is_integer():
         raise ValueError(f"{name} must be an integer, got {v!r}")
     return int(v)
-
-
-def _jsonable(x: Any) -> Any:
-    """Convert numpy scalars/arrays (and tuples) inside ``x`` into plain JSON types."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, AABB):
-        return x.to_dict()
-    return x
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    # graph/ sits below data/, so it keeps its own tiny temp-file + rename writer.
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ---------------------------------------------------------------------------------------------
@@ -584,7 +553,7 @@ class SceneGraph:
         for s, p, o in self.edges():
             d = self._g.edges[s, o, p]
             edges.append({"source": s, "target": o, "key": p, "confidence": float(d["confidence"]),
-                          "provenance": d["source"], "attrs": _jsonable(d["attrs"])})
+                          "provenance": d["source"], "attrs": jsonable(d["attrs"])})
         removed = [{"node": r.node.to_dict(), "stage": r.stage, "reason": r.reason,
                     "edges": [list(t) for t in r.edges]} for r in self._removed]
         return {
@@ -593,7 +562,7 @@ class SceneGraph:
             "directed": True,
             "multigraph": True,
             "graph": {"name": self.name, "stage": self._stage, "history": self.history, "removed": removed,
-                      "vocab": vocab.as_dict(), "meta": _jsonable(self.meta)},
+                      "vocab": vocab.as_dict(), "meta": jsonable(self.meta)},
             "nodes": nodes,
             "edges": edges,
         }
@@ -658,7 +627,7 @@ class SceneGraph:
     def save(self, path: str | os.PathLike) -> Path:
         """Write the node-link JSON atomically (temp file + rename). Returns the path."""
         path = Path(path)
-        _atomic_write_text(path, json.dumps(self.to_json(), indent=1, sort_keys=False) + "\n")
+        write_text_atomic(path, json.dumps(self.to_json(), indent=1, sort_keys=False) + "\n")
         return path
 
     @classmethod
@@ -705,7 +674,7 @@ class SceneGraph:
                        **_flat_attrs(d["attrs"]))
         path.parent.mkdir(parents=True, exist_ok=True)
         buf = "\n".join(nx.generate_graphml(h, named_key_ids=True)) + "\n"
-        _atomic_write_text(path, buf)
+        write_text_atomic(path, buf)
         return path
 
     # -- internals ----------------------------------------------------------------------------
@@ -751,7 +720,7 @@ def _node_fields(nd: dict) -> dict:
 def _flat_attrs(attrs: dict) -> dict:
     out = {}
     for k, v in attrs.items():
-        v = _jsonable(v)
+        v = jsonable(v)
         key = f"attr_{k}"
         if isinstance(v, (bool, int, float, str)):
             out[key] = v

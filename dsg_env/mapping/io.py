@@ -8,12 +8,11 @@ history, best-view keyframes). Each file is written to a temporary name and rena
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from dsg_env.io import atomic_path
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.mapping.objects import BestView, MapObject
@@ -24,15 +23,8 @@ SH_C0 = 0.28209479177387814  # zeroth spherical-harmonic constant: rgb = 0.5 + C
 
 
 def _atomic(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:

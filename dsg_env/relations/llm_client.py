@@ -22,7 +22,6 @@ import http.client
 import io
 import json
 import os
-import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -31,6 +30,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dsg_env.io import write_json_atomic
 
 __all__ = ["ChatClient", "ChatResult", "LLMConfig", "LLMError", "image_data_url", "image_part", "text_part"]
 
@@ -218,16 +219,7 @@ class ChatClient:
         path = self._cache_path(key)
         if path is None:
             return
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(entry, f, ensure_ascii=False)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_json_atomic(path, entry, indent=None, sort_keys=False, ensure_ascii=False)
 
     def _post(self, body: bytes) -> dict:
         headers = {"Content-Type": "application/json", "Accept": "application/json"}

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 from matplotlib.colors import to_rgb
 
+from dsg_env.io import atomic_path
 from dsg_env.viz.common import state_color
 
 __all__ = ["object_colors", "write_object_cloud_ply"]
@@ -75,15 +75,7 @@ def write_object_cloud_ply(
     pc = o3d.geometry.PointCloud()
     pc.points = o3d.utility.Vector3dVector(p)
     pc.colors = o3d.utility.Vector3dVector(c)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".ply", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".ply") as tmp:  # open3d picks the writer by the extension
         if not o3d.io.write_point_cloud(tmp, pc, write_ascii=bool(ascii)):
-            raise OSError(f"open3d could not write {tmp}")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+            raise OSError(f"open3d could not write {path}")
     return path

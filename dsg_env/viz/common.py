@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from dsg_env.data.io import write_bytes_atomic  # noqa: E402
 from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE  # noqa: E402
+from dsg_env.io import write_bytes_atomic  # noqa: E402
 
 __all__ = ["STATE_COLORS", "figure_to_array", "new_axes", "save_figure", "state_color", "to_uint8_image"]
 
@@ -61,21 +61,9 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 100, close: boo
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     out = write_bytes_atomic(path, buf.getvalue(), fsync=fsync)
-    os.chmod(out, 0o666 & ~_umask())  # the temp file behind the atomic write is private (0600)
     if close:
         plt.close(fig)
     return out
-
-
-def _umask() -> int:
-    try:  # Linux: read it without setting it (os.umask would briefly change it for every thread)
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except OSError:
-        pass
-    return 0o022
 
 
 def figure_to_array(fig: Figure) -> np.ndarray:

@@ -1,5 +1,7 @@
 import base64
 import io
+import os
+import stat
 
 import numpy as np
 import pytest
@@ -52,6 +54,18 @@ def test_cache_makes_a_rerun_free(chat_server, tmp_path):
     # Disabled cache: always sent.
     _client(chat_server, tmp_path, cache_dir="").chat(MSG)
     assert len(chat_server.requests) == 4
+
+
+def test_atomic_writers_respect_umask_llm_cache(chat_server, tmp_path):
+    """A cache entry is 0o666 & ~umask like any file (mkstemp made it 0600), and no temp file stays."""
+    old = os.umask(0o027)
+    try:
+        r = _client(chat_server, tmp_path).chat(MSG)
+    finally:
+        os.umask(old)
+    (f,) = [p for p in (tmp_path / "cache").rglob("*") if p.is_file()]
+    assert f.name == f"{r.key}.json" and stat.S_IMODE(f.stat().st_mode) == 0o640
+    assert _client(chat_server, tmp_path).chat(MSG).cached
 
 
 def test_retries_5xx_and_429_with_exponential_backoff(chat_server, tmp_path):
