@@ -59,8 +59,14 @@ def _dynthor(args) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    result = run_benchmark(data, args.out, cfg, workers=args.workers, executor=args.executor,
-                           log=lambda s: print(s, file=sys.stderr))
+    from dsg_env.data.io import DataError
+
+    try:
+        result = run_benchmark(data, args.out, cfg, workers=args.workers, executor=args.executor,
+                               log=lambda s: print(s, file=sys.stderr))
+    except (DataError, FileNotFoundError) as e:  # a damaged or unfinished dataset, named by the reader
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     rep = write_report(result, args.out)
     if args.json:
         print(json.dumps({"table1": rep["table1"], "table3": rep["table3"]}, indent=1, default=str))

@@ -30,12 +30,17 @@ def add_parser(subparsers) -> None:
     g.add_argument("--seed", type=int, default=0, help="base seed mixed into every sequence (default 0)")
     g.add_argument("--workers", type=int, default=1, help="parallel sequence workers (processes)")
     g.add_argument("--no-fsync", action="store_true", help="skip fsync before each rename (faster, less crash safe)")
+    g.add_argument("--verify", action="store_true",
+                   help="on resume, check every file of a finished sequence against the SHA-256 in its done.json "
+                        "(reads every byte; sizes are always checked) and regenerate any that differ")
     g.add_argument("--quiet", action="store_true", help="no progress bars")
     g.set_defaults(func=cmd_dynthor)
 
     s = sub.add_parser("stats", help="print statistics of a generated Dyn-THOR folder")
     s.add_argument("dir", type=Path, help="dataset folder (holds manifest.json)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--verify", action="store_true",
+                   help="also check every file against the SHA-256 in its done.json (sizes are always checked)")
     s.set_defaults(func=cmd_stats)
 
 
@@ -60,7 +65,10 @@ def cmd_dynthor(args) -> int:
         seeds = split_seeds(args.split, args.seeds, cfg.num_sequences)
     except ValueError as e:
         raise SystemExit(f"dsg data dynthor: {e}") from e
-    res = generate_dataset(args.out, cfg, seeds=seeds, workers=args.workers, progress=not args.quiet)
+    res = generate_dataset(args.out, cfg, seeds=seeds, workers=args.workers, progress=not args.quiet,
+                           verify=args.verify)
+    for name, detail in res["damaged"].items():
+        print(f"{name}: damaged ({detail}): regenerated")
     gen = res["generated"]
     for r in gen:
         print(f"{r['name']}: {r['relocated']} relocated, {r['keyframes']} keyframes/stage, "
@@ -74,7 +82,7 @@ def cmd_stats(args) -> int:
     from dsg_env.data.io import DataError
 
     try:
-        st = dataset_stats(args.dir)
+        st = dataset_stats(args.dir, verify=args.verify)
     except (DataError, FileNotFoundError) as e:
         raise SystemExit(f"dsg data stats: {e}") from e
     print(json.dumps(st, indent=1, default=str) if args.json else format_stats(st))

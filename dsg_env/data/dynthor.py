@@ -26,8 +26,10 @@ Generation of one sequence (seed ``s``):
    well enough is excluded and the relocation is drawn again (``max_attempts``).
 5. Rendering and writing (stage-2 nuisances of :mod:`dsg_env.data.nuisance` when ``realistic``).
 
-On disk (every file written atomically; a sequence is complete when ``done.json`` exists, which is
-written last, so an interrupted generation resumes by skipping complete sequences)::
+On disk (every file written atomically; ``done.json`` is written last and records every file's size
+and SHA-256, so an interrupted generation resumes by skipping complete sequences, and a sequence
+whose files no longer match what ``done.json`` records, e.g. a truncated PNG, is damaged: see
+:func:`check_sequence`)::
 
     OUT/
       manifest.json                 format, package version, config (+ sha), split, seeds, sequences
@@ -42,7 +44,9 @@ written last, so an interrupted generation resumes by skipping complete sequence
         stage1/depth/000000.png     16-bit depth, value / depth_scale = metres (mm), 0 = invalid
         stage1/instance/000000.png  16-bit instance ids (0 = nothing), ``instances`` maps them to ids
         stage2/...
-        done.json                   file count and bytes of the sequence, config sha
+        done.json                   file count and bytes of the sequence, config sha, sizes and
+                                    sha256 {relative path: ...} of every other file, digest (the
+                                    SHA-256 of that index: the sequence's content identity)
 
 Object records (``annotations.json``, per stage): ``id`` (AI2-THOR objectId), ``type``,
 ``instance_id``, ``state``, ``box`` ``{min, max}`` (world AABB, z up, metres), ``centroid``,
@@ -113,6 +117,8 @@ __all__ = [
     "format_stats",
     "generate_dataset",
     "generate_sequence",
+    "check_sequence",
+    "is_complete",
     "preset_config",
     "scene_for_seed",
     "sequence_name",
@@ -490,6 +496,8 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     scenes = {"stage1": cs1, "stage2": cs2}
     recorded: dict[str, list] = {}
     n_files, n_bytes = 0, 0
+    sizes: dict[str, int] = {}  # relative path -> bytes / sha256, recorded in done.json
+    digests: dict[str, str] = {}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -522,9 +530,11 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
                         raise GenerationError(f"{name}: instance id beyond 16 bits")
                     arr = arr.astype(np.uint16)
                 data = _encode_png(arr, cfg.png_compression)
-                write_bytes_atomic(root / stage / kind_ / f"{i:06d}.png", data, fsync=cfg.fsync)
+                rel = f"{stage}/{kind_}/{i:06d}.png"
+                write_bytes_atomic(root / rel, data, fsync=cfg.fsync)
                 n_files += 1
                 n_bytes += len(data)
+                sizes[rel], digests[rel] = len(data), hashlib.sha256(data).hexdigest()
             if bar is not None:
                 bar.update(1)
         recorded[stage] = rec
@@ -547,11 +557,14 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     ann = _annotations(cfg, name, scene, kind, layout, seed, sc, objs1, objs2, rels, v1, v2, vis, thr,
                        attempt, log, stage_nuis)
     for fname, obj in (("camera.json", camera), ("annotations.json", ann)):
-        p = write_json_atomic(root / fname, obj, fsync=cfg.fsync)
+        data = write_json_atomic(root / fname, obj, fsync=cfg.fsync).read_bytes()
         n_files += 1
-        n_bytes += p.stat().st_size
+        n_bytes += len(data)
+        sizes[fname], digests[fname] = len(data), hashlib.sha256(data).hexdigest()
     write_json_atomic(root / "done.json", {"sequence": name, "files": n_files, "bytes": n_bytes,
-                                           "config_sha": cfg.sha(), "format_version": FORMAT_VERSION},
+                                           "config_sha": cfg.sha(), "format_version": FORMAT_VERSION,
+                                           "sizes": sizes, "sha256": digests,
+                                           "digest": _index_digest(sizes, digests)},
                       fsync=True)
     t_all = time.perf_counter() - t0
     return {"name": name, "scene": scene, "kind": kind, "seed": int(seed), "relocated": len(rels),
@@ -644,31 +657,94 @@ def _manifest(cfg: DynThorConfig, seeds: list[int]) -> dict:
             "splits": {k: list(v) for k, v in SPLITS.items()}, "sequences": seqs, "vocab": vocab.as_dict()}
 
 
-def is_complete(root: Path, cfg: DynThorConfig) -> bool:
+def _index_digest(sizes: dict[str, int], digests: dict[str, str]) -> str:
+    """SHA-256 of a sequence's file index (sorted ``path size sha256`` lines): its content identity."""
+    lines = "".join(f"{k} {sizes[k]} {digests[k]}\n" for k in sorted(sizes))
+    return hashlib.sha256(lines.encode("utf-8")).hexdigest()
+
+
+def _safe_member(root: Path, rel: object) -> Path | None:
+    """``root / rel`` for a relative path inside ``root`` recorded in done.json, else None."""
+    if not isinstance(rel, str) or not rel or rel.startswith(("/", "\\")) or ".." in Path(rel).parts:
+        return None
+    return root / rel
+
+
+def check_sequence(root: str | os.PathLike, config: DynThorConfig | None = None,
+                   verify: bool = False) -> tuple[str, str]:
+    """Whether a generated sequence folder is what its ``done.json`` records.
+
+    Checks the marker (and, with ``config``, that the same config produced it), that every file it
+    lists exists with the recorded size and, with ``verify``, the recorded SHA-256 (reads every
+    byte). A ``done.json`` from before sizes were recorded is checked by its file count.
+
+    Returns:
+        ``(state, detail)``: state ``"complete"``, ``"incomplete"`` (no ``done.json``: generation
+        interrupted), ``"stale"`` (another config) or ``"damaged"`` (a file is missing, truncated or
+        altered, or ``done.json`` is corrupt); ``detail`` names the file and the problem.
+    """
+    root = Path(root)
     p = root / "done.json"
     if not p.is_file():
-        return False
+        return "incomplete", f"{p} missing (generation interrupted)"
     try:
         d = read_json(p, "done marker")
-    except DataError:
-        return False
-    if not isinstance(d, dict) or d.get("config_sha") != cfg.sha():
-        return False
-    # every file the generation wrote is still there (a deleted frame makes the sequence redo)
-    n = sum(1 for f in root.rglob("*") if f.is_file() and f.name != "done.json" and not f.name.endswith(".tmp"))
-    return n == int(d.get("files", -1))
+    except DataError as e:
+        return "damaged", str(e)
+    if not isinstance(d, dict):
+        return "damaged", f"{p}: not a JSON object"
+    if config is not None and d.get("config_sha") != config.sha():
+        return "stale", f"{p}: generated with config sha {d.get('config_sha')}, not {config.sha()}"
+    sizes, digests = d.get("sizes"), d.get("sha256")
+    if not isinstance(sizes, dict):
+        # an older marker: every file the generation wrote is still there (a deleted frame makes the sequence redo)
+        n = sum(1 for f in root.rglob("*") if f.is_file() and f.name != "done.json" and not f.name.endswith(".tmp"))
+        if n != d.get("files"):
+            return "damaged", f"{root}: {n} files, {p} records {d.get('files')}"
+        return "complete", ""
+    for rel, size in sizes.items():
+        f = _safe_member(root, rel)
+        if f is None:
+            return "damaged", f"{p}: bad file name {rel!r}"
+        try:
+            n = f.stat().st_size
+        except OSError:
+            return "damaged", f"{f} is missing"
+        if n != size:
+            return "damaged", f"{f} has {n} bytes, {p} records {size}"
+    if verify:
+        if not isinstance(digests, dict) or set(digests) != set(sizes):
+            return "damaged", f"{p}: no sha256 for every file (cannot verify)"
+        for rel, want in digests.items():
+            f = root / rel
+            h = hashlib.sha256()
+            with open(f, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+            if h.hexdigest() != want:
+                return "damaged", f"{f} does not match its sha256 in {p}"
+    return "complete", ""
+
+
+def is_complete(root: str | os.PathLike, cfg: DynThorConfig, verify: bool = False) -> bool:
+    """True when the sequence at ``root`` is complete, generated by ``cfg`` and undamaged (:func:`check_sequence`)."""
+    return check_sequence(root, cfg, verify)[0] == "complete"
 
 
 def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None,
-                     seeds: Sequence[int] | None = None, workers: int = 1, progress: bool = True) -> dict:
+                     seeds: Sequence[int] | None = None, workers: int = 1, progress: bool = True,
+                     verify: bool = False) -> dict:
     """Generate (or resume) a Dyn-THOR dataset in ``out``.
 
-    Complete sequences (``done.json`` with the same config digest) are skipped; a sequence folder
-    without one is regenerated from scratch. ``manifest.json`` lists the union of the seeds
-    generated into ``out`` so far; a folder generated with a different config is refused.
+    Complete sequences (``done.json`` with the same config digest, every file of the recorded size,
+    and with ``verify`` of the recorded SHA-256: :func:`check_sequence`) are skipped; any other
+    sequence folder (unfinished or damaged) is regenerated from scratch. ``manifest.json`` lists the
+    union of the seeds generated into ``out`` so far; a folder generated with a different config is
+    refused.
 
     Returns:
-        ``{"generated": [summaries], "skipped": [names], "manifest": path}``.
+        ``{"generated": [summaries], "skipped": [names], "damaged": {name: what was wrong},
+        "manifest": path}`` (``damaged``: finished sequences found damaged and regenerated).
 
     Raises:
         DataError: ``out`` holds a dataset of another config or format.
@@ -689,12 +765,15 @@ def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None
     else:
         seeds_all = sorted(set(seeds))
     write_json_atomic(mpath, _manifest(cfg, seeds_all))
-    todo, skipped = [], []
+    todo, skipped, damaged = [], [], {}
     for s in seeds:
-        if is_complete(out / sequence_name(s), cfg):
+        state, detail = check_sequence(out / sequence_name(s), cfg, verify=verify)
+        if state == "complete":
             skipped.append(sequence_name(s))
         else:
             todo.append(s)
+            if state == "damaged":
+                damaged[sequence_name(s)] = detail
     results = []
     bar = None
     if progress:
@@ -719,7 +798,7 @@ def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None
     if bar is not None:
         bar.close()
     results.sort(key=lambda r: r["seed"])
-    return {"generated": results, "skipped": skipped, "manifest": str(mpath)}
+    return {"generated": results, "skipped": skipped, "damaged": damaged, "manifest": str(mpath)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -893,6 +972,25 @@ class DynThorSequence:
         return self._ann
 
     @property
+    def digest(self) -> str | None:
+        """The sequence's content identity: the SHA-256 of its file index recorded in ``done.json``.
+
+        A ``done.json`` from before the index was recorded gives the SHA-256 of its own bytes (it
+        holds the config sha, file count and bytes); None without a ``done.json``.
+        """
+        p = self.root / "done.json"
+        if not p.is_file():
+            return None
+        raw = p.read_bytes()
+        try:
+            d = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError):
+            d = None
+        if isinstance(d, dict) and isinstance(d.get("digest"), str):
+            return d["digest"]
+        return hashlib.sha256(raw).hexdigest()
+
+    @property
     def camera(self) -> dict:
         return self._camera
 
@@ -1027,7 +1125,8 @@ class DynThorDataset:
 
     Args:
         root: the dataset folder.
-        allow_incomplete: skip sequences without ``done.json`` instead of raising.
+        allow_incomplete: skip unfinished or damaged sequences (:func:`check_sequence`, sizes only)
+            instead of raising; ``problems`` maps their names to ``(state, detail)``.
     """
 
     def __init__(self, root: str | os.PathLike, allow_incomplete: bool = False):
@@ -1044,11 +1143,17 @@ class DynThorDataset:
         except (KeyError, TypeError) as e:
             raise DataError(f"{mp}: bad config ({e})") from e
         names = [s["name"] for s in _need(m, "sequences", str(mp))]
-        missing = [n for n in names if not (self.root / n / "done.json").is_file()]
-        if missing and not allow_incomplete:
-            raise DataError(f"{mp}: {len(missing)} sequence(s) incomplete or missing: {missing[:5]} "
-                            "(resume with `dsg data dynthor` on the same --out, or pass allow_incomplete=True)")
-        self.names = [n for n in names if n not in set(missing)]
+        self.problems: dict[str, tuple[str, str]] = {}
+        for n in names:
+            state, detail = check_sequence(self.root / n)
+            if state != "complete":
+                self.problems[n] = (state, detail)
+        if self.problems and not allow_incomplete:
+            bad = list(self.problems)
+            raise DataError(f"{mp}: {len(bad)} sequence(s) incomplete, missing or damaged: {bad[:5]} "
+                            f"({self.problems[bad[0]][1]}; resume with `dsg data dynthor` on the same --out, "
+                            "which regenerates them, or pass allow_incomplete=True)")
+        self.names = [n for n in names if n not in self.problems]
         self._cache: dict[str, DynThorSequence] = {}
 
     def __len__(self) -> int:
@@ -1077,9 +1182,20 @@ def _du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def dataset_stats(root: str | os.PathLike) -> dict:
-    """Counts over a generated dataset (sequences, keyframes, objects, relocations, relations, sizes)."""
+def dataset_stats(root: str | os.PathLike, verify: bool = False) -> dict:
+    """Counts over a generated dataset (sequences, keyframes, objects, relocations, relations, sizes).
+
+    Unfinished and damaged sequences (a file missing or of another size than ``done.json`` records;
+    with ``verify`` also another SHA-256) are counted and named, not read.
+    """
     ds = DynThorDataset(root, allow_incomplete=True)
+    problems = dict(ds.problems)
+    if verify:
+        for n in ds.names:
+            state, detail = check_sequence(ds.root / n, verify=True)
+            if state != "complete":
+                problems[n] = (state, detail)
+        ds.names = [n for n in ds.names if n not in problems]
     rows = []
     for seq in ds:
         objs1, objs2 = seq.objects(0), seq.objects(-1)
@@ -1102,7 +1218,9 @@ def dataset_stats(root: str | os.PathLike) -> dict:
         kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
         for p, c in r["relations"].items():
             preds[p] = preds.get(p, 0) + c
-    return {"root": str(ds.root), "sequences": len(rows), "incomplete": len(ds.manifest["sequences"]) - len(rows),
+    damaged = {n: d for n, (state, d) in problems.items() if state == "damaged"}
+    return {"root": str(ds.root), "sequences": len(rows),
+            "incomplete": len(ds.manifest["sequences"]) - len(rows) - len(damaged), "damaged": damaged,
             "kinds": kinds, "keyframes": sum(r["keyframes"] for r in rows),
             "objects": sum(r["objects"] for r in rows), "observed": sum(r["observed"] for r in rows),
             "relocated": sum(r["appeared"] for r in rows), "missing": sum(r["missing"] for r in rows),
@@ -1114,8 +1232,11 @@ def format_stats(st: dict) -> str:
     cfg = st.get("config", {})
     lines = [f"Dyn-THOR dataset {st['root']} (dsg-env {st.get('package_version')}, preset {cfg.get('preset')}, "
              f"{cfg.get('width')}x{cfg.get('height')}, realistic={cfg.get('realistic')})",
-             f"sequences: {st['sequences']} complete, {st['incomplete']} incomplete; kinds: "
+             f"sequences: {st['sequences']} complete, {st['incomplete']} incomplete, "
+             f"{len(st.get('damaged', {}))} damaged; kinds: "
              + ", ".join(f"{k} {v}" for k, v in sorted(st["kinds"].items())),
+             *(f"damaged: {n}: {d} (regenerate with `dsg data dynthor` on the same --out)"
+               for n, d in st.get("damaged", {}).items()),
              f"keyframes: {st['keyframes']} (both stages)",
              f"objects: {st['objects']} ({st['observed']} seen in stage 1, "
              f"{100.0 * st['observed'] / max(1, st['objects']):.1f}%); relocated: {st['relocated']} "

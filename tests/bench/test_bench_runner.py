@@ -62,6 +62,21 @@ def test_bad_inputs_name_the_problem(tiny_data, tmp_path):
     assert main(["bench", "dynthor", "--data", str(tmp_path / "absent"), "--out", str(tmp_path / "o")]) == 2
 
 
+def test_corrupt_finished_sequence_stops_the_benchmark_before_it_runs(tiny_data, tmp_path, capsys):
+    """A truncated depth PNG: one error line naming it, before any task runs (it used to die mid-run)."""
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_data, data)
+    png = data / "0000_FloorPlan1" / "stage2" / "depth" / "000003.png"
+    png.write_bytes(png.read_bytes()[:64])
+    capsys.readouterr()
+    assert main(["bench", "dynthor", "--data", str(data), "--out", str(tmp_path / "o"), "--methods", "dsg"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "damaged" in err and "000003.png has 64 bytes" in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o" / "cache").exists()
+
+
 def test_cli_help_lists_the_options(capsys):
     with pytest.raises(SystemExit):
         main(["bench", "dynthor", "--help"])

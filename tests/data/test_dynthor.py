@@ -486,6 +486,74 @@ def test_interrupted_generation_resumes_to_the_same_bytes(tiny, tmp_path, monkey
     assert _tree(out) == _tree(tiny)
 
 
+def test_corrupt_finished_sequence_is_not_complete(tiny, tmp_path, capsys):
+    """A truncated PNG of a finished sequence: damaged for the reader, stats and the resume, which regenerates it."""
+    from dsg_env.cli import main
+    from dsg_env.data.dynthor import check_sequence, is_complete
+
+    out = tmp_path / "damaged"
+    shutil.copytree(tiny, out)
+    a, b = (out / sequence_name(s) for s in SEEDS)
+    assert is_complete(a, tiny_config()) and check_sequence(a, verify=True) == ("complete", "")
+    png = a / "stage1" / "depth" / "000005.png"
+    png.write_bytes(png.read_bytes()[:100])  # truncated
+    state, detail = check_sequence(a)
+    assert state == "damaged" and "000005.png has 100 bytes" in detail
+    assert not is_complete(a, tiny_config())
+    with pytest.raises(DataError, match="damaged.*000005.png"):
+        DynThorDataset(out)
+    assert DynThorDataset(out, allow_incomplete=True).names == [b.name]
+    assert main(["data", "stats", str(out)]) == 0
+    txt = capsys.readouterr().out
+    assert "1 complete, 0 incomplete, 1 damaged" in txt and f"damaged: {a.name}: " in txt and "000005.png" in txt
+    st = dataset_stats(out)
+    assert st["sequences"] == 1 and list(st["damaged"]) == [a.name]
+    res = generate_dataset(out, tiny_config(), seeds=SEEDS, progress=False)
+    assert res["skipped"] == [b.name] and [r["name"] for r in res["generated"]] == [a.name]
+    assert list(res["damaged"]) == [a.name] and _tree(a) == _tree(tiny / a.name)
+    # the same size but other bytes: only --verify (the recorded sha256) sees it
+    data = bytearray(png.read_bytes())
+    data[-20] ^= 0xFF
+    png.write_bytes(bytes(data))
+    assert check_sequence(a) == ("complete", "")
+    assert check_sequence(a, verify=True)[0] == "damaged" and is_complete(a, tiny_config())
+    assert main(["data", "stats", str(out), "--verify"]) == 0
+    assert "1 damaged" in capsys.readouterr().out
+    res = generate_dataset(out, tiny_config(), seeds=SEEDS, progress=False, verify=True)
+    assert [r["name"] for r in res["generated"]] == [a.name] and "sha256" in res["damaged"][a.name]
+    assert _tree(out) == _tree(tiny)
+
+
+def test_done_json_records_sizes_and_digests(tiny):
+    import hashlib
+
+    root = tiny / sequence_name(0)
+    d = json.loads((root / "done.json").read_text())
+    files = {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file() and p.name != "done.json"}
+    assert d["files"] == len(files) == len(d["sizes"]) and d["bytes"] == sum(map(len, files.values()))
+    assert d["sizes"] == {k: len(v) for k, v in files.items()}
+    assert d["sha256"] == {k: hashlib.sha256(v).hexdigest() for k, v in files.items()}
+    assert len(d["digest"]) == 64 and DynThorSequence(root).digest == d["digest"]
+
+
+def test_cli_resume_regenerates_a_damaged_sequence(tmp_path, capsys):
+    from dsg_env.cli import main
+
+    out = tmp_path / "cli"
+    argv = ["data", "dynthor", "--small", "--out", str(out), "--seeds", "3:4", "--keyframes", "6", "--quiet",
+            "--no-fsync"]
+    assert main(argv) == 0
+    seq = out / sequence_name(3)
+    before = _tree(seq)
+    (seq / "stage2" / "rgb" / "000001.png").write_bytes(b"")
+    capsys.readouterr()
+    assert main(argv) == 0
+    txt = capsys.readouterr().out
+    assert f"{seq.name}: damaged (" in txt and "1 generated, 0 already complete" in txt
+    assert _tree(seq) == before
+    assert main(argv + ["--verify"]) == 0 and "0 generated, 1 already complete" in capsys.readouterr().out
+
+
 def test_cli_size_option(tmp_path):
     from dsg_env.cli import main
 
