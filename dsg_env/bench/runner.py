@@ -11,8 +11,10 @@ Ground truth is the sequence's last-stage graph restricted to objects seen in at
 of the stage (``observed_only``): a method cannot map what the camera never saw.
 
 Each finished task is written atomically to ``OUT/cache/<sequence>/<method>.json`` together with the
-hash of the configuration that produced it; a rerun with the same configuration skips it, so an
-interrupted run resumes where it stopped. Tasks run in this process, in ``--workers`` processes, or
+hash of the configuration that produced it and the content identity of the sequence it ran on (the
+digest of its ``done.json`` file index, :attr:`DynThorSequence.digest`); a rerun with the same
+configuration on the same data skips it, so an interrupted run resumes where it stopped, while a
+regenerated dataset with the same sequence names is run again. Tasks run in this process, in ``--workers`` processes, or
 on a Ray cluster (``executor="ray"``, the ``distributed`` extra).
 
 This module sits above :mod:`dsg_env.pipeline` (it drives ``DSG``), which is why it is not in
@@ -242,16 +244,25 @@ def _cache_path(out: Path, seq_name: str, method: str) -> Path:
     return out / "cache" / seq_name / f"{method}.json"
 
 
-def load_cached(out: Path, seq_name: str, method: str, cfg: BenchConfig) -> dict | None:
-    """The cached record of a task when it was produced by the same configuration, else None."""
-    p = _cache_path(out, seq_name, method)
+def load_cached(out: Path, seq: DynThorSequence, method: str, cfg: BenchConfig) -> dict | None:
+    """The cached record of a task when the same configuration produced it on the same data, else None.
+
+    The data is identified by its content (``seq.digest``), not its name: a regenerated dataset with
+    the same sequence names misses the cache. An entry that is corrupt, not a record (``[]``,
+    ``null``) or lacks the metrics is recomputed, never trusted.
+    """
+    p = _cache_path(out, seq.name, method)
     if not p.exists():
         return None
     try:
         rec = read_json(p, "cached benchmark result")
-    except Exception:  # a corrupt cache entry is recomputed, never trusted
+    except Exception:
         return None
-    return rec if rec.get("config_hash") == cfg.task_hash(method) else None
+    if not (isinstance(rec, dict) and isinstance(rec.get("nodes"), dict) and isinstance(rec.get("edges"), dict)
+            and rec.get("sequence") == seq.name and rec.get("method") == method):
+        return None
+    ok = rec.get("config_hash") == cfg.task_hash(method) and rec.get("data_digest") == seq.digest
+    return rec if ok else None
 
 
 def json_safe(x):
@@ -304,7 +315,7 @@ def run_benchmark(
     tasks, records = [], []
     for s in seqs:
         for m in cfg.methods:
-            rec = load_cached(out, s.name, m, cfg)
+            rec = load_cached(out, s, m, cfg)
             if rec is None:
                 tasks.append((str(s.root), m, cfg))
             else:
@@ -312,9 +323,12 @@ def run_benchmark(
     say = log or (lambda s: None)
     say(f"{len(records)} cached, {len(tasks)} to run ({len(seqs)} sequences x {len(cfg.methods)} methods)")
 
+    digests = {s.name: s.digest for s in seqs}
+
     def done(rec):
         rec = json_safe(rec)
         rec["config_hash"] = cfg.task_hash(rec["method"])
+        rec["data_digest"] = digests[rec["sequence"]]
         write_json_atomic(_cache_path(out, rec["sequence"], rec["method"]), rec)
         records.append(rec)
 

@@ -7,6 +7,7 @@ import pytest
 from dsg_env.bench import BenchConfig, run_benchmark, write_report
 from dsg_env.bench.runner import load_cached
 from dsg_env.cli import main
+from dsg_env.data.dynthor import DynThorDataset, generate_dataset, preset_config
 
 
 def _cfg(**kw):
@@ -50,8 +51,39 @@ def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
     logs.clear()
     run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
     assert "1 cached, 1 to run" in logs[0]
-    assert load_cached(out, "0000_FloorPlan1", "dsg", _cfg()) is not None
-    assert load_cached(out, "0000_FloorPlan1", "dsg", _cfg(stride=2)) is None  # another config: recomputed
+    seq = DynThorDataset(tiny_data)["0000_FloorPlan1"]
+    assert load_cached(out, seq, "dsg", _cfg()) is not None
+    assert load_cached(out, seq, "dsg", _cfg(stride=2)) is None  # another config: recomputed
+
+
+def test_bench_cache_keyed_by_dataset_identity(tiny_data, tmp_path):
+    """A regenerated dataset with the same sequence names misses the cache; a junk cache entry is recomputed."""
+    cfg = BenchConfig(methods=["conceptgraphs"], width=64, height=48, map_iterations=1, novisual=False, stride=2)
+    out, logs = tmp_path / "res", []
+    a = run_benchmark(tiny_data, out, cfg, progress=False, log=logs.append)
+    # dataset B: another config (4 keyframes per stage, not 6), the same sequence name
+    b_root = tmp_path / "B"
+    generate_dataset(b_root, preset_config("small", min_relocated=1, max_relocated=2, trajectory={"keyframes": 4},
+                                           fsync=False, threads=1), seeds=[0], progress=False)
+    seq_a, seq_b = DynThorDataset(tiny_data)["0000_FloorPlan1"], DynThorDataset(b_root)["0000_FloorPlan1"]
+    assert seq_a.name == seq_b.name and seq_a.digest != seq_b.digest
+    logs.clear()
+    b = run_benchmark(b_root, out, cfg, progress=False, log=logs.append)
+    assert "0 cached, 1 to run" in logs[0]  # it said "1 cached" and printed A's numbers under B's manifest
+    (ra,), (rb,) = a["records"], b["records"]
+    assert ra["timing"]["keyframes"] == 6 and rb["timing"]["keyframes"] == 4  # every 2nd of both stages
+    assert (ra["data_digest"], rb["data_digest"]) == (seq_a.digest, seq_b.digest)
+    logs.clear()
+    assert run_benchmark(b_root, out, cfg, progress=False, log=logs.append)["records"][0]["timing"]["keyframes"] == 4
+    assert "1 cached, 0 to run" in logs[0]
+    assert load_cached(out, seq_a, "conceptgraphs", cfg) is None and load_cached(out, seq_b, "conceptgraphs", cfg)
+    # entries that are not records, or lack the metrics: a miss (recomputed), not a crash
+    p = out / "cache" / "0000_FloorPlan1" / "conceptgraphs.json"
+    good = json.loads(p.read_text())
+    for junk in ([], None, 3, "x", {k: v for k, v in good.items() if k != "nodes"}, {**good, "nodes": None},
+                 {**good, "method": "dsg"}):
+        p.write_text(json.dumps(junk))
+        assert load_cached(out, seq_b, "conceptgraphs", cfg) is None, junk
 
 
 def test_bad_inputs_name_the_problem(tiny_data, tmp_path):
