@@ -123,9 +123,13 @@ def _run(args) -> int:
     stages = [(n, _checked(fr, args.perception)) for n, fr in stages]
     dsg = DSG(cfg)
     if args.resume_map:
-        from dsg_env.mapping.io import load_map
+        from dsg_env.mapping.io import MapFileError, load_map
 
-        dsg.map = load_map(args.resume_map)
+        try:
+            dsg.map = load_map(args.resume_map)
+        except MapFileError as e:
+            print(f"error: --resume-map: {e}", file=sys.stderr)
+            return 2
         dsg.historical = None
     try:
         run_sequence(stages, dsg, Path(args.out), relations=not args.no_relations,

@@ -35,3 +35,14 @@ def test_dsg_run_rejects_bad_input(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     assert main(["run", "--format", "3rscan", "--data", str(tmp_path), "--out", str(tmp_path)]) == 2
     assert "--rescan" in capsys.readouterr().err
+
+
+def test_saved_map_is_transactional_resume_of_a_broken_map_is_one_error_line(tiny_data, tmp_path, capsys):
+    broken = tmp_path / "map"
+    broken.mkdir()
+    (broken / "map.json").write_text("{}")
+    rc = main(["run", "--format", "dynthor", "--data", str(tiny_data / "0000_FloorPlan1"), "--out",
+               str(tmp_path / "o"), "--resume-map", str(broken)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: --resume-map: ") and "gaussians.npz: missing" in err
+    assert "Traceback" not in err

@@ -102,6 +102,112 @@ def test_save_load_round_trip(box_scene, tmp_path):
         load_map(tmp_path / "map")
 
 
+def test_saved_map_is_transactional_and_validated(box_scene, tmp_path, monkeypatch):
+    """A save is one unit (a failure midway keeps the old map); load_map raises only MapFileError, naming file and field."""
+    import json
+    import shutil
+
+    import dsg_env.mapping.io as mio
+
+    a, b = build(box_scene, 2), build(box_scene, 3)
+    folder = save_map(a, tmp_path / "map")
+    save_map(b, tmp_path / "b")
+    assert sorted(p.name for p in folder.iterdir()) == ["gaussians.npz", "keyframes.npz", "map.json"]
+    # a save killed after the new gaussians.npz was written: the old map is still what loads
+    real, calls = np.savez_compressed, []
+
+    def dies_on_the_second_archive(*args, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed during save_map")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(np, "savez_compressed", dies_on_the_second_archive)
+    with pytest.raises(KeyboardInterrupt):
+        save_map(b, folder)
+    monkeypatch.setattr(np, "savez_compressed", real)
+    back = load_map(folder)
+    assert len(back.keyframes) == 2 and len(back.store) == len(a.store)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b", "map"]  # no temporary folder left
+    save_map(b, folder)  # replacing a saved map
+    assert len(load_map(folder).keyframes) == 3 and sorted(p.name for p in tmp_path.iterdir()) == ["b", "map"]
+    monkeypatch.setattr(mio, "_exchange", lambda x, y: False)  # no atomic exchange here: rename aside, then in
+    save_map(a, folder)
+    assert len(load_map(folder).keyframes) == 2 and sorted(p.name for p in tmp_path.iterdir()) == ["b", "map"]
+
+    # a new gaussians.npz beside the old keyframes.npz and map.json (what a kill used to leave): refused
+    shutil.copy(tmp_path / "b" / "gaussians.npz", folder / "gaussians.npz")
+    with pytest.raises(mio.MapFileError, match=r"gaussians\.npz: does not match .*map\.json"):
+        load_map(folder)
+
+    def fresh():
+        shutil.rmtree(folder)
+        save_map(a, folder)
+        meta = json.loads((folder / "map.json").read_text())
+        del meta["files"]  # as an older save wrote it: the arrays themselves are checked
+        (folder / "map.json").write_text(json.dumps(meta))
+        return meta
+
+    def npz(name):
+        with np.load(folder / name) as z:
+            return dict(z)
+
+    def expect(match):
+        with pytest.raises(mio.MapFileError, match=match):
+            load_map(folder)
+
+    fresh()
+    assert len(load_map(folder).keyframes) == 2
+    g = npz("gaussians.npz")
+    for key, bad, match in [("means", g["means"][:, :2], r"gaussians\.npz: means has shape \[\d+, 2\], expected \[Nx3\]"),
+                            ("quats", g["quats"][1:], r"gaussians\.npz: quats has shape"),
+                            ("opacity_logits", np.full_like(g["opacity_logits"], np.nan), "opacity_logits has .* non-finite"),
+                            ("obj_ids", np.full_like(g["obj_ids"], 99), r"gaussians\.npz: obj_ids \[99\] are not objects"),
+                            ("color_logits", None, r"gaussians\.npz: color_logits is missing")]:
+        fresh()
+        arrays = {k: v for k, v in g.items() if k != key}
+        if bad is not None:
+            arrays[key] = bad
+        np.savez(folder / "gaussians.npz", **arrays)
+        expect(match)
+    fresh()
+    kf = npz("keyframes.npz")
+    np.savez(folder / "keyframes.npz", **{k: v for k, v in kf.items() if not k.startswith("1_")})
+    expect(r"keyframes\.npz: holds 1 keyframes, map\.json n_keyframes says 2")
+    fresh()
+    np.savez(folder / "keyframes.npz", **{**kf, "0_depth": kf["0_depth"][:5]})
+    expect(r"keyframes\.npz: 0_depth has shape")
+    fresh()
+    (folder / "gaussians.npz").write_bytes((folder / "gaussians.npz").read_bytes()[:200])
+    expect(r"gaussians\.npz: not a readable \.npz")
+    for edit, match in [(lambda m: m["objects"][0].pop("n_obs"), r"map\.json: objects\[0\]: KeyError"),
+                        (lambda m: m.update(stage="x"), r"map\.json: stage must be an integer"),
+                        (lambda m: m.update(n_keyframes=3), r"keyframes\.npz: holds 2 keyframes, map\.json n_keyframes says 3"),
+                        (lambda m: m.update(objects=None), r"map\.json: objects must be a list"),
+                        (lambda m: m["objects"][0].update(obj_id=m["objects"][1]["obj_id"]), "duplicate obj_id"),
+                        (lambda m: m["objects"][0].update(feature=[float("nan")] * 4), r"objects\[0\]\.feature"),
+                        (lambda m: m.update(config=[]), r"map\.json: config must be an object")]:
+        meta = fresh()
+        edit(meta)
+        (folder / "map.json").write_text(json.dumps(meta))
+        expect(match)
+    fresh()
+    (folder / "map.json").write_text("[]")
+    expect(r"map\.json: must be a JSON object")
+    (folder / "keyframes.npz").unlink()
+    expect(r"keyframes\.npz: missing")
+    expect_missing = tmp_path / "nowhere"
+    with pytest.raises(mio.MapFileError, match="no saved map"):
+        load_map(expect_missing)
+    # a folder that is not a map is never replaced
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    with pytest.raises(mio.MapFileError, match="is not a saved map"):
+        save_map(a, other)
+    assert [p.name for p in other.iterdir()] == ["notes.txt"]
+
+
 def test_ply_export_layout(box_scene, tmp_path):
     m = build(box_scene, 1)
     p = export_ply(m.store, tmp_path / "g.ply")
