@@ -14,8 +14,8 @@ Each finished task is written atomically to ``OUT/cache/<sequence>/<method>.json
 hash of the configuration that produced it and the content identity of the sequence it ran on (the
 digest of its ``done.json`` file index, :attr:`DynThorSequence.digest`); a rerun with the same
 configuration on the same data skips it, so an interrupted run resumes where it stopped, while a
-regenerated dataset with the same sequence names is run again. Tasks run in this process, in ``--workers`` processes, or
-on a Ray cluster (``executor="ray"``, the ``distributed`` extra).
+regenerated dataset with the same sequence names is run again. Tasks run in this process, in
+``--workers`` processes, or on a Ray cluster (``executor="ray"``, the ``distributed`` extra).
 
 This module sits above :mod:`dsg_env.pipeline` (it drives ``DSG``), which is why it is not in
 ``eval/``: ``eval/`` holds the metrics, below the pipeline.
