@@ -106,7 +106,12 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
     tmp = folder.parent / f".{folder.name}.{token}.saving"
     tmp.mkdir()
     try:
-        files = {"gaussians.npz": _write_npz(tmp / "gaussians.npz", m.store.to_numpy())}
+        sup = [(o.obj_id, o.support) for o in m.objects_by_id.values() if o.support is not None and len(o.support)]
+        arrays = {**m.store.to_numpy(),  # node supports (MapConfig.node_points) beside the Gaussians
+                  "support_points": np.concatenate([p for _, p in sup]) if sup else np.zeros((0, 3)),
+                  "support_ids": np.concatenate([np.full(len(p), i, np.int64) for i, p in sup]) if sup
+                  else np.zeros(0, np.int64)}
+        files = {"gaussians.npz": _write_npz(tmp / "gaussians.npz", arrays)}
         kf_arrays = {}
         for i, kf in enumerate(m.keyframes):
             kf_arrays.update({f"{i}_rgb": kf.rgb, f"{i}_depth": kf.depth, f"{i}_K": kf.K, f"{i}_T": kf.T_wc,
@@ -124,6 +129,7 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
                 for o in m.objects_by_id.values()
             ],
             "removed": m.removed,
+            "merged": m.merged,
             "files": files,
         }
         write_json_atomic(tmp / "map.json", meta, sort_keys=False)
@@ -295,6 +301,14 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
     unknown = sorted(set(np.unique(oid).tolist()) - {0} - set(ids))
     if unknown:
         raise MapFileError(f"{gp}: obj_ids {unknown[:5]} are not objects of map.json")
+    supports: dict[int, np.ndarray] = {}
+    if "support_points" in g:  # maps saved before node supports have none
+        sp = _array(g, "support_points", gp, (None, 3), "f")
+        si = _array(g, "support_ids", gp, (len(sp),), "i")
+        bad = sorted(set(np.unique(si).tolist()) - set(ids))
+        if bad:
+            raise MapFileError(f"{gp}: support_ids {bad[:5]} are not objects of map.json")
+        supports = {int(k): sp[si == k].astype(np.float64) for k in np.unique(si)}
     keyframes = _load_keyframes(folder / "keyframes.npz", n_kf)
 
     m = SemanticGaussianMap(cfg)
@@ -305,10 +319,12 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
         if bv and bv["keyframe"] in by_index:
             kf = by_index[bv["keyframe"]]
             o.best_view = BestView(kf.index, int(bv["area"]), kf.rgb, kf.labels == o.obj_id, kf.labels)
+        o.support = supports.get(o.obj_id)
         m.objects_by_id[o.obj_id] = o
     m.stage = stage
     m._next_id = next_id
     m.removed = list(meta["removed"])
+    m.merged = list(meta.get("merged", []))
     return m
 
 

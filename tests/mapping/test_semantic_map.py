@@ -91,6 +91,8 @@ def test_save_load_round_trip(box_scene, tmp_path):
     r1, r2 = m.render(m.keyframes[0].K, T), m2.render(m2.keyframes[0].K, T)
     torch.testing.assert_close(r1.rgb, r2.rgb)
     assert [o.label for o in m.objects()] == [o.label for o in m2.objects()]
+    for a, b in zip(m.objects(), m2.objects()):  # node points (the supports) survive the round trip
+        np.testing.assert_array_equal(a.points, b.points)
     assert m2.objects_by_id[1].best_view is not None
     # stage 2 continues on the loaded map
     m2.begin_stage()
