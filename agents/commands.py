@@ -10,9 +10,29 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
+from dsg_env.cli_args import input_file, non_negative_int, output_dir, positive_int
+
 __all__ = ["add_parser"]
+
+
+def _task_id(value: str) -> str:
+    """``type=`` of ``--task``: a registered ``DSG/...-v0`` id."""
+    from tasks import ENV_IDS
+
+    if value not in ENV_IDS:
+        raise argparse.ArgumentTypeError(f"unknown task {value!r}; choose from {', '.join(ENV_IDS)}")
+    return value
+
+
+def _graph_source(value: str) -> str:
+    from dsg_env.envs.graph_sources import GRAPH_SOURCES
+
+    if value not in GRAPH_SOURCES:
+        raise argparse.ArgumentTypeError(f"unknown graph source {value!r}; choose from {list(GRAPH_SOURCES)}")
+    return value
 
 
 def _kv(items) -> dict:
@@ -35,7 +55,9 @@ def _eval(args) -> int:
     sources = [s.strip() for s in args.graph_sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in GRAPH_SOURCES]
     if bad:
-        raise SystemExit(f"unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
+        raise SystemExit(f"--graph-sources: unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
+    if args.agent == "ppo" and args.model is None:
+        raise SystemExit("--agent ppo needs --model (a model.zip saved by `dsg agents train`)")
     env_kwargs = _kv(args.env)
     if args.graph_every is not None:
         env_kwargs["graph_every"] = args.graph_every
@@ -63,26 +85,26 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("agents", help="evaluate / train agents on the DSG tasks")
     sub = p.add_subparsers(dest="agents_command", metavar="SUBCOMMAND")
     e = sub.add_parser("eval", help="success / SPL per graph source beside graph accuracy (JSON + PNG)")
-    e.add_argument("--task", default="DSG/MovedObjectSearch-v0")
+    e.add_argument("--task", default="DSG/MovedObjectSearch-v0", type=_task_id)
     e.add_argument("--graph-sources", default="oracle,stale,none")
-    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--episodes", type=positive_int, default=10)
     e.add_argument("--agent", default="planner", choices=["planner", "random", "ppo"])
-    e.add_argument("--model", default=None, help="model.zip for --agent ppo")
-    e.add_argument("--workers", type=int, default=1)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--graph-every", type=int, default=None)
+    e.add_argument("--model", default=None, type=input_file, help="model.zip for --agent ppo")
+    e.add_argument("--workers", type=positive_int, default=1)
+    e.add_argument("--seed", type=non_negative_int, default=0)
+    e.add_argument("--graph-every", type=positive_int, default=None)
     e.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="extra env options (JSON values)")
-    e.add_argument("--out", default="results/agents")
+    e.add_argument("--out", default="results/agents", type=output_dir)
     e.set_defaults(func=_eval)
     t = sub.add_parser("train", help="train SB3 PPO with the scene-graph extractor")
-    t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0")
-    t.add_argument("--graph-source", default="oracle")
-    t.add_argument("--steps", type=int, default=100_000)
-    t.add_argument("--n-envs", type=int, default=1)
+    t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0", type=_task_id)
+    t.add_argument("--graph-source", default="oracle", type=_graph_source)
+    t.add_argument("--steps", type=positive_int, default=100_000)
+    t.add_argument("--n-envs", type=positive_int, default=1)
     t.add_argument("--vec", default="dummy", choices=["dummy", "subproc"])
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--log-dir", default="runs/ppo")
-    t.add_argument("--eval-episodes", type=int, default=5)
+    t.add_argument("--seed", type=non_negative_int, default=0)
+    t.add_argument("--log-dir", default="runs/ppo", type=output_dir)
+    t.add_argument("--eval-episodes", type=non_negative_int, default=5)
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
     t.set_defaults(func=_train)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

@@ -12,33 +12,37 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from dsg_env.cli_args import image_side, int_at_least, non_negative_int, output_dir, positive_int
+
 
 def add_parser(sub) -> None:
+    from dsg_env.pipeline import METHODS
+
     p = sub.add_parser("demo", help="DSG on a built-in kitchen: changes, scene graph and figures (offline)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--out", default="demo_out", help="report folder")
-    p.add_argument("--seed", type=int, default=0, help="Dyn-THOR seed (0 = FloorPlan1, a kitchen)")
-    p.add_argument("--keyframes", type=int, default=16, help="keyframes per stage")
-    p.add_argument("--relocated", type=int, default=3, help="objects relocated between the stages (max)")
-    p.add_argument("--method", default="dsg", help="method of the pipeline registry")
-    p.add_argument("--width", type=int, default=160)
-    p.add_argument("--height", type=int, default=120)
+    p.add_argument("--out", default="demo_out", type=output_dir, help="report folder")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="Dyn-THOR seed (0 = FloorPlan1, a kitchen)")
+    p.add_argument("--keyframes", type=int_at_least(2), default=16, help="keyframes per stage")
+    p.add_argument("--relocated", type=positive_int, default=3, help="objects relocated between the stages (max)")
+    p.add_argument("--method", default="dsg", choices=sorted(METHODS), help="method of the pipeline registry")
+    p.add_argument("--width", type=image_side, default=160)
+    p.add_argument("--height", type=image_side, default=120)
     p.set_defaults(func=_demo)
 
 
 def _demo(args) -> int:
+    from dsg_env.data.dynthor import GenerationError
+
     try:
         run_demo(Path(args.out), seed=args.seed, keyframes=args.keyframes, relocated=args.relocated,
                  method=args.method, width=args.width, height=args.height)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    except GenerationError as e:  # e.g. an image too small to see the relocated objects
+        raise SystemExit(f"{e} (try a larger --width/--height or another --seed)") from e
     return 0
 
 

@@ -19,6 +19,7 @@ import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
+from dsg_env.cli_args import image_side, input_dir, output_dir, positive_int
 from dsg_env.geometry import Frame
 
 
@@ -33,12 +34,12 @@ def add_parser(sub) -> None:
     p.add_argument("--method", default="dsg", choices=sorted(METHODS))
     p.add_argument("--perception", default="oracle", choices=["oracle", "oracle-noisy", "foundation"],
                    help="oracle needs instance images (Dyn-THOR); real data needs foundation")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=output_dir, help="output folder")
     p.add_argument("--rescan", default=None, help="3RScan rescan id (its reference is stage 1)")
-    p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
-    p.add_argument("--width", type=int, default=160)
-    p.add_argument("--height", type=int, default=120)
-    p.add_argument("--resume-map", default=None, help="a map folder saved by an earlier run: continue from it")
+    p.add_argument("--stride", type=positive_int, default=1, help="use every k-th frame")
+    p.add_argument("--width", type=image_side, default=160)
+    p.add_argument("--height", type=image_side, default=120)
+    p.add_argument("--resume-map", default=None, type=input_dir, help="a map folder saved by an earlier run: continue from it")
     p.add_argument("--no-relations", action="store_true", help="skip relation reasoning")
     p.set_defaults(func=_run)
 
@@ -115,11 +116,8 @@ def _run(args) -> int:
 
     cfg = DSGConfig(method=args.method, perception=args.perception)
     cfg.map.width, cfg.map.height = args.width, args.height
-    try:
-        stages = stages_of(args.format, args.data, args.rescan, args.stride)
-    except (ValueError, FileNotFoundError, OSError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    # unreadable data (ValueError, DataError, OSError) is the CLI's one-line error, before any work
+    stages = stages_of(args.format, args.data, args.rescan, args.stride)
     stages = [(n, _checked(fr, args.perception)) for n, fr in stages]
     dsg = DSG(cfg)
     if args.resume_map:
@@ -127,11 +125,7 @@ def _run(args) -> int:
 
         dsg.map = load_map(args.resume_map)
         dsg.historical = None
-    try:
-        run_sequence(stages, dsg, Path(args.out), relations=not args.no_relations,
-                     log=lambda s: print(s, file=sys.stderr))
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    run_sequence(stages, dsg, Path(args.out), relations=not args.no_relations,
+                 log=lambda s: print(s, file=sys.stderr))
     print(f"wrote {args.out}: scene_graph_*.json, changes_*.json, map/, run.json")
     return 0

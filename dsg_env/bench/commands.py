@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from dsg_env.bench.runner import ALL_METHODS
+from dsg_env.cli_args import image_side, non_negative_int, output_dir, positive_int
 
 
 def add_parser(sub) -> None:
@@ -20,17 +21,17 @@ def add_parser(sub) -> None:
                    help="generate (or resume) this preset into --data first")
     d.add_argument("--methods", default=",".join(ALL_METHODS), help="comma-separated method names")
     d.add_argument("--perception", default="oracle", choices=["oracle", "oracle-noisy", "foundation"])
-    d.add_argument("--out", default="bench_out", help="results folder (cache, results.json, report.md)")
-    d.add_argument("--workers", type=int, default=1, help="parallel tasks (processes, or Ray tasks)")
+    d.add_argument("--out", default="bench_out", type=output_dir, help="results folder (cache, results.json, report.md)")
+    d.add_argument("--workers", type=positive_int, default=1, help="parallel tasks (processes, or Ray tasks)")
     d.add_argument("--executor", default="local", choices=["local", "ray"])
-    d.add_argument("--stride", type=int, default=1, help="use every k-th keyframe")
+    d.add_argument("--stride", type=positive_int, default=1, help="use every k-th keyframe")
     d.add_argument("--split", default=None, choices=["train", "test"], help="only this split's sequences")
     d.add_argument("--sequences", default=None, help="comma-separated sequence names")
-    d.add_argument("--width", type=int, default=160)
-    d.add_argument("--height", type=int, default=120)
-    d.add_argument("--iterations", type=int, default=None, help="map optimisation iterations per keyframe")
+    d.add_argument("--width", type=image_side, default=160)
+    d.add_argument("--height", type=image_side, default=120)
+    d.add_argument("--iterations", type=non_negative_int, default=None, help="map optimisation iterations per keyframe")
     d.add_argument("--no-novisual", action="store_true", help="skip the w/o visual context edge ablation")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=non_negative_int, default=0)
     d.add_argument("--json", action="store_true", help="print Table I/III as JSON instead of text")
     d.set_defaults(func=_dynthor)
     p.set_defaults(func=lambda a: p.print_help() or 0)
@@ -41,24 +42,32 @@ def _dynthor(args) -> int:
     from dsg_env.bench.runner import BenchConfig, run_benchmark
 
     data = Path(args.data)
-    if args.generate:
-        from dsg_env.data.dynthor import generate_dataset, preset_config
-
-        generate_dataset(data, preset_config(args.generate))
-    if not (data / "manifest.json").is_file():
-        print(f"error: {data / 'manifest.json'} not found: generate a dataset with `dsg data dynthor --out {data}` "
-              "or pass --generate small", file=sys.stderr)
-        return 2
     cfg = BenchConfig(methods=[m.strip() for m in args.methods.split(",") if m.strip()],
                       perception=args.perception, novisual=not args.no_novisual, stride=args.stride,
                       width=args.width, height=args.height, map_iterations=args.iterations,
-                      sequences=args.sequences.split(",") if args.sequences else None, split=args.split,
+                      sequences=[q.strip() for q in args.sequences.split(",") if q.strip()] or None
+                      if args.sequences else None, split=args.split,
                       seed=args.seed)
-    try:
-        cfg.validate()
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
+    cfg.validate()  # a ValueError is the CLI's one-line error
+    if args.generate:
+        from dsg_env.data.dynthor import generate_dataset, preset_config
+
+        try:
+            output_dir(args.data)  # a file or a read-only folder fails here, before the generation
+        except argparse.ArgumentTypeError as e:
+            raise ValueError(f"--data: {e}") from None
+        generate_dataset(data, preset_config(args.generate))
+    if not (data / "manifest.json").is_file():
+        print(f"dsg bench dynthor: error: {data / 'manifest.json'} not found: generate a dataset with "
+              f"`dsg data dynthor --out {data}` or pass --generate small", file=sys.stderr)
         return 2
+    if cfg.sequences:
+        from dsg_env.data.dynthor import DynThorDataset
+
+        known = DynThorDataset(data, allow_incomplete=True).names
+        unknown = [s for s in cfg.sequences if s not in known]
+        if unknown:
+            raise ValueError(f"--sequences: {unknown} not in {data}; its sequences: {', '.join(known)}")
     result = run_benchmark(data, args.out, cfg, workers=args.workers, executor=args.executor,
                            log=lambda s: print(s, file=sys.stderr))
     rep = write_report(result, args.out)

@@ -764,6 +764,11 @@ class DynThorSequence:
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"Dyn-THOR sequence folder not found: {self.root}")
+        if (self.root / "manifest.json").is_file() and not (self.root / "camera.json").exists():
+            names = sorted(d.name for d in self.root.iterdir() if (d / "camera.json").is_file())
+            shown = ", ".join(names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
+            raise DataError(f"{self.root} is a dataset, not a sequence; pick a sequence: "
+                            + (f"{shown} (e.g. {self.root / names[0]})" if names else "(none generated yet)"))
         if require_complete and not (self.root / "done.json").is_file():
             raise DataError(f"{self.root / 'done.json'}: missing: the sequence is incomplete "
                             "(generation interrupted; rerun `dsg data dynthor` on the same --out to resume)")

@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
 
+from dsg_env.cli_args import image_side, non_negative_int, output_file
 from dsg_env.geometry import yaw_pitch_pose
+
+FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 
 
 def add_parser(subparsers) -> None:
@@ -23,18 +27,62 @@ def add_parser(subparsers) -> None:
 
     q = sub.add_parser("relocate", help="relocate objects and write a before/after figure to PNG")
     _common(q)
-    q.add_argument("--num", type=int, default=None, help="objects to relocate (default: random, at most 10)")
-    q.add_argument("--relocation-seed", type=int, default=0, help="seed of the relocation event")
+    q.add_argument("--num", type=non_negative_int, default=None,
+                   help="objects to relocate (default: random, at most 10)")
+    q.add_argument("--relocation-seed", type=non_negative_int, default=0, help="seed of the relocation event")
     q.set_defaults(func=cmd_relocate)
 
 
+def scene_name(value: str) -> str:
+    """``type=`` of ``--scene``: a scene name the built-in simulator has."""
+    from dsg_env.sim.base import scene_kind
+
+    try:
+        scene_kind(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return value
+
+
+def field_of_view(value: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected degrees, got {value!r}") from None
+    if not 1.0 <= v <= 170.0:
+        raise argparse.ArgumentTypeError(f"the field of view must be within 1..170 degrees, got {v:g}")
+    return v
+
+
+def figure_out(value: str) -> str:
+    """``type=`` of ``--out``: a writable figure path or folder (kept as typed: a trailing slash names a folder)."""
+    output_file(value)
+    return value
+
+
+def figure_path(value: str, default_name: str) -> Path:
+    """Where a figure for ``--out`` goes: inside the folder ``value`` when it is one (or ends with a
+    slash), as ``default_name``; else ``value`` itself, ``.png`` added when it has no suffix."""
+    out = Path(value).expanduser()
+    if out.is_dir() or str(value).endswith(("/", os.sep)):
+        return out / default_name
+    if not out.suffix:
+        return out.with_suffix(".png")
+    if out.suffix.lower() not in FIGURE_SUFFIXES:
+        raise ValueError(f"--out {out}: a figure is written as {' | '.join(FIGURE_SUFFIXES)}, not {out.suffix}")
+    return out
+
+
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scene", default="FloorPlan1", help="FloorPlan1..30 | 201..230 | 301..330 | 401..430")
-    p.add_argument("--out", required=True, type=Path, help="output PNG path")
-    p.add_argument("--width", type=int, default=300, help="image width (default 300)")
-    p.add_argument("--height", type=int, default=300, help="image height (default 300)")
-    p.add_argument("--fov", type=float, default=90.0, help="vertical field of view in degrees (default 90)")
-    p.add_argument("--seed", type=int, default=None, help="layout seed (default: the scene's canonical layout)")
+    p.add_argument("--scene", default="FloorPlan1", type=scene_name,
+                   help="FloorPlan1..30 | 201..230 | 301..330 | 401..430")
+    p.add_argument("--out", required=True, type=figure_out,
+                   help="output figure path (.png, .pdf, .svg, .jpg), or a folder to write SCENE_*.png into")
+    p.add_argument("--width", type=image_side, default=300, help="image width (default 300)")
+    p.add_argument("--height", type=image_side, default=300, help="image height (default 300)")
+    p.add_argument("--fov", type=field_of_view, default=90.0,
+                   help="vertical field of view in degrees (default 90)")
+    p.add_argument("--seed", type=non_negative_int, default=None, help="layout seed (default: the scene's canonical layout)")
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays")
 
 
@@ -79,15 +127,16 @@ def best_view(sim, target_ids=None, horizons=(15.0, 30.0), n_yaw: int = 12, res:
 def cmd_render(args) -> int:
     from dsg_env.viz.frames import frame_panel_figure
 
+    out = figure_path(args.out, f"{args.scene}_{args.view}.png")
     sim = _sim(args)
     if args.view == "best":
         pos, yaw, h = best_view(sim)
         sim.step("Teleport", position=pos, yaw_deg=yaw, horizon=h)
     f = sim.frame()
     fig = frame_panel_figure(f, title=f"{args.scene} ({sim.scene.kind.replace('_', ' ')}, built-in simulator)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out} ({f.width}x{f.height}, {len(f.instance_ids)} objects in scene)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out} ({f.width}x{f.height}, {len(f.instance_ids)} objects in scene)")
     return 0
 
 
@@ -96,8 +145,7 @@ def cmd_relocate(args) -> int:
     from dsg_env.sim.relocation import relocate_random
     from dsg_env.viz.frames import before_after_figure
 
-    if args.num is not None and args.num < 0:
-        raise SystemExit("--num must be >= 0")
+    out = figure_path(args.out, f"{args.scene}_relocation.png")
     sim = _sim(args)
     scene = sim.scene
 
@@ -129,9 +177,9 @@ def cmd_relocate(args) -> int:
                          for m in moves[:4]) + (" ..." if len(moves) > 4 else ""))
     fig = before_after_figure(before, after, moved, occupancy=occ, occupancy_extent=extent, footprints=fps,
                               title=title, camera=(pos[0], pos[1], yaw))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
     for m in moves:
         print(f"{m.object_id}: {m.from_receptacle} -> {m.to_receptacle}{' (inside)' if m.inside else ''}")
-    print(f"wrote {args.out}")
+    print(f"wrote {out}")
     return 0

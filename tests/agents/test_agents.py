@@ -154,8 +154,7 @@ def test_evaluation_report_and_cli(tmp_path):
     assert rc == 0
     data = json.loads((out / "agents_eval.json").read_text())
     assert set(data["summary"]) == {"oracle", "stale"} and (out / "agents_eval.png").stat().st_size > 1000
-    with pytest.raises(SystemExit, match="magic"):
-        main(["agents", "eval", "--graph-sources", "magic"])
+    assert main(["agents", "eval", "--graph-sources", "magic", "--out", str(out)]) == 2
 
 
 def test_rllib_helper_needs_ray():

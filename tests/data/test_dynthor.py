@@ -494,5 +494,4 @@ def test_cli_size_option(tmp_path):
                  "--keyframes", "6", "--quiet", "--no-fsync"]) == 0
     seq = DynThorSequence(out / sequence_name(3))
     assert (seq.width, seq.height) == (96, 72) and seq.frame(0, 0).rgb.shape == (72, 96, 3)
-    with pytest.raises(SystemExit, match="--size must look like"):
-        main(["data", "dynthor", "--small", "--size", "big", "--out", str(tmp_path / "x"), "--quiet"])
+    assert main(["data", "dynthor", "--small", "--size", "big", "--out", str(tmp_path / "x"), "--quiet"]) == 2
