@@ -55,7 +55,7 @@ def run_episodes(task: str, graph_source: str, seeds, agent: str = "planner", mo
     env = gym.make(task, graph_source=graph_source, **(env_kwargs or {}))
     ag = make_agent(agent, env, model_path=model_path)
     out = []
-    for seed in tqdm(list(seeds), desc=graph_source, disable=not progress):
+    for seed in tqdm(list(seeds), desc=graph_source, disable=None if progress else True):
         t0 = time.perf_counter()
         obs, info = env.reset(seed=int(seed))
         if hasattr(ag, "rng"):
@@ -104,7 +104,7 @@ def evaluate_sources(task: str, graph_sources, episodes: int, agent: str = "plan
         jobs = [(s, c) for s in sources for c in chunks if c]
         with ProcessPoolExecutor(max_workers=int(workers)) as ex:
             futs = {ex.submit(run_episodes, task, s, c, agent, model_path, env_kwargs, False): s for s, c in jobs}
-            for f in tqdm(futs, desc="jobs", disable=not progress):
+            for f in tqdm(futs, desc="jobs", disable=None if progress else True):
                 records[futs[f]].extend(f.result())
         for s in sources:
             records[s].sort(key=lambda r: r["seed"])
@@ -121,7 +121,9 @@ def format_table(report: dict) -> str:
     for s, m in report["summary"].items():
         lines.append(f"{s:<14} {m['success']:>8.3f} {m['spl']:>6.3f} {m['length']:>7.1f} {m['node_f1']:>8.3f} "
                      f"{m['node_precision']:>7.3f} {m['node_recall']:>7.3f} {m['mrr']:>6.3f} {m['seconds']:>6.2f}")
-    return "\n".join(lines)
+    from dsg_env.eval.tables import MRR_NOTE
+
+    return "\n".join(lines + [MRR_NOTE])
 
 
 def plot_results(report: dict, path: str | Path) -> Path:

@@ -92,7 +92,7 @@ class TqdmCallback(BaseCallback):
         self.bar = None
 
     def _on_training_start(self) -> None:
-        self.bar = tqdm(total=self.total, desc="ppo", unit="step")
+        self.bar = tqdm(total=self.total, desc="ppo", unit="step", disable=None)  # none in a log file
 
     def _on_step(self) -> bool:
         self.bar.update(self.training_env.num_envs)

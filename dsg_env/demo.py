@@ -76,7 +76,7 @@ def run_demo(out: Path, seed: int = 0, keyframes: int = 16, relocated: int = 3, 
             dsg.begin_stage()
         log(f"[{2 + k}/4] {stage}: {'mapping' if k == 0 else 'revisit with dual-view change detection'}")
         frames = seq.frames(stage)
-        for f in (tqdm(frames, total=seq.num_keyframes(stage), desc=stage, unit="kf") if progress else frames):
+        for f in (tqdm(frames, total=seq.num_keyframes(stage), desc=stage, unit="kf", disable=None) if progress else frames):
             rep = dsg.update(f)
             ch = rep.change
             if ch is not None and ch.viewpoint is not None and (best_view is None or len(ch.optimal) > best_view[0]):

@@ -44,40 +44,75 @@ def add_parser(sub) -> None:
     p.set_defaults(func=_run)
 
 
+class SizedFrames:
+    """An iterable of frames that knows how many it yields (the progress bars' total)."""
+
+    def __init__(self, frames: Iterable[Frame], total: int):
+        self.frames, self.total = frames, int(total)
+
+    def __iter__(self) -> Iterator[Frame]:
+        return iter(self.frames)
+
+    def __len__(self) -> int:
+        return self.total
+
+
 def stages_of(fmt: str, data: list[str], rescan: str | None = None, stride: int = 1) -> list[tuple[str, Iterable[Frame]]]:
-    """``[(stage name, frames)]`` of a dataset in one of the reader formats."""
+    """``[(stage name, frames)]`` of a dataset in one of the reader formats (``len(frames)`` is the
+    stage's frame count after the stride)."""
     if fmt == "dynthor":
         from dsg_env.data.dynthor import DynThorSequence
 
         if len(data) != 1:
             raise ValueError("--format dynthor takes one --data (a sequence folder)")
         seq = DynThorSequence(data[0])
-        return [(s, seq.frames(s, stride=stride)) for s in seq.stages]
+        return [(s, SizedFrames(seq.frames(s, stride=stride), -(-seq.num_keyframes(s) // stride)))
+                for s in seq.stages]
     if fmt == "3rscan":
         from dsg_env.data.threerscan import ThreeRScan, ThreeRScanConfig
 
         if len(data) != 1 or not rescan:
             raise ValueError("--format 3rscan takes one --data (the dataset root) and --rescan SCAN_ID")
         pair = ThreeRScan(data[0], ThreeRScanConfig(stride=stride)).pair(rescan)
-        return [("reference", pair.reference.frames()), ("rescan", pair.rescan.frames())]
+        return [(name, SizedFrames(scan.frames(), -(-len(scan) // stride)))
+                for name, scan in (("reference", pair.reference), ("rescan", pair.rescan))]
     if fmt == "rgbd":
         from dsg_env.data.rgbd import RGBDFolder, RGBDFolderConfig
 
-        return [(Path(d).name, iter(RGBDFolder(d, RGBDFolderConfig(stride=stride)))) for d in data]
+        return [(Path(d).name, RGBDFolder(d, RGBDFolderConfig(stride=stride))) for d in data]
     raise ValueError(f"unknown format {fmt!r} (dynthor | 3rscan | rgbd)")
 
 
-def _checked(frames: Iterable[Frame], perception: str) -> Iterator[Frame]:
-    for f in frames:
-        if perception.startswith("oracle") and f.instance is None:
-            raise ValueError(f"frame {f.index} has no instance image: oracle perception needs one (the simulator "
-                             "and Dyn-THOR provide it); use --perception foundation for real data")
-        yield f
+def ground_truth_of(fmt: str, data: list[str]):
+    """A callable ``(final graph, points by node) -> node metrics dict`` scoring a run as ``dsg bench``
+    does, when the sequence has ground truth (Dyn-THOR); else None."""
+    if fmt != "dynthor":
+        return None
+    from dsg_env.bench.runner import BenchConfig, evaluate_graph
+    from dsg_env.data.dynthor import DynThorSequence
+
+    seq, cfg = DynThorSequence(data[0]), BenchConfig()
+    return lambda graph, points: evaluate_graph(graph, points, seq, cfg)[0]
+
+
+def _checked(frames: Iterable[Frame], perception: str) -> Iterable[Frame]:
+    def gen():
+        for f in frames:
+            if perception.startswith("oracle") and f.instance is None:
+                raise ValueError(f"frame {f.index} has no instance image: oracle perception needs one (the "
+                                 "simulator and Dyn-THOR provide it); use --perception foundation for real data")
+            yield f
+
+    return SizedFrames(gen(), len(frames)) if hasattr(frames, "__len__") else gen()
 
 
 def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool = True,
-                 log=print) -> dict:
-    """Drive ``dsg`` through the stages; after each, write its scene graph and changes, then the map."""
+                 log=print, evaluate=None) -> dict:
+    """Drive ``dsg`` through the stages; after each, write its scene graph and changes, then the map.
+
+    ``evaluate(graph, points_by_node)`` (see :func:`ground_truth_of`) scores the final graph; its node
+    metrics are logged and written to ``run.json`` under ``"nodes"``.
+    """
     from dsg_env.data.io import write_json_atomic
     from dsg_env.mapping.io import save_map
 
@@ -89,7 +124,9 @@ def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool 
         if progress:
             from tqdm.auto import tqdm
 
-            frames = tqdm(frames, desc=f"stage {name}", unit="kf")
+            # total: a bar with an ETA; disable=None: no bar (no carriage returns) when stderr is not a terminal
+            frames = tqdm(frames, total=len(frames) if hasattr(frames, "__len__") else None,
+                          desc=f"stage {name}", unit="kf", disable=None)
         t0 = time.perf_counter()
         n = skipped = 0
         for f in frames:
@@ -106,9 +143,24 @@ def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool 
         summary["stages"].append({kk: v for kk, v in st.items() if kk != "states"})
         log(f"stage {name}: {n} keyframes ({skipped} skipped), {len(g)} objects, {g.num_edges} relations, "
             f"{len(removed)} removed")
+    if evaluate is not None:
+        nm = evaluate(g, dsg.points_by_node())
+        summary["nodes"] = {k: v for k, v in nm.items() if k in ("precision", "recall", "f1", "mrr", "tp", "n_pred",
+                                                                 "n_gt", "n_missing", "n_residual")}
+        log(node_metrics_line(nm))
     save_map(dsg.map, out / "map")
     write_json_atomic(out / "run.json", summary)
     return summary
+
+
+def node_metrics_line(nm: dict) -> str:
+    """One line of node metrics (a ``NodeMetrics.to_dict()``), MRR spelled out."""
+    def pct(x):
+        return "n/a" if x is None or x != x else f"{100 * x:.1f}"
+
+    return (f"nodes vs ground truth: P {pct(nm['precision'])}  R {pct(nm['recall'])}  F1 {pct(nm['f1'])}  "
+            f"MRR {pct(nm['mrr'])} (Missing Residual Rate: {nm['n_residual']}/{nm['n_missing']} moved objects "
+            "still mapped at their old place; lower is better)")
 
 
 def _run(args) -> int:
@@ -119,6 +171,7 @@ def _run(args) -> int:
     # unreadable data (ValueError, DataError, OSError) is the CLI's one-line error, before any work
     stages = stages_of(args.format, args.data, args.rescan, args.stride)
     stages = [(n, _checked(fr, args.perception)) for n, fr in stages]
+    evaluate = ground_truth_of(args.format, args.data)
     dsg = DSG(cfg)
     if args.resume_map:
         from dsg_env.mapping.io import load_map
@@ -126,6 +179,6 @@ def _run(args) -> int:
         dsg.map = load_map(args.resume_map)
         dsg.historical = None
     run_sequence(stages, dsg, Path(args.out), relations=not args.no_relations,
-                 log=lambda s: print(s, file=sys.stderr))
+                 log=lambda s: print(s, file=sys.stderr), evaluate=evaluate)
     print(f"wrote {args.out}: scene_graph_*.json, changes_*.json, map/, run.json")
     return 0

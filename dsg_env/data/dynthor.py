@@ -494,7 +494,7 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=2 * len(poses), desc=name, unit="frame", leave=False)
+        bar = tqdm(total=2 * len(poses), desc=name, unit="frame", leave=False, disable=None)  # none in a log
     for stage in STAGES:
         rec = []
         prev = None
@@ -700,7 +700,7 @@ def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(seeds), initial=len(skipped), desc="Dyn-THOR", unit="seq")
+        bar = tqdm(total=len(seeds), initial=len(skipped), desc="Dyn-THOR", unit="seq", disable=None)
     if workers <= 1 or len(todo) <= 1:
         for s in todo:
             results.append(generate_sequence(out, s, cfg, progress=progress))

@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dsg_env.perception.detection import Detection, box_iou, mask_to_box
-from dsg_env.perception.text import humanize_label
+from dsg_env.perception.text import humanize_label, quiet_model_loading
 
 if TYPE_CHECKING:
     import torch
@@ -449,7 +449,8 @@ class FoundationDetector:
 
         def _load(what, fn, path):
             try:
-                return fn(path, local_files_only=lfo)
+                with quiet_model_loading():
+                    return fn(path, local_files_only=lfo)
             except Exception as e:
                 raise OSError(
                     f"could not load the {what} from {path!r} (local_files_only={lfo}): {e}. "

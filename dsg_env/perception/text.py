@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import re
 import threading
+import warnings
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
@@ -45,6 +47,32 @@ def humanize_label(label: str) -> str:
     s = s.replace("_", " ").replace("-", " ")
     s = _CAMEL.sub(" ", s)
     return " ".join(s.lower().split())
+
+
+@contextmanager
+def quiet_model_loading() -> Iterator[None]:
+    """transformers' "Loading weights" bar (and the hub's download bars) off while a model loads.
+
+    Each process of a benchmark or an agent evaluation loads the text model once; its bar is noise in
+    every log. The previous settings are restored afterwards.
+    """
+    try:
+        from huggingface_hub import utils as hub_utils
+        from transformers.utils import logging as hf_logging
+    except ImportError:  # pragma: no cover - both come with sentence-transformers
+        yield
+        return
+    was_on, hub_was_off = hf_logging.is_progress_bar_enabled(), hub_utils.are_progress_bars_disabled()
+    hf_logging.disable_progress_bar()
+    try:
+        yield
+    finally:
+        if was_on:
+            with warnings.catch_warnings():  # the hub warns when HF_HUB_DISABLE_PROGRESS_BARS forbids enabling
+                warnings.simplefilter("ignore")
+                hf_logging.enable_progress_bar()
+            if hub_was_off:
+                hub_utils.disable_progress_bars()
 
 
 class TextEmbedder:
@@ -105,7 +133,8 @@ class TextEmbedder:
                 raise ImportError(
                     "TextEmbedder needs sentence-transformers: pip install sentence-transformers"
                 ) from e
-            self._model = SentenceTransformer(str(path), device=self.device, local_files_only=True)
+            with quiet_model_loading():
+                self._model = SentenceTransformer(str(path), device=self.device, local_files_only=True)
         return self._model
 
     @property

@@ -79,3 +79,14 @@ def test_similarity_matrix(embedder):
     sym = similarity_matrix(a, a, embedder)
     np.testing.assert_allclose(sym, sym.T, atol=1e-6)
     np.testing.assert_allclose(np.diag(sym), 1.0, atol=1e-5)
+
+
+def test_text_model_loads_quietly(capfd):
+    """No "Loading weights" bar per process; transformers' own progress-bar setting is left as it was."""
+    from transformers.utils import logging as hf_logging
+
+    assert hf_logging.is_progress_bar_enabled()
+    TextEmbedder().embed(["mug"])  # a new embedder loads the model again
+    err = capfd.readouterr().err
+    assert "Loading weights" not in err and "it/s" not in err
+    assert hf_logging.is_progress_bar_enabled()
