@@ -68,8 +68,11 @@ def _dynthor(args) -> int:
         unknown = [s for s in cfg.sequences if s not in known]
         if unknown:
             raise ValueError(f"--sequences: {unknown} not in {data}; its sequences: {', '.join(known)}")
+    from tqdm.auto import tqdm
+
+    # tqdm.write: a log line above the progress bar, not through it
     result = run_benchmark(data, args.out, cfg, workers=args.workers, executor=args.executor,
-                           log=lambda s: print(s, file=sys.stderr))
+                           log=lambda s: tqdm.write(s, file=sys.stderr))
     rep = write_report(result, args.out)
     if args.json:
         print(json.dumps({"table1": rep["table1"], "table3": rep["table3"]}, indent=1, default=str))

@@ -120,19 +120,32 @@ def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchCon
     return nm.to_dict(), em.to_dict(), nm
 
 
-def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = False) -> dict:
-    """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
+def worker_threads() -> None:
+    """In a parallel worker (``DSG_BENCH_THREADS`` set): one thread-pool size for torch and numba.
+
+    The splat kernels' module is imported first: it sets numba's threading-layer priority (OpenMP
+    before TBB), and ``set_num_threads`` starts the pool, so without it every worker printed numba's
+    TBB version warning.
+    """
+    if not os.environ.get("DSG_BENCH_THREADS"):
+        return
     import torch
 
-    if os.environ.get("DSG_BENCH_THREADS"):  # parallel workers: one thread pool size for torch and numba
-        n = int(os.environ["DSG_BENCH_THREADS"])
-        torch.set_num_threads(n)
-        try:
-            import numba
+    n = int(os.environ["DSG_BENCH_THREADS"])
+    torch.set_num_threads(n)
+    try:
+        import numba
 
-            numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-        except ImportError:  # pragma: no cover - numba is a core dependency
-            pass
+        from dsg_env.splat import _cpu  # noqa: F401  (numba's threading-layer priority)
+
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+    except ImportError:  # pragma: no cover - numba is a core dependency
+        pass
+
+
+def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = False) -> dict:
+    """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
+    worker_threads()
     seq = DynThorSequence(seq_root)
     dsg = DSG(cfg.dsg_config(method))
     t0 = time.perf_counter()
@@ -145,7 +158,7 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
             from tqdm.auto import tqdm
 
             frames = tqdm(frames, total=-(-seq.num_keyframes(stage) // cfg.stride), leave=False,
-                          desc=f"{seq.name} {method} {stage}")
+                          desc=f"{seq.name} {method} {stage}", unit="kf", disable=None)
         ts = time.perf_counter()
         n = 0
         for f in frames:
@@ -270,6 +283,19 @@ def _worker(args):
     return run_task(seq_root, method, cfg)
 
 
+def task_summary(rec: dict) -> str:
+    """The one line logged when a task finishes."""
+    n, t = rec.get("nodes") or {}, rec.get("timing") or {}
+
+    def pct(x):
+        return "n/a" if x is None else f"{100 * x:.1f}"
+
+    return (f"{rec['sequence']} {rec['method']}: {t.get('keyframes', '?')} keyframes in "
+            f"{t.get('mapping_s', float('nan')):.0f} s ({t.get('per_keyframe_s', float('nan')):.2f} s/kf), "
+            f"nodes P {pct(n.get('precision'))} R {pct(n.get('recall'))} F1 {pct(n.get('f1'))} "
+            f"MRR {pct(n.get('mrr'))} (Missing Residual Rate, lower is better)")
+
+
 def run_benchmark(
     data: str | os.PathLike,
     out: str | os.PathLike,
@@ -317,12 +343,13 @@ def run_benchmark(
         rec["config_hash"] = cfg.task_hash(rec["method"])
         write_json_atomic(_cache_path(out, rec["sequence"], rec["method"]), rec)
         records.append(rec)
+        say(task_summary(rec))
 
     bar = None
     if progress and tasks:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(tasks), desc="benchmark", unit="task")
+        bar = tqdm(total=len(tasks), desc="benchmark", unit="task", disable=None)  # no bar in a log file
     t0 = time.perf_counter()
     if executor == "ray":
         for rec in _run_ray(tasks, workers):

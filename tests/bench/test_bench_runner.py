@@ -18,6 +18,7 @@ def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
     logs = []
     res = run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
     assert "0 cached, 2 to run" in logs[0]
+    assert [ln.split(":")[0] for ln in logs[1:]] == ["0000_FloorPlan1 dsg", "0000_FloorPlan1 conceptgraphs"]
     assert [(r["sequence"], r["method"]) for r in res["records"]] == [("0000_FloorPlan1", "dsg"),
                                                                       ("0000_FloorPlan1", "conceptgraphs")]
     rep = write_report(res, out)
@@ -103,3 +104,32 @@ def test_relocation_audit_traces_culled_objects_to_ground_truth():
     objs.pop(12)  # the chair flagged Missing is gone too, with nothing left of it: lost
     removed.append({"source_ids": {"3": 4}, "stage_created": 0})
     assert relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)["stable_lost"] == 1
+
+
+def test_quiet_benchmark_workers_no_numba_tbb_warning():
+    """A worker's thread setup starts numba's pool without the TBB warning (a fresh process, as spawn gives)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("from dsg_env.bench.runner import worker_threads; worker_threads(); import numba; "
+            "print(numba.threading_layer())")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
+    env.update(DSG_BENCH_THREADS="1", PYTHONPATH=str(Path(__file__).resolve().parents[2]), PYTHONWARNINGS="default")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert "TBB" not in p.stderr and "NumbaWarning" not in p.stderr, p.stderr
+    assert p.stdout.strip() in ("omp", "workqueue")
+
+
+def test_quiet_benchmark_one_summary_line_per_finished_task():
+    from dsg_env.bench.runner import task_summary
+
+    rec = {"sequence": "0000_FloorPlan1", "method": "dsg", "timing": {"keyframes": 12, "mapping_s": 30.2,
+                                                                     "per_keyframe_s": 2.52},
+           "nodes": {"precision": 0.5, "recall": 0.25, "f1": 1 / 3, "mrr": None}}
+    line = task_summary(rec)
+    assert "\n" not in line
+    assert line.startswith("0000_FloorPlan1 dsg: 12 keyframes in 30 s (2.52 s/kf), nodes P 50.0 R 25.0 F1 33.3")
+    assert "MRR n/a (Missing Residual Rate, lower is better)" in line
