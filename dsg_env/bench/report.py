@@ -8,7 +8,7 @@ from pathlib import Path
 
 from dsg_env.bench.runner import NOVISUAL, json_safe
 from dsg_env.data.io import write_json_atomic, write_text_atomic
-from dsg_env.eval.tables import breakdown_table, summarize, table1, table3
+from dsg_env.eval.tables import MRR_NOTE, breakdown_table, summarize, table1, table3
 
 
 def _per_scene(records: list[dict]) -> tuple[dict, dict]:
@@ -84,8 +84,8 @@ def build_report(result: dict) -> dict:
     timing = _timing(recs)
     text = "\n\n".join([
         table1(t1), table3(t3),
-        breakdown_table(by_kind_n, "nodes", key_header="Room kind", caption="Node metrics per room kind"),
-        breakdown_table(nodes, "nodes", key_header="Sequence", caption="Node metrics per sequence"),
+        breakdown_table(by_kind_n, "nodes", key_header="Room kind", caption="Node metrics per room kind. " + MRR_NOTE),
+        breakdown_table(nodes, "nodes", key_header="Sequence", caption="Node metrics per sequence. " + MRR_NOTE),
         breakdown_table(by_kind_e, "edges", key_header="Room kind", caption="Edge metrics per room kind"),
         "Time per keyframe (mapping + change detection; seconds)\n" + timing_table(timing),
         "Change detection traced to ground truth (objects, summed over sequences)\n" + audit_table(recs),

@@ -165,6 +165,11 @@ def _method_table(results: Mapping[str, Mapping], cols, names: Mapping[str, str]
     return format_table(header, rows, fmt=fmt, caption=caption, bold=bold)
 
 
+#: The footnote of every table that prints MRR.
+MRR_NOTE = ("MRR: Missing Residual Rate, the share of moved objects still mapped at their old place "
+            "(lower is better).")
+
+
 def table1(
     results: Mapping[str, Mapping],
     fmt: str = "text",
@@ -183,7 +188,7 @@ def table1(
     """
     caption = None if dataset is None else (
         f"TABLE I: Node-level evaluation on the {dataset} dataset. P: Precision, R: Recall, F1: F1 Score, "
-        "MRR: Missing Residual Rate.")
+        + MRR_NOTE)
     return _method_table(results, _NODE_COLS, {**NODE_METHOD_NAMES, **(names or {})}, order, fmt, caption)
 
 

@@ -139,3 +139,15 @@ def test_summarize_edges_and_breakdown():
 def test_format_table_checks_rows():
     with pytest.raises(ValueError, match="cells"):
         format_table(["a", "b"], [["1"]])
+
+
+def test_mrr_explained_wherever_printed():
+    """Every printed MRR says what it is and that lower is better (Table I, the breakdowns, the agents table)."""
+    from agents.evaluate import format_table as agents_table
+    from dsg_env.eval.tables import MRR_NOTE
+
+    assert "Missing Residual Rate" in MRR_NOTE and "lower is better" in MRR_NOTE
+    assert table1(PAPER_T1).splitlines()[0].endswith(MRR_NOTE)
+    m = dict(success=1.0, spl=0.5, length=10.0, node_f1=0.5, node_precision=0.5, node_recall=0.5, mrr=0.0,
+             seconds=1.0)
+    assert agents_table({"task": "t", "agent": "planner", "episodes": 1, "summary": {"oracle": m}}).endswith(MRR_NOTE)
