@@ -50,13 +50,16 @@ def _dynthor(args) -> int:
                       seed=args.seed)
     cfg.validate()  # a ValueError is the CLI's one-line error
     if args.generate:
-        from dsg_env.data.dynthor import generate_dataset, preset_config
+        from dsg_env.data.dynthor import GenerationError, generate_dataset, preset_config
 
         try:
             output_dir(args.data)  # a file or a read-only folder fails here, before the generation
         except argparse.ArgumentTypeError as e:
             raise ValueError(f"--data: {e}") from None
-        generate_dataset(data, preset_config(args.generate))
+        try:
+            generate_dataset(data, preset_config(args.generate))
+        except GenerationError as e:
+            raise SystemExit(str(e)) from e
     if not (data / "manifest.json").is_file():
         print(f"dsg bench dynthor: error: {data / 'manifest.json'} not found: generate a dataset with "
               f"`dsg data dynthor --out {data}` or pass --generate small", file=sys.stderr)

@@ -65,6 +65,8 @@ def test_cli_errors_are_one_line_with_exit_code_2(tiny_data, tmp_path, capsys, r
     assert "9999_Nope" in line and "0000_FloorPlan1" in line
     assert "--workers" in _one_line_error(capsys, ["bench", "dynthor", "--data", str(tiny_data), "--workers", "0",
                                                    "--out", out])
+    assert "--data" in _one_line_error(capsys, ["bench", "dynthor", "--generate", "small", "--data", str(a_file),
+                                                "--out", out])
     assert "--seed" in _one_line_error(capsys, ["demo", "--out", out, "--seed", "-1"])
     assert "--episodes" in _one_line_error(capsys, ["agents", "eval", "--episodes", "0", "--out", out])
     assert "unknown task" in _one_line_error(capsys, ["agents", "train", "--task", "DSG/Nope-v0",
