@@ -48,6 +48,27 @@ def _kv(items) -> dict:
     return out
 
 
+def _env_options(task: str, items) -> dict:
+    """``--env KEY=VALUE`` items as keyword arguments of ``task``'s env, unknown keys refused up front."""
+    import inspect
+    from dataclasses import fields
+
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    from dsg_env.envs import EnvConfig
+
+    kw = _kv(items)
+    creator = load_env_creator(gym.spec(task).entry_point)
+    named = {n for n, p in inspect.signature(creator.__init__).parameters.items()
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self", "config", "render_mode"}
+    known = named | {f.name for f in fields(EnvConfig)}
+    bad = sorted(set(kw) - known)
+    if bad:
+        raise SystemExit(f"--env: unknown option(s) {bad} of {task}; known: {', '.join(sorted(known))}")
+    return kw
+
+
 def _eval(args) -> int:
     from agents.evaluate import evaluate_sources, format_table, write_report
     from dsg_env.envs.graph_sources import GRAPH_SOURCES
@@ -58,7 +79,7 @@ def _eval(args) -> int:
         raise SystemExit(f"--graph-sources: unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
     if args.agent == "ppo" and args.model is None:
         raise SystemExit("--agent ppo needs --model (a model.zip saved by `dsg agents train`)")
-    env_kwargs = _kv(args.env)
+    env_kwargs = _env_options(args.task, args.env)
     if args.graph_every is not None:
         env_kwargs["graph_every"] = args.graph_every
     rep = evaluate_sources(args.task, sources, args.episodes, agent=args.agent, seed=args.seed, workers=args.workers,
@@ -72,12 +93,13 @@ def _eval(args) -> int:
 def _train(args) -> int:
     from agents.ppo import evaluate_model, train
 
+    env_kwargs = _env_options(args.task, args.env)
     model = train(args.task, args.steps, graph_source=args.graph_source, n_envs=args.n_envs, seed=args.seed,
-                  log_dir=args.log_dir, vec=args.vec, **_kv(args.env))
+                  log_dir=args.log_dir, vec=args.vec, **env_kwargs)
     print(f"saved {args.log_dir}/model.zip")
     if args.eval_episodes > 0:
         print(json.dumps(evaluate_model(model, args.task, args.eval_episodes, graph_source=args.graph_source,
-                                        **_kv(args.env)), indent=2))
+                                        **env_kwargs), indent=2))
     return 0
 
 

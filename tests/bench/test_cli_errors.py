@@ -72,6 +72,7 @@ def test_cli_errors_are_one_line_with_exit_code_2(tiny_data, tmp_path, capsys, r
     assert "unknown task" in _one_line_error(capsys, ["agents", "train", "--task", "DSG/Nope-v0",
                                                       "--log-dir", out])
     assert "magic" in _one_line_error(capsys, ["agents", "eval", "--graph-sources", "magic", "--out", out])
+    assert "colour" in _one_line_error(capsys, ["agents", "eval", "--env", "colour=red", "--out", out])
     assert not Path(out).exists()  # nothing was started
 
     # a read-only output folder is refused before stage 1 runs, not after it
