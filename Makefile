@@ -2,7 +2,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= demo_out
 
-.PHONY: setup demo test test-slow lint bench clean
+.PHONY: setup demo test test-slow lint bench notebooks clean
 
 setup:
 	bash scripts/setup.sh
@@ -18,6 +18,17 @@ test-slow: setup
 
 lint: setup
 	$(VENV)/bin/ruff check dsg_env tasks agents tests benchmarks
+
+# re-execute every notebook in place, so they are committed with their outputs and figures; each runs
+# in a scratch folder (the files a notebook writes stay out of the checkout)
+notebooks: setup
+	@set -e; for nb in notebooks/*.ipynb; do \
+		tmp=$$(mktemp -d); cp "$$nb" "$$tmp/"; echo "[notebooks] $$nb"; \
+		OPEN3D_DISABLE_WEB_VISUALIZER=true nice -n 10 $(abspath $(PY)) -m nbconvert --to notebook --execute \
+			--inplace --ExecutePreprocessor.timeout=1200 --ExecutePreprocessor.kernel_name=python3 \
+			"$$tmp/$$(basename $$nb)"; \
+		cp "$$tmp/$$(basename $$nb)" "$$nb"; rm -rf "$$tmp"; \
+	done
 
 bench: setup
 	$(PY) benchmarks/sim_throughput.py

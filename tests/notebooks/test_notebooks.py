@@ -1,5 +1,8 @@
 """Execute every step-through notebook in ``notebooks/`` top to bottom; any cell error fails the test.
 
+The notebooks are committed with their outputs (``make notebooks`` re-executes them in place); the
+execution test clears those first, so it checks the code, not the saved outputs.
+
 The kernel is the interpreter running the tests: a throw-away ``python3`` kernelspec pointing at
 ``sys.executable`` is put first on ``JUPYTER_PATH``, so a fresh CI virtual environment needs no
 ``ipykernel install``. Each notebook runs in its own temporary working directory.
@@ -55,6 +58,20 @@ def monkeypatch_module():
     mp.undo()
 
 
+@pytest.mark.parametrize("path", [pytest.param(p, id=p.stem) for p in sorted(NOTEBOOKS.glob("*.ipynb"))])
+def test_notebooks_committed_with_outputs_and_figures(path: Path):
+    """A reader on a code host sees every notebook executed top to bottom (``make notebooks``), figures included."""
+    nb = nbformat.read(path, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert [c.execution_count for c in code] == list(range(1, len(code) + 1)), \
+        f"{path.name}: not executed top to bottom in one run; run `make notebooks`"
+    outputs = [o for c in code for o in c.outputs]
+    assert not [o for o in outputs if o.output_type == "error"], f"{path.name} is committed with an error"
+    assert any("image/png" in o.get("data", {}) for o in outputs), f"{path.name} has no figure output"
+    text = "".join(o.get("text", "") for o in outputs if o.output_type == "stream")
+    assert "\r" not in text and "\x1b[" not in text, f"{path.name}: progress-bar residue in the outputs"
+
+
 def test_notebooks_exist():
     names = [p.name for p in NOTEBOOKS.glob("*.ipynb")]
     assert "01_simulator_and_relocation.ipynb" in names, f"notebooks found: {names}"
@@ -63,8 +80,9 @@ def test_notebooks_exist():
 @pytest.mark.parametrize("path", _params())
 def test_notebook_runs(path: Path, kernel_env, tmp_path):
     nb = nbformat.read(path, as_version=4)
-    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), \
-        f"{path.name} is committed with outputs; clear them"
+    for c in nb.cells:  # run the code afresh, not the committed outputs
+        if c.cell_type == "code":
+            c.outputs, c.execution_count = [], None
     client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=CELL_TIMEOUT_S,
                                      resources={"metadata": {"path": str(tmp_path)}})
     try:
