@@ -10,9 +10,29 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
+from dsg_env.cli_args import input_file, non_negative_int, output_dir, positive_int
+
 __all__ = ["add_parser"]
+
+
+def _task_id(value: str) -> str:
+    """``type=`` of ``--task``: a registered ``DSG/...-v0`` id."""
+    from tasks import ENV_IDS
+
+    if value not in ENV_IDS:
+        raise argparse.ArgumentTypeError(f"unknown task {value!r}; choose from {', '.join(ENV_IDS)}")
+    return value
+
+
+def _graph_source(value: str) -> str:
+    from dsg_env.envs.graph_sources import GRAPH_SOURCES
+
+    if value not in GRAPH_SOURCES:
+        raise argparse.ArgumentTypeError(f"unknown graph source {value!r}; choose from {list(GRAPH_SOURCES)}")
+    return value
 
 
 def _kv(items) -> dict:
@@ -28,6 +48,27 @@ def _kv(items) -> dict:
     return out
 
 
+def _env_options(task: str, items) -> dict:
+    """``--env KEY=VALUE`` items as keyword arguments of ``task``'s env, unknown keys refused up front."""
+    import inspect
+    from dataclasses import fields
+
+    import gymnasium as gym
+    from gymnasium.envs.registration import load_env_creator
+
+    from dsg_env.envs import EnvConfig
+
+    kw = _kv(items)
+    creator = load_env_creator(gym.spec(task).entry_point)
+    named = {n for n, p in inspect.signature(creator.__init__).parameters.items()
+             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self", "config", "render_mode"}
+    known = named | {f.name for f in fields(EnvConfig)}
+    bad = sorted(set(kw) - known)
+    if bad:
+        raise SystemExit(f"--env: unknown option(s) {bad} of {task}; known: {', '.join(sorted(known))}")
+    return kw
+
+
 def _eval(args) -> int:
     from agents.evaluate import evaluate_sources, format_table, write_report
     from dsg_env.envs.graph_sources import GRAPH_SOURCES
@@ -35,8 +76,10 @@ def _eval(args) -> int:
     sources = [s.strip() for s in args.graph_sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in GRAPH_SOURCES]
     if bad:
-        raise SystemExit(f"unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
-    env_kwargs = _kv(args.env)
+        raise SystemExit(f"--graph-sources: unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
+    if args.agent == "ppo" and args.model is None:
+        raise SystemExit("--agent ppo needs --model (a model.zip saved by `dsg agents train`)")
+    env_kwargs = _env_options(args.task, args.env)
     if args.graph_every is not None:
         env_kwargs["graph_every"] = args.graph_every
     rep = evaluate_sources(args.task, sources, args.episodes, agent=args.agent, seed=args.seed, workers=args.workers,
@@ -50,12 +93,13 @@ def _eval(args) -> int:
 def _train(args) -> int:
     from agents.ppo import evaluate_model, train
 
+    env_kwargs = _env_options(args.task, args.env)
     model = train(args.task, args.steps, graph_source=args.graph_source, n_envs=args.n_envs, seed=args.seed,
-                  log_dir=args.log_dir, vec=args.vec, **_kv(args.env))
+                  log_dir=args.log_dir, vec=args.vec, **env_kwargs)
     print(f"saved {args.log_dir}/model.zip")
     if args.eval_episodes > 0:
         print(json.dumps(evaluate_model(model, args.task, args.eval_episodes, graph_source=args.graph_source,
-                                        **_kv(args.env)), indent=2))
+                                        **env_kwargs), indent=2))
     return 0
 
 
@@ -63,29 +107,29 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser("agents", help="evaluate / train agents on the DSG tasks")
     sub = p.add_subparsers(dest="agents_command", metavar="SUBCOMMAND")
     e = sub.add_parser("eval", help="success / SPL per graph source beside graph accuracy (JSON + PNG)")
-    e.add_argument("--task", default="DSG/MovedObjectSearch-v0")
+    e.add_argument("--task", default="DSG/MovedObjectSearch-v0", type=_task_id)
     e.add_argument("--graph-sources", default="oracle,stale,none")
-    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--episodes", type=positive_int, default=10)
     e.add_argument("--agent", default="planner", choices=["planner", "random", "ppo"])
-    e.add_argument("--model", default=None,
+    e.add_argument("--model", default=None, type=input_file,
                    help="model.zip for --agent ppo; its weights-only model.policy.pt is used when present, "
                         "otherwise the zip is loaded with PPO.load, which runs pickled code: load only files "
                         "you trust")
-    e.add_argument("--workers", type=int, default=1)
-    e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--graph-every", type=int, default=None)
+    e.add_argument("--workers", type=positive_int, default=1)
+    e.add_argument("--seed", type=non_negative_int, default=0)
+    e.add_argument("--graph-every", type=positive_int, default=None)
     e.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="extra env options (JSON values)")
-    e.add_argument("--out", default="results/agents")
+    e.add_argument("--out", default="results/agents", type=output_dir)
     e.set_defaults(func=_eval)
     t = sub.add_parser("train", help="train SB3 PPO with the scene-graph extractor")
-    t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0")
-    t.add_argument("--graph-source", default="oracle")
-    t.add_argument("--steps", type=int, default=100_000)
-    t.add_argument("--n-envs", type=int, default=1)
+    t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0", type=_task_id)
+    t.add_argument("--graph-source", default="oracle", type=_graph_source)
+    t.add_argument("--steps", type=positive_int, default=100_000)
+    t.add_argument("--n-envs", type=positive_int, default=1)
     t.add_argument("--vec", default="dummy", choices=["dummy", "subproc"])
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--log-dir", default="runs/ppo")
-    t.add_argument("--eval-episodes", type=int, default=5)
+    t.add_argument("--seed", type=non_negative_int, default=0)
+    t.add_argument("--log-dir", default="runs/ppo", type=output_dir)
+    t.add_argument("--eval-episodes", type=non_negative_int, default=5)
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
     t.set_defaults(func=_train)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

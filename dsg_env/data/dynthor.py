@@ -502,7 +502,7 @@ def generate_sequence(out_dir: str | os.PathLike, seed: int, config: DynThorConf
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=2 * len(poses), desc=name, unit="frame", leave=False)
+        bar = tqdm(total=2 * len(poses), desc=name, unit="frame", leave=False, disable=None)  # none in a log
     for stage in STAGES:
         rec = []
         prev = None
@@ -779,7 +779,7 @@ def generate_dataset(out: str | os.PathLike, config: DynThorConfig | None = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(seeds), initial=len(skipped), desc="Dyn-THOR", unit="seq")
+        bar = tqdm(total=len(seeds), initial=len(skipped), desc="Dyn-THOR", unit="seq", disable=None)
     if workers <= 1 or len(todo) <= 1:
         for s in todo:
             results.append(generate_sequence(out, s, cfg, progress=progress))
@@ -843,6 +843,11 @@ class DynThorSequence:
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"Dyn-THOR sequence folder not found: {self.root}")
+        if (self.root / "manifest.json").is_file() and not (self.root / "camera.json").exists():
+            names = sorted(d.name for d in self.root.iterdir() if (d / "camera.json").is_file())
+            shown = ", ".join(names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
+            raise DataError(f"{self.root} is a dataset, not a sequence; pick a sequence: "
+                            + (f"{shown} (e.g. {self.root / names[0]})" if names else "(none generated yet)"))
         if require_complete and not (self.root / "done.json").is_file():
             raise DataError(f"{self.root / 'done.json'}: missing: the sequence is incomplete "
                             "(generation interrupted; rerun `dsg data dynthor` on the same --out to resume)")
