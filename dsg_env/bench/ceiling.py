@@ -4,8 +4,9 @@ Every detection of every keyframe (the run's perception, at the map's resolution
 back-projected to world points (:func:`dsg_env.geometry.backproject`, pixel centres at +0.5) and
 associated *perfectly*, by the ground-truth object id the oracle records as ``source_id``. A moved
 object keeps only the points of the stages after its relocation (its old instance is dropped, as a
-perfect change detector would), detections without a source id (spurious blobs) are dropped, and a
-node's label is its detections' top-scored label. The node points then go through the same
+perfect change detector would), detections without a source id (spurious blobs) are dropped, a
+node's label is its detections' top-scored label, and its points follow the map's own node rule
+(:class:`dsg_env.mapping.support.Support`: voxels, multi-view votes). The node points then go through the same
 evaluation as every method's, so the node F1 of this map is the ceiling of any map built from
 these detections: it is printed beside Table I as an upper bound, never as one of the paper's rows.
 """
@@ -19,7 +20,9 @@ import numpy as np
 from dsg_env.data.dynthor import DynThorSequence
 from dsg_env.geometry import aabb_from_points, backproject
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.semantic_map import resize_frame, resize_mask
+from dsg_env.mapping.support import Support
 from dsg_env.perception import make_detector
 
 __all__ = ["CEILING_METHODS", "ORACLE_MAP", "oracle_map"]
@@ -29,7 +32,7 @@ CEILING_METHODS: tuple[str, ...] = (ORACLE_MAP,)
 
 
 def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1, width: int = 160,
-               height: int = 120, detector=None) -> tuple[SceneGraph, dict[str, np.ndarray], int]:
+               height: int = 120, detector=None, map_config: MapConfig | None = None) -> tuple[SceneGraph, dict[str, np.ndarray], int]:
     """The perfect-association map of ``seq`` after its last stage.
 
     Returns:
@@ -37,6 +40,7 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
         the object id), its world points, and the number of keyframes read.
     """
     det = detector if detector is not None else make_detector(perception)
+    mc = map_config or MapConfig()
     last = len(seq.stages) - 1  # Dyn-THOR relocates objects between the stages: before the last one
     moved_at = {r["objectId"]: last for r in seq.relocations}
     pts: dict[tuple[str, int], list[np.ndarray]] = defaultdict(list)
@@ -47,10 +51,12 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
             n += 1
             dets = det.detect(frame)
             f = resize_frame(frame, width, height)
+            s = mc.seeding
+            in_range = (f.depth >= s.min_depth) & (f.depth <= s.max_depth)  # as the map's supports
             for d in dets:
                 if not d.source_id:
                     continue
-                p = backproject(f.depth, f.K, f.T_wc, mask=resize_mask(d.mask, width, height))
+                p = backproject(f.depth, f.K, f.T_wc, mask=resize_mask(d.mask, width, height) & in_range)
                 if len(p):
                     pts[(str(d.source_id), k)].append(p)
                     votes[str(d.source_id)][d.label] += float(d.score)
@@ -61,7 +67,10 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
         chunks = [c for (o, k), cs in pts.items() if o == oid and k >= first for c in cs]
         if not chunks:
             continue
-        p = np.concatenate(chunks)
+        sup = Support(mc.support_voxel, mc.support_vote_voxel)
+        for c in chunks:
+            sup.add(c)
+        p = sup.node_points(mc.support_min_votes if len(chunks) >= mc.support_vote_after else 1)
         points[oid] = p
         g.add_node(oid, votes[oid].most_common(1)[0][0], state="stable", box=aabb_from_points(p))
     return g, points, n

@@ -143,7 +143,7 @@ def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
     seq = DynThorSequence(seq_root)
     dcfg = cfg.dsg_config("dsg")
     t0 = time.perf_counter()
-    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height)
+    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height, map_config=dcfg.map)
     t_map = time.perf_counter() - t0
     # the same geometric reasoner on perfect nodes: Table III's ceiling
     objs = [RelationObject(nd.id, nd.label, points[nd.id], nd.box, None) for nd in graph.nodes()]

@@ -109,6 +109,14 @@ class MapConfig:
     # "gaussians" = the opaque Gaussian means, as the paper's GPU map at 640x480.
     node_points: str = "support"
     support_voxel: float = 0.01  # metres; the evaluation's own voxel size (0.01 m)
+    # multi-view votes (mapping.support): once an object has support_vote_after observations, its node points are
+    # the support voxels that support_min_votes detections touched on a support_vote_voxel grid (1 = no votes).
+    # Off by default, measured on tuning seeds 20 and 22 (base seed 1): 2 votes raise node F1 with oracle-noisy
+    # masks (0.512 -> 0.537, 0.678 -> 0.712) but lower it with clean masks (0.800 -> 0.775): a part of an object
+    # seen in one view only is dropped with the bleed
+    support_vote_voxel: float = 0.03
+    support_min_votes: int = 1
+    support_vote_after: int = 3
     association: AssociationConfig = field(default_factory=AssociationConfig)
     seeding: SeedingConfig = field(default_factory=SeedingConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)

@@ -33,6 +33,7 @@ from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import PARAM_NAMES, GaussianStore
 from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.semantic_map import Keyframe, SemanticGaussianMap
+from dsg_env.mapping.support import Support
 
 MAP_FORMAT_VERSION = 1
 SH_C0 = 0.28209479177387814  # zeroth spherical-harmonic constant: rgb = 0.5 + C0 * f_dc (3DGS)
@@ -92,6 +93,12 @@ def _check_replaceable(folder: Path) -> None:
         raise MapFileError(f"{folder}: exists and is not a saved map (holds {other[:3]}); choose another map folder")
 
 
+def _cat_ids(sup: list, name: str) -> np.ndarray:
+    """The owner id of each row of the concatenated support arrays ``name``."""
+    return np.concatenate([np.full(len(getattr(s, name)), i, np.int64) for i, s in sup]) if sup \
+        else np.zeros(0, np.int64)
+
+
 def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
     """Write the whole map (Gaussians, objects, features, keyframes, history) to ``folder`` as one unit.
 
@@ -106,11 +113,17 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
     tmp = folder.parent / f".{folder.name}.{token}.saving"
     tmp.mkdir()
     try:
-        sup = [(o.obj_id, o.support) for o in m.objects_by_id.values() if o.support is not None and len(o.support)]
-        arrays = {**m.store.to_numpy(),  # node supports (MapConfig.node_points) beside the Gaussians
-                  "support_points": np.concatenate([p for _, p in sup]) if sup else np.zeros((0, 3)),
-                  "support_ids": np.concatenate([np.full(len(p), i, np.int64) for i, p in sup]) if sup
-                  else np.zeros(0, np.int64)}
+        sup = [(o.obj_id, o.support) for o in m.objects_by_id.values() if o.support is not None]
+
+        def cat(name, empty):
+            return np.concatenate([getattr(s, name) for _, s in sup]) if sup else empty
+
+        arrays = {**m.store.to_numpy(),  # node supports (mapping.support) beside the Gaussians
+                  "support_points": cat("points", np.zeros((0, 3))),
+                  "support_ids": _cat_ids(sup, "points"),
+                  "vote_keys": cat("vote_keys", np.zeros(0, np.int64)),
+                  "vote_counts": cat("vote_counts", np.zeros(0, np.int64)),
+                  "vote_ids": _cat_ids(sup, "vote_keys")}
         files = {"gaussians.npz": _write_npz(tmp / "gaussians.npz", arrays)}
         kf_arrays = {}
         for i, kf in enumerate(m.keyframes):
@@ -301,14 +314,19 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
     unknown = sorted(set(np.unique(oid).tolist()) - {0} - set(ids))
     if unknown:
         raise MapFileError(f"{gp}: obj_ids {unknown[:5]} are not objects of map.json")
-    supports: dict[int, np.ndarray] = {}
+    supports: dict[int, Support] = {}
     if "support_points" in g:  # maps saved before node supports have none
         sp = _array(g, "support_points", gp, (None, 3), "f")
         si = _array(g, "support_ids", gp, (len(sp),), "i")
-        bad = sorted(set(np.unique(si).tolist()) - set(ids))
+        vk = _array(g, "vote_keys", gp, (None,), "i")
+        vc = _array(g, "vote_counts", gp, (len(vk),), "i")
+        vi = _array(g, "vote_ids", gp, (len(vk),), "i")
+        bad = sorted((set(np.unique(si).tolist()) | set(np.unique(vi).tolist())) - set(ids))
         if bad:
-            raise MapFileError(f"{gp}: support_ids {bad[:5]} are not objects of map.json")
-        supports = {int(k): sp[si == k].astype(np.float64) for k in np.unique(si)}
+            raise MapFileError(f"{gp}: support_ids / vote_ids {bad[:5]} are not objects of map.json")
+        for k in sorted(set(np.unique(si).tolist()) | set(np.unique(vi).tolist())):
+            supports[int(k)] = Support(cfg.support_voxel, cfg.support_vote_voxel, sp[si == k].astype(np.float64),
+                                       vk[vi == k].astype(np.int64), vc[vi == k].astype(np.int64))
     keyframes = _load_keyframes(folder / "keyframes.npz", n_kf)
 
     m = SemanticGaussianMap(cfg)

@@ -47,8 +47,8 @@ def merge_pairs(objects: Mapping[int, MapObject], config: MergeConfig) -> list[t
     ids = [o for o, ob in objects.items() if ob.support is not None and len(ob.support)]
     if len(ids) < 2:
         return []
-    lo = np.stack([objects[o].support.min(axis=0) for o in ids])
-    hi = np.stack([objects[o].support.max(axis=0) for o in ids])
+    lo = np.stack([objects[o].support.points.min(axis=0) for o in ids])
+    hi = np.stack([objects[o].support.points.max(axis=0) for o in ids])
     feats = np.stack([objects[o].feature for o in ids]).astype(np.float64)
     feats /= np.maximum(np.linalg.norm(feats, axis=1, keepdims=True), 1e-12)
     sim = feats @ feats.T
@@ -60,7 +60,7 @@ def merge_pairs(objects: Mapping[int, MapObject], config: MergeConfig) -> list[t
         for b in range(a + 1, len(ids)):
             if not touch[a, b] or sim[a, b] < config.semantic:
                 continue
-            pa, pb = objects[ids[a]].support, objects[ids[b]].support
+            pa, pb = objects[ids[a]].support.points, objects[ids[b]].support.points
             ta = trees.setdefault(a, cKDTree(pa))
             tb = trees.setdefault(b, cKDTree(pb))
             r = overlap_ratio(pa, pb, r_, (ta, tb))

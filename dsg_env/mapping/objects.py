@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dsg_env.mapping.support import Support
+
 
 @dataclass
 class BestView:
@@ -44,7 +46,7 @@ class MapObject:
     best_view: BestView | None = None
     source_ids: Counter = field(default_factory=Counter)  # GT ids of oracle detections (debugging only)
     cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
-    support: np.ndarray | None = None  # [P, 3] back-projected points of the associated detections (node points)
+    support: Support | None = None  # back-projected points of the associated detections (mapping.support)
 
     @property
     def label(self) -> str:

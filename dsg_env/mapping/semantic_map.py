@@ -25,13 +25,14 @@ import cv2
 import numpy as np
 import torch
 
-from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project, voxel_downsample
+from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project
 from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
 from dsg_env.mapping.merge import merge_pairs
 from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
+from dsg_env.mapping.support import Support
 from dsg_env.perception.detection import Detection, validate_detections
 from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
 
@@ -136,8 +137,11 @@ class SemanticGaussianMap:
     def node_points(self, obj_id: int, min_opacity: float = 0.1) -> np.ndarray:
         """The points a node is evaluated and reasoned on (``MapConfig.node_points``)."""
         if self.config.node_points == "support":
-            sup = self.objects_by_id[obj_id].support
-            return np.zeros((0, 3)) if sup is None else sup
+            o = self.objects_by_id[obj_id]
+            if o.support is None:
+                return np.zeros((0, 3))
+            votes = self.config.support_min_votes if o.n_obs >= self.config.support_vote_after else 1
+            return o.support.node_points(votes)
         if self.config.node_points != "gaussians":
             raise ValueError(f"unknown MapConfig.node_points {self.config.node_points!r} (support | gaussians)")
         return self.object_points(obj_id, min_opacity)
@@ -339,8 +343,9 @@ class SemanticGaussianMap:
         pts = backproject(f.depth, f.K, f.T_wc, mask=valid)
         if len(pts) == 0:
             return
-        allp = pts if o.support is None else np.concatenate([o.support, pts])
-        o.support = voxel_downsample(allp, self.config.support_voxel)
+        if o.support is None:
+            o.support = Support(self.config.support_voxel, self.config.support_vote_voxel)
+        o.support.add(pts)
 
     def _update_best_view(self, oid: int, f: Frame, mask: np.ndarray, labels: np.ndarray) -> None:
         o = self.objects_by_id[oid]
@@ -492,8 +497,10 @@ class SemanticGaussianMap:
         a.source_ids.update(b.source_ids)
         a.first_seen, a.last_seen = min(a.first_seen, b.first_seen), max(a.last_seen, b.last_seen)
         if b.support is not None:
-            allp = b.support if a.support is None else np.concatenate([a.support, b.support])
-            a.support = voxel_downsample(allp, self.config.support_voxel)
+            if a.support is None:
+                a.support = b.support
+            else:
+                a.support.absorb(b.support)
         if b.cloud is not None:
             a.cloud = b.cloud if a.cloud is None else np.concatenate([a.cloud, b.cloud])
         if b.best_view is not None and (a.best_view is None or b.best_view.area > a.best_view.area):

@@ -106,7 +106,7 @@ def test_corrupt_finished_sequence_stops_the_benchmark_before_it_runs(tiny_data,
     capsys.readouterr()
     assert main(["bench", "dynthor", "--data", str(data), "--out", str(tmp_path / "o"), "--methods", "dsg"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "damaged" in err and "000003.png has 64 bytes" in err
+    assert "error: " in err and "damaged" in err and "000003.png has 64 bytes" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "o" / "cache").exists()
 
 

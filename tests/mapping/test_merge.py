@@ -9,13 +9,15 @@ from dsg_env.mapping import MapConfig, SemanticGaussianMap
 from dsg_env.mapping.config import MergeConfig
 from dsg_env.mapping.merge import merge_pairs, overlap_ratio
 from dsg_env.mapping.objects import MapObject
+from dsg_env.mapping.support import Support
 from tests.mapping.conftest import detections, feature, poses
 
 
 def _obj(oid, pts, label="Box", stage=0, n_obs=1):
     o = MapObject(oid, feature(label), n_obs=n_obs, stage_created=stage)
     o.label_votes[label] += 1.0
-    o.support = np.asarray(pts, dtype=np.float64)
+    o.support = Support(0.01, 0.03)
+    o.support.add(np.asarray(pts, dtype=np.float64))
     return o
 
 
@@ -92,3 +94,22 @@ def test_node_points_are_the_support_of_associated_detections(box_scene):
         gauss.update(f, detections(f))
     g = {o.label: o for o in gauss.objects()}
     assert len(g["Box"].points) == int(((gauss.store.obj_ids == 1) & (gauss.store.opacities >= 0.1)).sum())
+
+
+def test_support_votes_drop_a_bleed_seen_in_one_view():
+    rng = np.random.default_rng(2)
+    cup = rng.uniform([0, 0, 0.8], [0.1, 0.1, 0.9], size=(300, 3))
+    s = Support(0.01, 0.03)
+    for k in range(3):  # three views of the cup; the first mask bled onto the table beside it
+        pts = cup[rng.permutation(len(cup))[:200]]
+        if k == 0:
+            pts = np.concatenate([pts, rng.uniform([0.2, 0, 0.78], [0.4, 0.1, 0.8], size=(80, 3))])
+        s.add(pts)
+    one, two = s.node_points(1), s.node_points(2)
+    assert one[:, 0].max() > 0.3 and two[:, 0].max() < 0.13  # the table bleed is gone with two votes
+    assert len(two) >= 0.8 * len(voxel_downsample(cup, 0.01))
+    t = Support(0.01, 0.03)
+    t.add(cup[:5])
+    assert len(t.node_points(2)) == len(t)  # too few points left: the votes are not trusted
+    s.absorb(t)
+    assert s.votes().max() >= 3
