@@ -42,7 +42,28 @@ def tabletop_objects(seed: int = 0) -> dict[str, RelationObject]:
     return {k: RelationObject.from_points(IDS[k], labels[k], p) for k, p in pts.items()}
 
 
-class FakeChatServer:
+
+class LocalServer:
+    """An HTTP server on 127.0.0.1 in a daemon thread (network tests never leave the machine)."""
+
+    def serve(self, handler) -> None:
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        self.httpd.daemon_threads = True
+        self.httpd.block_on_close = False
+        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
+        self.thread.start()
+
+    @property
+    def base_url(self) -> str:
+        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+class FakeChatServer(LocalServer):
     """A /v1/chat/completions server on 127.0.0.1 whose answers come from ``responder``.
 
     ``responder(request_json, headers) -> (status, content)``: status 200 sends ``content`` as the
@@ -92,19 +113,7 @@ class FakeChatServer:
                 except (BrokenPipeError, ConnectionResetError):
                     pass  # the client gave up (timeout)
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.httpd.block_on_close = False
-        self.thread = threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)
-        self.thread.start()
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self.serve(Handler)
 
 
 def request_images(req: dict) -> list[str]:

@@ -3,12 +3,12 @@ import io
 import json
 import os
 import stat
-import threading
 import time
 
 import numpy as np
 import pytest
 from PIL import Image
+from relations_helpers import LocalServer
 
 from dsg_env.relations.llm_client import (
     ChatClient,
@@ -162,11 +162,11 @@ def test_response_without_text_is_an_error(chat_server, tmp_path):
     assert len(chat_server.requests) == 1  # a well-formed HTTP answer is not retried
 
 
-class _Redirector:
+class _Redirector(LocalServer):
     """A server on 127.0.0.1 that answers every POST with a redirect to ``target`` (a path or a URL)."""
 
     def __init__(self, code: int, target: str):
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+        from http.server import BaseHTTPRequestHandler
 
         outer = self
         self.code, self.target, self.hits = code, target, 0
@@ -183,17 +183,7 @@ class _Redirector:
                 self.send_header("Content-Length", "0")
                 self.end_headers()
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self.serve(Handler)
 
 
 @pytest.mark.parametrize("code", [301, 302, 303, 307, 308])
@@ -222,7 +212,7 @@ def test_llm_key_not_sent_on_cross_origin_redirect(chat_server, tmp_path, code):
 def test_llm_same_origin_307_redirect_keeps_the_post():
     # A redirect within the origin (here to another path) is followed, with the same POST body.
     seen = []
-    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+    from http.server import BaseHTTPRequestHandler
 
     class Handler(BaseHTTPRequestHandler):
         def log_message(self, *args):
@@ -243,17 +233,15 @@ def test_llm_same_origin_307_redirect_keeps_the_post():
             self.end_headers()
             self.wfile.write(raw)
 
-    httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    threading.Thread(target=httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
+    srv = LocalServer()
+    srv.serve(Handler)
     try:
-        c = ChatClient(LLMConfig(base_url=f"http://127.0.0.1:{httpd.server_address[1]}/v1", model="m",
-                                 api_key="sk-k", cache_dir=""))
+        c = ChatClient(LLMConfig(base_url=srv.base_url, model="m", api_key="sk-k", cache_dir=""))
         assert c.chat(MSG).text == "moved here"
         assert [p for p, _, _ in seen] == ["/v1/chat/completions", "/v2/chat/completions"]
         assert seen[1][1] == "Bearer sk-k" and seen[1][2] == seen[0][2]
     finally:
-        httpd.shutdown()
-        httpd.server_close()
+        srv.close()
 
 
 def test_llm_plain_http_key_to_remote_host_warns_once(recwarn):
@@ -280,11 +268,11 @@ def test_llm_url_userinfo_never_echoed():
         assert "pw-secret" not in str(e.value) and "***@127.0.0.1:9" in str(e.value)
 
 
-class _RawServer:
+class _RawServer(LocalServer):
     """A server on 127.0.0.1 whose handler ``serve(wfile)`` writes the raw HTTP response bytes."""
 
     def __init__(self, serve):
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+        from http.server import BaseHTTPRequestHandler
 
         class Handler(BaseHTTPRequestHandler):
             def log_message(self, *args):
@@ -297,18 +285,7 @@ class _RawServer:
                 except (BrokenPipeError, ConnectionResetError):
                     pass
 
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.httpd.daemon_threads = True
-        self.httpd.block_on_close = False
-        threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True).start()
-
-    @property
-    def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
+        self.serve(Handler)
 
 
 def _trickle(data: bytes, every: float = 0.5):
