@@ -31,6 +31,7 @@ __all__ = [
     "project",
     "unity_to_world",
     "voxel_downsample",
+    "voxel_keys",
     "world_to_camera",
     "world_to_unity",
     "yaw_pitch_pose",
@@ -304,6 +305,18 @@ def aabb_from_points(points: np.ndarray) -> AABB:
     return AABB(p.min(axis=0), p.max(axis=0))
 
 
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 key per point: its voxel on a grid anchored at the origin (21 bits a coordinate: +-10 km at 1 cm).
+
+    Raises:
+        ValueError: for points more than ``2**20`` voxels from the origin.
+    """
+    ijk = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64) + (1 << 20)
+    if len(ijk) and (ijk.min() < 0 or ijk.max() >= (1 << 21)):
+        raise ValueError(f"points span more than 2**20 voxels of {voxel} m from the origin")
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
 def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """One point per occupied voxel of a grid anchored at the origin: the mean of its points.
 
@@ -314,11 +327,7 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     if voxel <= 0 or len(p) == 0:
         return p
-    ijk = np.floor(p / voxel).astype(np.int64) + (1 << 20)  # 21 bits a coordinate: +-10 km at 1 cm
-    if ijk.min() < 0 or ijk.max() >= (1 << 21):
-        raise ValueError(f"points span more than 2**20 voxels of {voxel} m from the origin")
-    keys = (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
-    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    _, inv, counts = np.unique(voxel_keys(p, voxel), return_inverse=True, return_counts=True)
     out = np.stack([np.bincount(inv, weights=p[:, k], minlength=len(counts)) for k in range(3)], axis=1)
     return out / counts[:, None]
 

@@ -18,11 +18,11 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from dsg_env.data.dynthor import DynThorSequence
-from dsg_env.geometry import aabb_from_points, backproject
+from dsg_env.geometry import aabb_from_points
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.semantic_map import resize_frame, resize_mask
-from dsg_env.mapping.support import Support
+from dsg_env.mapping.support import Support, detection_points
 from dsg_env.perception import make_detector
 
 __all__ = ["CEILING_METHODS", "ORACLE_MAP", "oracle_map"]
@@ -32,7 +32,8 @@ CEILING_METHODS: tuple[str, ...] = (ORACLE_MAP,)
 
 
 def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1, width: int = 160,
-               height: int = 120, detector=None, map_config: MapConfig | None = None) -> tuple[SceneGraph, dict[str, np.ndarray], int]:
+               height: int = 120, detector=None,
+               map_config: MapConfig | None = None) -> tuple[SceneGraph, dict[str, np.ndarray], int]:
     """The perfect-association map of ``seq`` after its last stage.
 
     Returns:
@@ -43,7 +44,7 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
     mc = map_config or MapConfig()
     last = len(seq.stages) - 1  # Dyn-THOR relocates objects between the stages: before the last one
     moved_at = {r["objectId"]: last for r in seq.relocations}
-    pts: dict[tuple[str, int], list[np.ndarray]] = defaultdict(list)
+    pts: dict[str, list[tuple[int, np.ndarray]]] = defaultdict(list)  # object id -> (stage, points) per view
     votes: dict[str, Counter] = defaultdict(Counter)
     n = 0
     for k, stage in enumerate(seq.stages):
@@ -51,26 +52,24 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
             n += 1
             dets = det.detect(frame)
             f = resize_frame(frame, width, height)
-            s = mc.seeding
-            in_range = (f.depth >= s.min_depth) & (f.depth <= s.max_depth)  # as the map's supports
             for d in dets:
                 if not d.source_id:
                     continue
-                p = backproject(f.depth, f.K, f.T_wc, mask=resize_mask(d.mask, width, height) & in_range)
+                p = detection_points(f, resize_mask(d.mask, width, height), mc)  # as the map's supports
                 if len(p):
-                    pts[(str(d.source_id), k)].append(p)
+                    pts[str(d.source_id)].append((k, p))
                     votes[str(d.source_id)][d.label] += float(d.score)
     g = SceneGraph(name=f"{ORACLE_MAP}:{seq.name}", meta={"method": ORACLE_MAP, "perception": perception})
     points: dict[str, np.ndarray] = {}
     for oid in sorted(votes):
         first = moved_at.get(oid, 0)  # a moved object: only what was seen after its relocation
-        chunks = [c for (o, k), cs in pts.items() if o == oid and k >= first for c in cs]
+        chunks = [c for k, c in pts[oid] if k >= first]
         if not chunks:
             continue
-        sup = Support(mc.support_voxel, mc.support_vote_voxel)
+        sup = Support.for_map(mc)
         for c in chunks:
             sup.add(c)
-        p = sup.node_points(mc.support_min_votes if len(chunks) >= mc.support_vote_after else 1)
+        p = sup.node_points(mc.support_min_votes, mc.support_vote_after, len(chunks))
         points[oid] = p
         g.add_node(oid, votes[oid].most_common(1)[0][0], state="stable", box=aabb_from_points(p))
     return g, points, n

@@ -89,7 +89,11 @@ def attribute_nodes(
     map instance change detection culled."""
     cfg = config or EvalConfig()
     sim_fn = label_sim or default_label_similarity
-    kept, boxes, _ = predicted_boxes(preds, cfg)
+    if metrics.boxes or not preds:  # the boxes evaluate_nodes cleaned: no second DBSCAN
+        kept = [o for o in preds if o.id in metrics.boxes]
+        boxes = [metrics.boxes[o.id] for o in kept]
+    else:
+        kept, boxes, _ = predicted_boxes(preds, cfg)
     final = [g for g in gts if g.state != "missing"]
     out = NodeAttribution()
     tp_pred = {m.pred_id for m in metrics.matches}

@@ -530,6 +530,7 @@ class NodeMetrics:
     matches: list[NodeMatch] = field(default_factory=list)
     rejected: list[NodeMatch] = field(default_factory=list)
     residuals: list[NodeMatch] = field(default_factory=list)
+    boxes: dict = field(default_factory=dict, repr=False, compare=False)  # pred id -> cleaned box (not saved)
 
     @property
     def precision(self) -> float:
@@ -624,7 +625,7 @@ def evaluate_nodes(
                      for i, j in r_ok]
     return NodeMetrics(tp=len(matches), n_pred=len(kept), n_gt=len(final), n_missing=len(missing),
                        n_residual=len(residuals), n_dropped=len(dropped), matches=matches, rejected=rejected,
-                       residuals=residuals)
+                       residuals=residuals, boxes={o.id: b for o, b in zip(kept, boxes)})
 
 
 # ---------------------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
 from dsg_env.mapping.merge import merge_pairs
 from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
-from dsg_env.mapping.support import Support
+from dsg_env.mapping.support import Support, detection_points
 from dsg_env.perception.detection import Detection, validate_detections
 from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
 
@@ -140,8 +140,7 @@ class SemanticGaussianMap:
             o = self.objects_by_id[obj_id]
             if o.support is None:
                 return np.zeros((0, 3))
-            votes = self.config.support_min_votes if o.n_obs >= self.config.support_vote_after else 1
-            return o.support.node_points(votes)
+            return o.support.node_points(self.config.support_min_votes, self.config.support_vote_after, o.n_obs)
         if self.config.node_points != "gaussians":
             raise ValueError(f"unknown MapConfig.node_points {self.config.node_points!r} (support | gaussians)")
         return self.object_points(obj_id, min_opacity)
@@ -337,14 +336,12 @@ class SemanticGaussianMap:
         o.cloud = np.asarray(pc.voxel_down_sample(self.config.association.point_radius).points)
 
     def _grow_support(self, o: MapObject, f: Frame, mask: np.ndarray) -> None:
-        """Add a detection's back-projected depth (in the seeding depth range) to the object's support."""
-        s = self.config.seeding
-        valid = mask & (f.depth >= s.min_depth) & (f.depth <= s.max_depth)
-        pts = backproject(f.depth, f.K, f.T_wc, mask=valid)
+        """Add a detection's back-projected depth to the object's support."""
+        pts = detection_points(f, mask, self.config)
         if len(pts) == 0:
             return
         if o.support is None:
-            o.support = Support(self.config.support_voxel, self.config.support_vote_voxel)
+            o.support = Support.for_map(self.config)
         o.support.add(pts)
 
     def _update_best_view(self, oid: int, f: Frame, mask: np.ndarray, labels: np.ndarray) -> None:

@@ -21,17 +21,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dsg_env.geometry import voxel_downsample
+from dsg_env.geometry import Frame, backproject, voxel_downsample, voxel_keys
+from dsg_env.mapping.config import MapConfig
 
-__all__ = ["Support", "voxel_keys"]
+__all__ = ["Support", "detection_points"]
 
 _MIN_POINTS = 10  # fewer kept points than this: the votes are not trusted (the evaluation's DBSCAN minimum)
 
 
-def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One int64 key per point: its voxel on a grid anchored at the origin (21 bits a coordinate)."""
-    ijk = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64) + (1 << 20)
-    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+def detection_points(f: Frame, mask: np.ndarray, config: MapConfig) -> np.ndarray:
+    """A detection's masked depth in the seeding depth range, back-projected to world points."""
+    s = config.seeding
+    return backproject(f.depth, f.K, f.T_wc, mask=mask & (f.depth >= s.min_depth) & (f.depth <= s.max_depth))
 
 
 @dataclass
@@ -77,8 +78,15 @@ class Support:
         return np.where(hit & (self.vote_keys[idx] == keys), self.vote_counts[idx], 0) if hit \
             else np.zeros(len(keys), np.int64)
 
-    def node_points(self, min_votes: int) -> np.ndarray:
-        """The points the node is evaluated and reasoned on: voxels with ``min_votes`` votes (see the module)."""
+    @classmethod
+    def for_map(cls, config: MapConfig) -> Support:
+        return cls(config.support_voxel, config.support_vote_voxel)
+
+    def node_points(self, min_votes: int, vote_after: int = 1, n_views: int | None = None) -> np.ndarray:
+        """The points the node is evaluated and reasoned on: voxels with ``min_votes`` votes once the object
+        has ``vote_after`` views (``n_views``; None: always), every voxel before (see the module)."""
+        if n_views is not None and n_views < vote_after:
+            min_votes = 1
         if min_votes <= 1 or len(self.points) == 0:
             return self.points
         keep = self.votes() >= min_votes
