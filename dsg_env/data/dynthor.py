@@ -78,7 +78,7 @@ from pathlib import Path
 import numpy as np
 
 from dsg_env import __version__
-from dsg_env.data.gt_relations import RelationObject, RelationRules, gt_relations
+from dsg_env.data.gt_relations import RelationObject, gt_relations
 from dsg_env.data.io import (
     DataError,
     as_rgb,
@@ -100,6 +100,7 @@ from dsg_env.data.nuisance import (
 from dsg_env.data.trajectory import KeyPose, TrajectoryConfig, TrajectoryPlanner, ViewTarget
 from dsg_env.geometry import AABB, Frame, check_rigid, project, world_to_unity
 from dsg_env.graph import vocab
+from dsg_env.graph.relation_rules import RelationRules
 from dsg_env.graph.scene_graph import APPEARED, MISSING, NODE_STATES, STABLE, SceneGraph
 
 __all__ = [
