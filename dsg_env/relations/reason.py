@@ -7,7 +7,8 @@ decide one relation (or none) per candidate pair, in the vocabulary of :mod:`dsg
 
 - :class:`LLMReasoner`: the paper's method through an OpenAI-compatible chat API; with
   ``visual_context=False`` it gets labels and geometry only (the paper's "w/o visual context").
-- :class:`GeometricReasoner`: the offline default, deterministic rules on the boxes and points.
+- :class:`GeometricReasoner`: the offline default, deterministic rules on the boxes and points: the
+  box predicates of the rule book :mod:`dsg_env.graph.relation_rules` (the ground truth's own).
 
 :func:`reason_relations` is the entry the pipeline calls: candidates -> descriptions -> reasoning.
 """
@@ -23,6 +24,14 @@ from typing import Protocol
 
 import numpy as np
 
+from dsg_env.graph.relation_rules import (
+    RelationRules,
+    box_relation,
+    footprint_area,
+    footprint_overlap,
+    fraction,
+    subject_first,
+)
 from dsg_env.graph.vocab import ABOVE, BELOW, IN, NEXT_TO, NONE, ON, PREDICATES, UNDER, check_predicate
 from dsg_env.relations.candidates import CandidateConfig, CandidatePair, candidate_pairs
 from dsg_env.relations.describe import ObjectDescription, context_box, mask_box
@@ -64,14 +73,20 @@ class Reasoner(Protocol):
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class GeometricConfig:
-    """Thresholds of the geometric rules (metres and fractions; "footprint" = the box's xy rectangle).
+    """Settings of :class:`GeometricReasoner` ("footprint" = the box's xy rectangle).
+
+    The box predicates (``under``, ``above``/``below``, ``next to``) and the contact tolerance are
+    the rule book's (:class:`dsg_env.graph.relation_rules.RelationRules`, the Dyn-THOR ground
+    truth's own thresholds); the other fields are this reasoner's inference of support (``on`` /
+    ``in``), which the ground truth reads from the simulator's parent receptacle, not from boxes.
 
     Attributes:
-        support_gap: vertical tolerance of a contact: ``on`` needs the subject's bottom within it of
-            the object's top face or of object points under the subject; ``above``/``below`` need a
-            vertical gap larger than it ("not touching").
-        min_footprint_overlap: ``on``/``under``: fraction of the subject's footprint over the
-            object's footprint; ``above``/``below``: overlap over the smaller footprint.
+        rules: the rule book's thresholds; ``rules.support_gap`` is also the contact tolerance of
+            the point tests (``on``: the subject's bottom within it of the object's top face or of
+            object points under the subject).
+        min_on_footprint: ``on``: fraction of the subject's footprint over the object's footprint
+            (0.4: the value of the former own copy; on Dyn-THOR's exact meshes every support edge
+            of four scenes of each kind is recovered with it, tests/relations/test_rel_parity.py).
         min_contained: ``in``: fraction of the subject's box volume inside the object's box.
         min_points: a point test (roof, walls, support, floor) holds with at least this many points.
         shrink: the subject's footprint is shrunk by this fraction per side for the roof and floor
@@ -79,56 +94,25 @@ class GeometricConfig:
         min_probe: the footprint probes of the point tests (and the width of the wall sectors) are
             at least this wide (m), centred on the subject, so small subjects still meet enough
             points of a surface sampled every 1-2 cm.
-        floor_tol: ``under``: the subject's bottom within this of the object's bottom (both stand
-            on the same floor, the object reaching down around the subject: legs, sides).
-        min_level_overlap: ``next to``: overlap of the two height intervals over the shorter one.
-        max_side_gap: ``next to``: largest horizontal gap between the footprints.
-        max_side_footprint_overlap: ``next to``: footprints may overlap at most this fraction of the
-            smaller one (side by side, not stacked).
-        max_vertical_gap: ``above``/``below``: largest vertical gap.
         evidence_bonus: confidence added when the context crop of the subject shows the object
             where the predicate puts it (``on``: below; ``under``: above; ``next to``: left/right).
         prune_indirect_support: ``on`` is direct support: drop ``A on C`` when A is on/in some B
             that is (transitively) on/in C (an apple in a bowl on a table is not "on" the table).
     """
 
-    support_gap: float = 0.04
-    min_footprint_overlap: float = 0.4
+    rules: RelationRules = field(default_factory=RelationRules)
+    min_on_footprint: float = 0.4
     min_contained: float = 0.5
     min_points: int = 3
     shrink: float = 0.1
     min_probe: float = 0.08
-    floor_tol: float = 0.04
-    min_level_overlap: float = 0.5
-    max_side_gap: float = 0.15
-    max_side_footprint_overlap: float = 0.2
-    max_vertical_gap: float = 1.0
     evidence_bonus: float = 0.1
     prune_indirect_support: bool = True
 
 
-def _footprint_overlap(a: RelationObject, b: RelationObject) -> float:
-    lo = np.maximum(a.box.min[:2], b.box.min[:2])
-    hi = np.minimum(a.box.max[:2], b.box.max[:2])
-    return float(np.prod(np.clip(hi - lo, 0.0, None)))
-
-
-def _area(o: RelationObject) -> float:
-    return float(np.prod(o.box.size[:2]))
-
-
-def _frac(num: float, den: float) -> float:
-    return num / den if den > 1e-12 else 0.0
-
-
-def _side_gap(a: RelationObject, b: RelationObject) -> float:
-    g = np.maximum(0.0, np.maximum(a.box.min[:2] - b.box.max[:2], b.box.min[:2] - a.box.max[:2]))
-    return float(np.hypot(*g))
-
-
 def _contained(s: RelationObject, o: RelationObject) -> float:
     lo, hi = np.maximum(s.box.min, o.box.min), np.minimum(s.box.max, o.box.max)
-    return _frac(float(np.prod(np.clip(hi - lo, 0.0, None))), s.box.volume)
+    return fraction(float(np.prod(np.clip(hi - lo, 0.0, None))), s.box.volume)
 
 
 _EXPECTED_DIRECTION = {ON: {"below"}, UNDER: {"above"}, ABOVE: {"below"}, BELOW: {"above"},
@@ -138,24 +122,26 @@ _EXPECTED_DIRECTION = {ON: {"below"}, UNDER: {"above"}, ABOVE: {"below"}, BELOW:
 class GeometricReasoner:
     """Deterministic relations from geometry (the offline default).
 
-    Rules for a pair, the smaller object (by box volume) tried as subject first, first match wins.
-    The point tests look at the object's points around the subject: a *roof* (points above the
-    subject over its footprint), a *floor* (points under it), *walls* (points on all four sides above
-    its support level) and a *support* (points at the height of its bottom, under it).
+    The smaller object (by box volume, :func:`~dsg_env.graph.relation_rules.subject_first`) is the
+    subject of the box predicates; support is tried in both directions. First match wins:
 
-    1. ``under``: the subject's footprint lies under the object's (``min_footprint_overlap``), the
-       object reaches down to the subject's level, both bottoms are within ``floor_tol``, there is a
-       roof and no floor (a box under a table).
-    2. ``in``: the subject's box is at least ``min_contained`` inside the object's box, the subject
-       is the smaller, and there is a roof or walls (an apple in a bowl, a book on a shelf level,
-       soap in a bathtub). Without them a contained subject rests on an open inner surface.
-    3. ``on``: the subject's footprint overlaps the object's and its bottom touches (within
-       ``support_gap``) the object's top face, its centre above it, or a support of the object's
-       points (a mug on a table, a pillow on a sofa's seat, a book on a bed).
-    4. ``above`` / ``below``: footprints overlap, a vertical gap in ``(support_gap,
-       max_vertical_gap]``; the smaller object is the subject (a shelf above a counter).
-    5. ``next to``: height intervals overlap (``min_level_overlap``), footprints do not overlap much
-       and are within ``max_side_gap``; the smaller object is the subject (a book next to a lamp).
+    1. ``under`` of the rule book (:func:`~dsg_env.graph.relation_rules.box_relation`), unless the
+       object's points form a *floor* under the subject (then the object holds it: a box in a crate).
+    2. Support, inferred from the object's points around the subject: a *roof* (points above the
+       subject over its footprint), *walls* (points on all four sides above its support level) and
+       a *support* (points at the height of its bottom, under it).
+
+       - ``in``: the subject's box is at least ``min_contained`` inside the object's box, the
+         subject is the smaller, and there is a roof or walls (an apple in a bowl, a book on a
+         shelf level, soap in a bathtub). Without them a contained subject rests on an open inner
+         surface.
+       - ``on``: the subject's footprint overlaps the object's (``min_on_footprint``) and its bottom
+         touches (within ``rules.support_gap``) the object's top face, its centre above it, or a
+         support of the object's points (a mug on a table, a pillow on a sofa's seat).
+    3. The rule book's ``above`` / ``below`` / ``next to``.
+
+    So on the ground truth's boxes the box predicates are the ground truth's own; support is what
+    the ground truth reads from the simulator and this reasoner must infer.
 
     Confidence is ``0.5 + 0.4 * score`` (score: the rule's overlap or containment fraction, for
     ``next to`` one minus the relative gap), plus ``evidence_bonus`` when the subject's context
@@ -189,7 +175,8 @@ class GeometricReasoner:
 
     def _floor(self, s: RelationObject, o: RelationObject) -> bool:
         """Object points under the subject's bottom (+ support_gap), over its (shrunk) footprint."""
-        m = self._in_footprint(s, o, self.config.shrink) & (o.points[:, 2] <= s.box.min[2] + self.config.support_gap)
+        gap = self.config.rules.support_gap
+        m = self._in_footprint(s, o, self.config.shrink) & (o.points[:, 2] <= s.box.min[2] + gap)
         return int(m.sum()) >= self.config.min_points
 
     def _support(self, s: RelationObject, o: RelationObject) -> bool:
@@ -198,20 +185,21 @@ class GeometricReasoner:
         The surface must be above the object's own bottom: two objects standing on the same floor
         do not support each other.
         """
-        c = self.config
-        if s.box.min[2] <= o.box.min[2] + c.support_gap:
+        gap = self.config.rules.support_gap
+        if s.box.min[2] <= o.box.min[2] + gap:
             return False
-        m = self._in_footprint(s, o, 0.0) & (np.abs(o.points[:, 2] - s.box.min[2]) <= c.support_gap)
+        m = self._in_footprint(s, o, 0.0) & (np.abs(o.points[:, 2] - s.box.min[2]) <= gap)
         return int(m.sum()) >= self.config.min_points
 
     def _walled(self, s: RelationObject, o: RelationObject) -> bool:
         """Object points on all four sides of the subject, above its support level (a basin, a bowl)."""
         c = self.config
+        gap = c.rules.support_gap
         p = o.points
         # Walls rise from the support level: look at the lower half of the subject's height (at
         # least 2 x support_gap), so a table top reaching over a tucked-in chair is not a wall.
-        z0 = s.box.min[2] + c.support_gap
-        z1 = min(s.box.min[2] + max(2 * c.support_gap, 0.5 * s.box.size[2]), o.box.max[2])
+        z0 = s.box.min[2] + gap
+        z1 = min(s.box.min[2] + max(2 * gap, 0.5 * s.box.size[2]), o.box.max[2])
         band = (p[:, 2] > z0) & (p[:, 2] <= z1)
         # Each side sector spans the subject's own width along the wall (not beyond, so the arms of
         # an armchair are not taken for a front and a back wall).
@@ -225,16 +213,7 @@ class GeometricReasoner:
                 return False
         return True
 
-    # -- single rules (subject s, object o) ---------------------------------------------------
-    def _under(self, s: RelationObject, o: RelationObject) -> float | None:
-        c = self.config
-        fp = _frac(_footprint_overlap(s, o), _area(s))
-        if fp < c.min_footprint_overlap or o.box.min[2] > s.box.max[2] or s.box.max[2] >= o.box.max[2]:
-            return None
-        if abs(s.box.min[2] - o.box.min[2]) > c.floor_tol:
-            return None
-        return min(fp, 1.0) if self._roof(s, o) and not self._floor(s, o) else None
-
+    # -- support rules (subject s, object o) --------------------------------------------------
     def _in(self, s: RelationObject, o: RelationObject) -> float | None:
         if s.box.volume >= o.box.volume:
             return None
@@ -245,34 +224,25 @@ class GeometricReasoner:
 
     def _on(self, s: RelationObject, o: RelationObject) -> float | None:
         c = self.config
-        fp = _frac(_footprint_overlap(s, o), _area(s))
-        if fp < c.min_footprint_overlap:
+        fp = fraction(footprint_overlap(s.box, o.box), footprint_area(s.box))
+        if fp < c.min_on_footprint:
             return None
-        top_face = abs(s.box.min[2] - o.box.max[2]) <= c.support_gap and s.box.center[2] > o.box.max[2]
+        top_face = abs(s.box.min[2] - o.box.max[2]) <= c.rules.support_gap and s.box.center[2] > o.box.max[2]
         return min(fp, 1.0) if top_face or self._support(s, o) else None
 
     def decide(self, a: RelationObject, b: RelationObject) -> tuple[str, str, str, float] | None:
         """``(subject_id, predicate, object_id, score)`` for two objects, or ``None``."""
-        c = self.config
-        small, large = (a, b) if (a.box.volume, a.object_id) <= (b.box.volume, b.object_id) else (b, a)
-        for rule, pred in ((self._under, UNDER), (self._in, IN), (self._on, ON)):
+        small, large = (a, b) if subject_first(a.box, a.object_id, b.box, b.object_id) else (b, a)
+        box = box_relation(small.box, large.box, self.config.rules)
+        if box is not None and box.predicate == UNDER and not self._floor(small, large):
+            return small.object_id, UNDER, large.object_id, box.strength
+        for rule, pred in ((self._in, IN), (self._on, ON)):
             for s, o in ((small, large), (large, small)):
                 score = rule(s, o)
                 if score is not None:
                     return s.object_id, pred, o.object_id, score
-        fp = _frac(_footprint_overlap(small, large), min(_area(small), _area(large)))
-        gap_up = small.box.min[2] - large.box.max[2]  # small above large
-        gap_down = large.box.min[2] - small.box.max[2]  # small below large
-        if fp >= c.min_footprint_overlap:
-            if c.support_gap < gap_up <= c.max_vertical_gap:
-                return small.object_id, ABOVE, large.object_id, min(fp, 1.0)
-            if c.support_gap < gap_down <= c.max_vertical_gap:
-                return small.object_id, BELOW, large.object_id, min(fp, 1.0)
-        z_ov = min(a.box.max[2], b.box.max[2]) - max(a.box.min[2], b.box.min[2])
-        level = _frac(max(z_ov, 0.0), min(a.box.size[2], b.box.size[2]))
-        gap = _side_gap(a, b)
-        if level >= c.min_level_overlap and fp <= c.max_side_footprint_overlap and gap <= c.max_side_gap:
-            return small.object_id, NEXT_TO, large.object_id, 1.0 - gap / c.max_side_gap if c.max_side_gap > 0 else 1.0
+        if box is not None:
+            return small.object_id, box.predicate, large.object_id, box.strength
         return None
 
     def reason(self, pair, a, b, desc_a=None, desc_b=None) -> Relation | None:
