@@ -19,7 +19,7 @@ import copy
 from dataclasses import dataclass
 
 from dsg_env.geometry import Frame
-from dsg_env.graph import vocab
+from dsg_env.graph.relation_rules import support_predicate
 from dsg_env.graph.scene_graph import SceneGraph
 
 __all__ = ["DSG_SOURCES", "GRAPH_SOURCES", "GraphSource", "ground_truth_graph", "make_graph_source"]
@@ -33,7 +33,8 @@ def ground_truth_graph(sim, moved_ids=(), name: str = "oracle") -> SceneGraph:
 
     Nodes: every non-structural object (label = AI2-THOR type, box = its world AABB), state
     ``appeared`` for ids in ``moved_ids`` and ``stable`` otherwise. Edges: ``in`` / ``on`` from each
-    object to its parent receptacle (when the parent is itself a node; the floor is not).
+    object to its parent receptacle (when the parent is itself a node; the floor is not), the
+    support edges of :func:`dsg_env.data.gt_relations.gt_relations` without its box relations.
     """
     moved = set(moved_ids)
     g = SceneGraph(name=name, meta={"source": name})
@@ -44,7 +45,7 @@ def ground_truth_graph(sim, moved_ids=(), name: str = "oracle") -> SceneGraph:
     for o in objs:
         for p in o.parent_receptacles:
             if p in g and p != o.object_id:
-                g.add_edge(o.object_id, vocab.IN if o.inside else vocab.ON, p, source="gt")
+                g.add_edge(o.object_id, support_predicate(o.inside), p, source="gt")
     return g
 
 
