@@ -16,8 +16,10 @@ test: setup
 test-slow: setup
 	$(PY) -m pytest -q -m slow
 
+# ruff, then the import-layer contract of pyproject.toml (on this checkout's code: PYTHONPATH)
 lint: setup
 	$(VENV)/bin/ruff check dsg_env tasks agents tests benchmarks
+	PYTHONPATH=$(CURDIR) $(VENV)/bin/lint-imports
 
 # re-execute every notebook in place, so they are committed with their outputs and figures; each runs
 # in a scratch folder (the files a notebook writes stay out of the checkout)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from dsg_env.cli_args import input_file, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import input_file, non_negative_int, output_dir, positive_int
 
 __all__ = ["add_parser"]
 

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from dsg_env.cli import main
-from dsg_env.demo import run_demo
+from dsg_env.cli.demo import run_demo
 from dsg_env.graph.scene_graph import SceneGraph
 
 

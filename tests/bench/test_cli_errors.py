@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from dsg_env.cli import main
-from dsg_env.cli_args import _can_write_in
+from dsg_env.cli.args import _can_write_in
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from dsg_env.cli_args import image_size, input_dir, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import image_size, input_dir, non_negative_int, output_dir, positive_int
 
 
 def add_parser(subparsers) -> None:

@@ -18,16 +18,22 @@ import sys
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from dsg_env.cli_args import image_side, input_dir, output_dir, positive_int
-from dsg_env.geometry import Frame
+from dsg_env.cli.args import image_side, input_dir, output_dir, positive_int
+
+if TYPE_CHECKING:
+    from dsg_env.geometry import Frame
 
 
 def add_parser(sub) -> None:
+    sub.add_parser("run", help="run a method on a sequence (dynthor | 3rscan | rgbd), write graphs and map",
+                   formatter_class=argparse.ArgumentDefaultsHelpFormatter, arguments=_arguments)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
     from dsg_env.pipeline import METHODS
 
-    p = sub.add_parser("run", help="run a method on a sequence (dynthor | 3rscan | rgbd), write graphs and map",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--data", required=True, action="append",
                    help="sequence folder (dynthor), dataset root (3rscan), or one folder per stage (rgbd; repeat)")
     p.add_argument("--format", required=True, choices=["dynthor", "3rscan", "rgbd"])

@@ -1,4 +1,4 @@
-"""Perception timings and label-similarity numbers: ``python -m dsg_env.perception.bench``.
+"""Perception timings and label-similarity numbers: ``python benchmarks/perception.py``.
 
 Prints three tables: oracle detection time per frame (clean and noisy, built-in simulator frames
 at 160x120 and 300x300), text-embedding cost (model load, per new label alone and batched, cached

@@ -15,16 +15,17 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
-from dsg_env.cli_args import image_side, int_at_least, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import image_side, int_at_least, non_negative_int, output_dir, positive_int
 
 
 def add_parser(sub) -> None:
+    sub.add_parser("demo", help="DSG on a built-in kitchen: changes, scene graph and figures (offline)",
+                   formatter_class=argparse.ArgumentDefaultsHelpFormatter, arguments=_arguments)
+
+
+def _arguments(p: argparse.ArgumentParser) -> None:
     from dsg_env.pipeline import METHODS
 
-    p = sub.add_parser("demo", help="DSG on a built-in kitchen: changes, scene graph and figures (offline)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--out", default="demo_out", type=output_dir, help="report folder")
     p.add_argument("--seed", type=non_negative_int, default=0, help="Dyn-THOR seed (0 = FloorPlan1, a kitchen)")
     p.add_argument("--keyframes", type=int_at_least(2), default=16, help="keyframes per stage")
@@ -147,6 +148,7 @@ def _figures(out: Path, seq, dsg, graph, best_view) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
+    import numpy as np
     import torch
 
     from dsg_env.sim.builtin.simulator import BuiltinSimulator

@@ -7,15 +7,20 @@ import json
 import sys
 from pathlib import Path
 
-from dsg_env.bench.runner import ALL_METHODS
-from dsg_env.cli_args import image_side, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import image_side, non_negative_int, output_dir, positive_int
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: the paper's Tables I and III on Dyn-THOR")
     bs = p.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
-    d = bs.add_parser("dynthor", help="run methods on a Dyn-THOR dataset, print Tables I and III",
-                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    bs.add_parser("dynthor", help="run methods on a Dyn-THOR dataset, print Tables I and III",
+                  formatter_class=argparse.ArgumentDefaultsHelpFormatter, arguments=_dynthor_arguments)
+    p.set_defaults(func=lambda a: p.print_help() or 0)
+
+
+def _dynthor_arguments(d: argparse.ArgumentParser) -> None:
+    from dsg_env.bench.runner import ALL_METHODS
+
     d.add_argument("--data", required=True, help="Dyn-THOR dataset folder (see `dsg data dynthor`)")
     d.add_argument("--generate", choices=["small", "full", "realistic"], default=None,
                    help="generate (or resume) this preset into --data first")
@@ -34,7 +39,6 @@ def add_parser(sub) -> None:
     d.add_argument("--seed", type=non_negative_int, default=0)
     d.add_argument("--json", action="store_true", help="print Table I/III as JSON instead of text")
     d.set_defaults(func=_dynthor)
-    p.set_defaults(func=lambda a: p.print_help() or 0)
 
 
 def _dynthor(args) -> int:

@@ -6,10 +6,7 @@ import argparse
 import os
 from pathlib import Path
 
-import numpy as np
-
-from dsg_env.cli_args import image_side, non_negative_int, output_file
-from dsg_env.geometry import yaw_pitch_pose
+from dsg_env.cli.args import image_side, non_negative_int, output_file
 
 FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 
@@ -101,6 +98,9 @@ def best_view(sim, target_ids=None, horizons=(15.0, 30.0), n_yaw: int = 12, res:
     ``res x res`` instance render, summed over ``compiled`` scene states (default: the current
     one); instances in ``target_ids`` count 100 times. Returns ``(position [3], yaw_deg, horizon_deg)``.
     """
+    import numpy as np
+
+    from dsg_env.geometry import yaw_pitch_pose
     from dsg_env.sim.builtin.renderer import RenderConfig, Renderer
 
     rc = sim.renderer.config
@@ -141,6 +141,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_relocate(args) -> int:
+    import numpy as np
+
     from dsg_env.sim.builtin.renderer import CompiledScene
     from dsg_env.sim.relocation import relocate_random
     from dsg_env.viz.frames import before_after_figure

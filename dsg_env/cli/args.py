@@ -1,10 +1,11 @@
 """Argument checks shared by every ``dsg`` command: one error line, exit code 2, before any work.
 
-The command modules of every layer (``sim``, ``data``, ``bench``, ``agents``, ...) declare their
-options with these ``type=`` functions, so a bad value is refused by argparse while the command
-line is parsed: a negative seed, a ``1x1`` image, an output path that is a file or lies in a
-read-only folder never reach hours of work. :class:`ArgParser` prints argparse's errors as one
-line. This module imports only the standard library (it sits below every layer that uses it).
+The command modules (``dsg_env.cli.*``, and ``agents.commands`` above them) declare their options
+with these ``type=`` functions, so a bad value is refused by argparse while the command line is
+parsed: a negative seed, a ``1x1`` image, an output path that is a file or lies in a read-only
+folder never reach hours of work. :class:`ArgParser` prints argparse's errors as one line, and
+declares a command's options lazily when they need a heavy import. This module imports only the
+standard library, so that ``dsg --help`` stays fast.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 __all__ = [
@@ -37,7 +37,31 @@ class ArgParser(argparse.ArgumentParser):
     """An ``ArgumentParser`` whose errors are one line on stderr (``prog: error: ...``), exit code 2.
 
     Subparsers made through ``add_subparsers`` inherit the class, so every command gets it.
+    ``arguments=fn`` (e.g. ``sub.add_parser("run", help=..., arguments=fn)``) defers ``fn(parser)``,
+    which adds the options, until the parser parses or prints its help: options whose choices come
+    from a heavy module (the pipeline's method registry) cost nothing to commands that do not use them.
     """
+
+    def __init__(self, *args, arguments=None, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._arguments = arguments
+
+    def _declare(self) -> None:
+        if self._arguments is not None:
+            fn, self._arguments = self._arguments, None
+            fn(self)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._declare()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self._declare()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._declare()
+        return super().format_help()
 
     def error(self, message: str):
         say_error(self.prog, f"{message} (see {self.prog} --help)")
@@ -96,6 +120,8 @@ def image_size(value: str) -> tuple[int, int]:
 def _can_write_in(folder: Path) -> bool:
     """Whether a folder can be created inside ``folder`` (tried, not guessed: root ignores mode bits
     but not a read-only mount)."""
+    import tempfile
+
     try:
         os.rmdir(tempfile.mkdtemp(prefix=".dsg-write-check-", dir=folder))
     except OSError:

@@ -1,40 +1,58 @@
-"""The ``dsg`` command line. Each command group lives in its own module with ``add_parser(subparsers)``."""
+"""The ``dsg`` command line, the top of the ``dsg_env`` stack (nothing in ``dsg_env`` imports it).
+
+Each command group lives in its own module of this package with ``add_parser(subparsers)``. A group
+module imports only the standard library and :mod:`dsg_env.cli.args` when it is imported; the layers
+it drives (torch, open3d, the pipeline) are imported inside its command functions, and options that
+need them (a method registry's names) are declared through ``add_parser(..., arguments=fn)``, run
+when that command is parsed or its help is printed. So ``dsg --help`` and ``dsg --version`` import
+no layer at all.
+"""
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import os
 import sys
 
-from dsg_env.cli_args import ArgParser, say_error
+from dsg_env.cli.args import ArgParser, say_error
 
-# (module, command name). A module that does not exist yet is skipped; any other import error raises.
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+# The command groups, in the order ``dsg --help`` lists them: modules with ``add_parser(subparsers)``.
 COMMANDS: list[str] = [
-    "dsg_env.sim.commands",
-    "dsg_env.data.commands",
-    "dsg_env.run_commands",
-    "dsg_env.bench.commands",
-    "dsg_env.demo",
+    "dsg_env.cli.sim",
+    "dsg_env.cli.data",
+    "dsg_env.cli.run",
+    "dsg_env.cli.bench",
+    "dsg_env.cli.demo",
 ]
+# Command groups of the packages above dsg_env (agents) register through this entry-point group, so
+# dsg_env never imports them; one is loaded only when its command (or the full command list) is needed.
+ENTRY_POINT_GROUP = "dsg_env.commands"
 
 
-def build_parser() -> ArgParser:
+def _command_of(argv: list[str]) -> str | None:
+    """The command named on the line (the first word that is not an option; ``dsg`` has no valued options)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(argv: list[str] | None = None) -> ArgParser:
+    """The ``dsg`` parser. ``argv`` (default ``sys.argv[1:]``) only decides whether the entry-point
+    groups are loaded: not when it names a command of :data:`COMMANDS`, nor for ``--version``."""
     from dsg_env import __version__
 
     parser = ArgParser(prog="dsg", description="dsg-env: dynamic 3D scene graphs (DSG).")
     parser.add_argument("--version", action="version", version=f"dsg-env {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
-        if importlib.util.find_spec(name) is None:
-            continue
         importlib.import_module(name).add_parser(sub)
-    # Command groups of the packages above dsg_env (agents) register through an entry-point group,
-    # so dsg_env never imports them.
-    from importlib.metadata import entry_points
+    argv = sys.argv[1:] if argv is None else argv
+    command = _command_of(argv)
+    if command not in sub.choices and not (command is None and "--version" in argv):
+        from importlib.metadata import entry_points
 
-    for ep in entry_points(group="dsg_env.commands"):
-        ep.load()(sub)
+        for ep in entry_points(group=ENTRY_POINT_GROUP):
+            ep.load()(sub)
     return parser
 
 
@@ -45,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     package) is one line on stderr and exit code 2, never a traceback; any other failure is one line
     and exit code 1. ``DSG_DEBUG=1`` re-raises, with the traceback.
     """
-    parser = build_parser()
+    parser = build_parser(argv)
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # argparse: --help / --version exit 0; its errors printed one line already
@@ -77,7 +95,3 @@ def main(argv: list[str] | None = None) -> int:
             raise
         say_error(prog, f"{type(e).__name__}: {e} (an internal error: DSG_DEBUG=1 shows the traceback)")
         return 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

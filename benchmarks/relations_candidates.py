@@ -1,6 +1,6 @@
 """Timing of candidate generation + geometric reasoning on random furnished rooms.
 
-Run: ``python -m dsg_env.relations.bench [--objects 30 100] [--points 500] [--repeats 5]``.
+Run: ``python benchmarks/relations_candidates.py [--objects 30 100] [--points 500] [--repeats 5]``.
 
 Prints one row per scene size: candidate pairs, relations, the median time of the candidate stage
 and of the geometric reasoner, and, as the reference measured in the same run, the naive approach
