@@ -25,11 +25,13 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass, field
+from copy import deepcopy
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from dsg_env import __version__
+from dsg_env import config as _config
 from dsg_env.change.config import ChangeConfig
 from dsg_env.change.dual_view import ChangeReport, dual_view_update
 from dsg_env.change.dynamicgsg import DynamicGSGConfig, dynamicgsg_update
@@ -37,7 +39,7 @@ from dsg_env.geometry import Frame
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.mapping import MapConfig, SemanticGaussianMap
 from dsg_env.mapping.gaussians import GaussianStore
-from dsg_env.perception import make_detector
+from dsg_env.perception import DETECTOR_PRESETS, OracleConfig, OracleNoiseConfig, make_detector
 from dsg_env.relations.describe import RuleDescriber
 from dsg_env.relations.objects import RelationObject, View
 from dsg_env.relations.reason import GeometricReasoner, RelationConfig, reason_relations
@@ -76,10 +78,31 @@ class DSGConfig:
     relations: RelationConfig = field(default_factory=RelationConfig)
     visual_context: bool = True  # the paper's "w/ visual context" (descriptions given to the reasoner)
     floor_z: float = 0.0
-    seed: int = 0
+    seed: int = 0  # seeds the perception noise (oracle-noisy); 0 is the noise every run had before it did
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return _config.to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DSGConfig:
+        return _config.from_dict(cls, d)
+
+    def validate(self) -> DSGConfig:
+        """This level's rules; :func:`dsg_env.config.validate` checks the whole tree (``DSG`` does)."""
+        if self.method not in METHODS:
+            raise ValueError(f"method: unknown method {self.method!r}; choose one of {sorted(METHODS)}")
+        if self.perception not in DETECTOR_PRESETS:
+            raise ValueError(f"perception: unknown detector {self.perception!r}; choose one of {DETECTOR_PRESETS}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
+        return self
+
+
+def config_detector(config: DSGConfig):
+    """The detector ``config.perception`` names, its noise (``oracle-noisy``) seeded by ``config.seed``."""
+    if config.perception in ("oracle", "oracle-noisy"):
+        return make_detector(config.perception, OracleConfig(noise=OracleNoiseConfig(seed=config.seed)))
+    return make_detector(config.perception)
 
 
 @dataclass
@@ -99,13 +122,15 @@ class DSG:
     """The dynamic scene graph builder (see the module docstring)."""
 
     def __init__(self, config: DSGConfig | None = None, detector=None, reasoner=None, describer=None):
-        self.config = config or DSGConfig()
+        # a copy: the method's overrides below never reach the caller's config (or another DSG built from it)
+        self.config = deepcopy(config) if config is not None else DSGConfig()
         if self.config.method not in METHODS:
             raise ValueError(f"unknown method {self.config.method!r}; choose one of {sorted(METHODS)}")
         self.spec = METHODS[self.config.method]
         self.config.map.association.mode = self.spec.association
+        _config.validate(self.config)
         self.map = SemanticGaussianMap(self.config.map)
-        self.detector = detector if detector is not None else make_detector(self.config.perception)
+        self.detector = detector if detector is not None else config_detector(self.config)
         self.reasoner = reasoner if reasoner is not None else GeometricReasoner()
         self.describer = describer if describer is not None else RuleDescriber()
         self.historical: GaussianStore | None = None

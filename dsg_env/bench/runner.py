@@ -32,10 +32,11 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from dsg_env import __version__
+from dsg_env import config as _config
 from dsg_env.bench.ceiling import CEILING_METHODS, ORACLE_MAP, oracle_map
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence
 from dsg_env.data.io import read_json, write_json_atomic
@@ -43,7 +44,7 @@ from dsg_env.eval.attribution import attribute_nodes
 from dsg_env.eval.config import EvalConfig
 from dsg_env.eval.edges import evaluate_edges
 from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
-from dsg_env.pipeline import DSG, METHODS, DSGConfig
+from dsg_env.pipeline import DSG, METHODS, DSGConfig, config_detector
 
 #: The paper's five rows, then the ``oracle-map`` ceiling (an upper bound printed beside them).
 ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg", ORACLE_MAP)
@@ -94,7 +95,7 @@ class BenchConfig:
         return self
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return _config.to_dict(self)
 
     def dsg_config(self, method: str) -> DSGConfig:
         cfg = DSGConfig(method=method, perception=self.perception, seed=self.seed)
@@ -110,6 +111,8 @@ class BenchConfig:
             d.pop(k)
         d["dsg"] = self.dsg_config(method).to_dict()
         d["version"] = __version__
+        if self.perception == "oracle-noisy" and self.seed:  # results cached before the seed reached the noise
+            d["noise_seed"] = self.seed
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -143,7 +146,8 @@ def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
     seq = DynThorSequence(seq_root)
     dcfg = cfg.dsg_config("dsg")
     t0 = time.perf_counter()
-    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height, map_config=dcfg.map)
+    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height,
+                                  detector=config_detector(dcfg), map_config=dcfg.map)
     t_map = time.perf_counter() - t0
     # the same geometric reasoner on perfect nodes: Table III's ceiling
     objs = [RelationObject(nd.id, nd.label, points[nd.id], nd.box, None) for nd in graph.nodes()]

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
+
+from dsg_env import config as _config
 
 
 @dataclass
@@ -34,6 +36,14 @@ class CurrentViewConfig:
     vanished_fraction: float = 0.5  # optimised mask under this fraction of the historical one: "vanished"
     mask_threshold: float = 0.3  # a pixel is in the rendered object mask m_hat when its composited weight >= this
 
+    def validate(self) -> CurrentViewConfig:
+        for name in ("tau_high", "tau_low", "min_in_frustum", "min_mask_fraction", "max_occluded",
+                     "vanished_fraction", "mask_threshold"):
+            _config.check_range(self, name, 0.0, 1.0)
+        _config.check_range(self, "occlusion_margin", 0.0)
+        _config.check_below(self, "tau_low", "tau_high")  # Eq. 6: Missing at <= tau_low, Stable at >= tau_high
+        return self
+
 
 @dataclass
 class OptimalViewConfig:
@@ -59,6 +69,18 @@ class OptimalViewConfig:
     min_clearance: float = 0.25  # metres from the nearest mapped Gaussian (free space, not in a wall)
     max_travel: float = 2.0  # metres from the current camera
 
+    def validate(self) -> OptimalViewConfig:
+        for name in ("alpha", "refine_lr_scale", "min_clearance", "max_travel", "lr_translation", "lr_rotation"):
+            _config.check_range(self, name, 0.0)
+        _config.check_range(self, "delta", 1e-12)  # Eq. 11 divides by it
+        _config.check_range(self, "render_scale", 1e-3, 1.0)
+        _config.check_range(self, "max_pitch_deg", 0.0, 90.0)
+        _config.check_below(self, "min_height", "max_height")
+        if self.iterations < 0 or self.refine_iterations < 0:
+            raise ValueError(f"iterations and refine_iterations must be >= 0, got {self.iterations}, "
+                             f"{self.refine_iterations}")
+        return self
+
 
 @dataclass
 class ChangeConfig:
@@ -66,4 +88,4 @@ class ChangeConfig:
     optimal: OptimalViewConfig = field(default_factory=OptimalViewConfig)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return _config.to_dict(self)

@@ -9,7 +9,9 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
+
+from dsg_env import config as _config
 
 __all__ = ["ALL_NOISE_POLICIES", "DBSCAN_BACKENDS", "EvalConfig", "NODE_AGGREGATIONS"]
 
@@ -81,12 +83,9 @@ class EvalConfig:
 
     def to_dict(self) -> dict:
         """Plain dict for ``results.json``."""
-        return asdict(self)
+        return _config.to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> EvalConfig:
         """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
-        unknown = set(d) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"unknown EvalConfig keys: {sorted(unknown)}")
-        return cls(**d)
+        return _config.from_dict(cls, d)

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
+
+from dsg_env import config as _config
+
+ASSOCIATION_MODES = ("mask", "points")
 
 
 @dataclass
@@ -22,6 +26,15 @@ class AssociationConfig:
     mode: str = "mask"  # "mask": rendered-mask IoU (DSG, Eq. 1); "points": 3D point overlap (ConceptGraphs)
     point_radius: float = 0.025  # ConceptGraphs: a point overlaps when within 2.5 cm
     rendered_mask_threshold: float = 0.5  # a pixel belongs to an object's rendered mask above this weight
+
+    def validate(self) -> AssociationConfig:
+        _config.check_range(self, "score_threshold", 0.0, 2.0)  # Eq. 3: s = s_geometry + s_semantic in [0, 2]
+        _config.check_range(self, "min_geometry", 0.0, 1.0)  # an IoU (Eq. 1)
+        _config.check_range(self, "rendered_mask_threshold", 0.0, 1.0)
+        _config.check_range(self, "point_radius", 0.0)
+        if self.mode not in ASSOCIATION_MODES:
+            raise ValueError(f"mode must be one of {ASSOCIATION_MODES}, got {self.mode!r}")
+        return self
 
 
 @dataclass
@@ -92,6 +105,12 @@ class MergeConfig:
     radius: float = 0.05
     every: int = 1  # keyframes between merge passes
 
+    def validate(self) -> MergeConfig:
+        _config.check_range(self, "overlap", 0.0, 1.0)
+        _config.check_range(self, "semantic", -1.0, 1.0)  # a cosine similarity
+        _config.check_range(self, "radius", 0.0)
+        return self
+
 
 @dataclass
 class MapConfig:
@@ -125,16 +144,8 @@ class MapConfig:
     seed: int = 0
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        return _config.to_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> MapConfig:
-        d = dict(d)
-        return cls(
-            association=AssociationConfig(**d.pop("association", {})),
-            seeding=SeedingConfig(**d.pop("seeding", {})),
-            optim=OptimConfig(**d.pop("optim", {})),
-            prune=PruneConfig(**d.pop("prune", {})),
-            merge=MergeConfig(**d.pop("merge", {})),
-            **d,
-        )
+        return _config.from_dict(cls, d)

@@ -1,0 +1,128 @@
+"""Configuration: one to_dict / from_dict / validate for every ``*Config``; DSG copies its config;
+``DSGConfig.seed`` reaches the perception noise."""
+
+import dataclasses
+import importlib
+import json
+import pkgutil
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import dsg_env
+from dsg_env.bench.runner import BenchConfig
+from dsg_env.change.config import ChangeConfig, CurrentViewConfig, OptimalViewConfig
+from dsg_env.config import from_dict, to_dict, validate
+from dsg_env.eval.config import EvalConfig
+from dsg_env.mapping.config import AssociationConfig, MapConfig
+from dsg_env.perception import make_detector
+from dsg_env.pipeline import DSG, DSGConfig, config_detector
+
+
+def _config_classes() -> list[type]:
+    out = {}
+    for m in pkgutil.walk_packages(dsg_env.__path__, "dsg_env."):
+        if m.name.startswith("dsg_env.cli") or m.name.endswith("_gsplat"):
+            continue
+        mod = importlib.import_module(m.name)
+        for v in vars(mod).values():
+            if (isinstance(v, type) and dataclasses.is_dataclass(v) and v.__name__.endswith("Config")
+                    and v.__module__ == mod.__name__):
+                out[f"{v.__module__}.{v.__qualname__}"] = v
+    return [out[k] for k in sorted(out)]
+
+
+CONFIGS = _config_classes()
+
+
+def test_every_config_class_is_found():
+    names = {c.__name__ for c in CONFIGS}
+    assert len(CONFIGS) >= 30 and {"DSGConfig", "MapConfig", "OracleConfig", "DynThorConfig", "BenchConfig"} <= names
+
+
+@pytest.mark.parametrize("cls", CONFIGS, ids=lambda c: c.__name__)
+def test_config_round_trip_through_json(cls):
+    c = cls()
+    d = json.loads(json.dumps(to_dict(c)))  # JSON-native: what results.json and manifests hold
+    assert from_dict(cls, d) == c
+    assert to_dict(from_dict(cls, d)) == d
+
+
+def test_round_trip_keeps_non_default_nested_values():
+    c = DSGConfig(method="conceptgraphs", perception="oracle-noisy", seed=7)
+    c.map.optim.iterations = 3
+    c.change.current.tau_low = 0.2
+    d = json.loads(json.dumps(c.to_dict()))
+    back = DSGConfig.from_dict(d)
+    assert back == c and back.map.optim.iterations == 3 and back.change.current.tau_low == 0.2
+    assert DSGConfig.from_dict({"map": {"optim": {"iterations": 4}}}).map.optim.iterations == 4  # partial: defaults
+
+
+def test_from_dict_names_unknown_keys_and_bad_types():
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.optim: unknown OptimConfig keys \['iters'\]"):
+        DSGConfig.from_dict({"map": {"optim": {"iters": 3}}})
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.width: expected int"):
+        DSGConfig.from_dict({"map": {"width": "wide"}})
+
+
+def test_out_of_range_thresholds_raise_naming_the_field():
+    bad_tau = DSGConfig(change=ChangeConfig(current=CurrentViewConfig(tau_low=0.95, tau_high=0.9)))
+    with pytest.raises(ValueError, match=r"DSGConfig\.change\.current: tau_low \(0\.95\) must be < tau_high"):
+        validate(bad_tau)
+    with pytest.raises(ValueError, match=r"change\.current: tau_high must be in \[0\.0, 1\.0\]"):
+        validate(DSGConfig(change=ChangeConfig(current=CurrentViewConfig(tau_high=1.5))))
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.association: min_geometry must be in \[0\.0, 1\.0\]"):
+        validate(DSGConfig(map=MapConfig(association=AssociationConfig(min_geometry=-0.1))))
+    with pytest.raises(ValueError, match="iou_threshold must be in"):
+        EvalConfig(iou_threshold=-0.3)
+    with pytest.raises(ValueError, match=r"change\.optimal: min_height .* must be < max_height"):
+        validate(DSGConfig(change=ChangeConfig(optimal=OptimalViewConfig(min_height=2.5))))
+    with pytest.raises(ValueError, match="tau_low"):  # DSG validates the tree it is given
+        DSG(bad_tau, detector=object())
+    with pytest.raises(ValueError, match="tau_low"):
+        DSGConfig.from_dict({"change": {"current": {"tau_low": 0.95}}})
+    assert validate(DSGConfig()) == DSGConfig()  # the defaults are valid
+
+
+def test_building_a_second_dsg_never_changes_the_first():
+    cfg = DSGConfig()
+    a = DSG(replace(cfg, method="conceptgraphs"), detector=object())
+    assert a.config.map.association.mode == "points"
+    b = DSG(cfg, detector=object())
+    assert a.config.map.association.mode == "points" and b.config.map.association.mode == "mask"
+    assert cfg == DSGConfig()  # the caller's config is never written
+    cfg.map.optim.iterations = 1
+    assert a.config.map.optim.iterations == b.config.map.optim.iterations == 10
+
+
+@pytest.fixture(scope="module")
+def frames():
+    from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
+
+    sim = BuiltinSimulator(BuiltinConfig(width=96, height=72, shadows=False))
+    out = [sim.reset("FloorPlan1", seed=0)]
+    for a in ("RotateRight", "RotateRight", "MoveAhead"):
+        out.append(sim.step(action=a).frame)
+    return out
+
+
+def _detection_bytes(detector, frames) -> bytes:
+    parts = []
+    for f in frames:
+        for d in detector.detect(f):
+            parts += [d.label.encode(), np.packbits(d.mask).tobytes(), np.float32(d.score).tobytes(),
+                      np.asarray(d.feature, np.float32).tobytes()]
+    return b"".join(parts)
+
+
+def test_dsg_seed_reaches_the_perception_noise(frames):
+    def run(seed):
+        return _detection_bytes(DSG(DSGConfig(perception="oracle-noisy", seed=seed)).detector, frames)
+
+    assert run(1) == run(1)  # equal seeds: equal bytes
+    assert run(1) != run(2)  # different seeds: different noisy runs
+    # the default seed gives the noise every run had before the seed reached it
+    assert run(0) == _detection_bytes(make_detector("oracle-noisy"), frames)
+    # the benchmark's seed is the one its methods (and the oracle-map ceiling) get
+    assert config_detector(BenchConfig(perception="oracle-noisy", seed=3).dsg_config("dsg")).config.noise.seed == 3
