@@ -7,7 +7,8 @@ data by the field types (lists back to tuples where the field is a tuple), refus
 naming them, and validates the result. :func:`validate` walks a tree of configurations and runs
 each one's own ``validate()`` (the classes state their rules there; a ``__post_init__`` check runs
 when the dataclass is built), so an error names the field by its dotted path from the root, e.g.
-``DSGConfig.change.current: tau_low (0.95) must be < tau_high (0.9)``.
+``DSGConfig.change.current: tau_low (0.95) must be < tau_high (0.9)``. :func:`override` applies
+dotted assignments (``map.optim.iterations=20``, the command line's ``--set``) to a copy.
 
 This module imports only the standard library (the bottom layer, beside ``geometry`` and ``io``).
 """
@@ -15,12 +16,14 @@ This module imports only the standard library (the bottom layer, beside ``geomet
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
-__all__ = ["check_below", "check_range", "from_dict", "to_dict", "validate"]
+__all__ = ["check_below", "check_range", "from_dict", "override", "to_dict", "validate"]
 
 C = TypeVar("C")
 
@@ -144,3 +147,45 @@ def check_below(config, low: str, high: str) -> None:
     a, b = getattr(config, low), getattr(config, high)
     if not a < b:
         raise ValueError(f"{low} ({a!r}) must be < {high} ({b!r})")
+
+
+def _set(node, keys: list[str], raw: str, where: str):
+    """A copy of ``node`` with the field at the dotted ``keys`` set from the text ``raw``."""
+    name = keys[0]
+    names = [f.name for f in dataclasses.fields(node) if f.init]
+    if name not in names:
+        raise ValueError(f"{where}: no field {name!r}; {type(node).__name__} has {', '.join(names)}")
+    if len(keys) > 1:
+        child = getattr(node, name)
+        if not (dataclasses.is_dataclass(child) and not isinstance(child, type)):
+            raise ValueError(f"{where}.{name} is a {type(child).__name__}, not a configuration with fields")
+        return dataclasses.replace(node, **{name: _set(child, keys[1:], raw, f"{where}.{name}")})
+    tp, where = typing.get_type_hints(type(node))[name], f"{where}.{name}"
+    try:
+        parsed = json.loads(raw)
+    except json.JSONDecodeError:  # not JSON: the text itself (a string field)
+        return dataclasses.replace(node, **{name: _convert(tp, raw, where)})
+    try:
+        value = _convert(tp, parsed, where)
+    except ValueError as e:  # JSON of another type (e.g. a string field given "5"): the text itself
+        try:
+            value = _convert(tp, raw, where)
+        except ValueError:
+            raise e from None
+    return dataclasses.replace(node, **{name: value})
+
+
+def override(config: C, assignments: Iterable[str]) -> C:
+    """A copy of ``config`` with each ``"dotted.path=VALUE"`` applied in order, validated.
+
+    ``VALUE`` is JSON (``20``, ``0.5``, ``true``, ``[1, 2]``, ``{"iterations": 5}``) or, for a
+    string field, plain text (``map.device=cuda``). An unknown path or a value of the wrong type is a
+    ``ValueError`` naming the field.
+    """
+    for a in assignments:
+        path, sep, raw = str(a).partition("=")
+        keys = [k.strip() for k in path.split(".")]
+        if not sep or not all(keys):
+            raise ValueError(f"--set {a!r}: expected PATH=VALUE, e.g. map.optim.iterations=20")
+        config = _set(config, keys, raw.strip(), type(config).__name__)
+    return validate(config)

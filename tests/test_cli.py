@@ -73,3 +73,18 @@ def test_python_dash_m_runs_the_cli():
     p = subprocess.run([sys.executable, "-m", "dsg_env.cli", "--version"], capture_output=True, text=True, env=env,
                        timeout=120)
     assert p.returncode == 0 and p.stdout.strip() == f"dsg-env {__version__}"
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--format", "dynthor", "--data", "nope"],
+    ["bench", "dynthor", "--data", "nope"],
+    ["demo"],
+])
+def test_bad_config_overrides_are_one_line_before_any_work(argv, tmp_path, capsys):
+    out = tmp_path / "out"
+    for bad, says in ((["--set", "map.optim.iterationz=3"], "no field 'iterationz'"),
+                      (["--set", "map.optim.iterations"], "expected PATH=VALUE")):
+        assert main([*argv, "--out", str(out), *bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0] and "Traceback" not in err[0], err
+    assert not out.exists()

@@ -13,7 +13,7 @@ import pytest
 import dsg_env
 from dsg_env.bench.runner import BenchConfig
 from dsg_env.change.config import ChangeConfig, CurrentViewConfig, OptimalViewConfig
-from dsg_env.config import from_dict, to_dict, validate
+from dsg_env.config import from_dict, override, to_dict, validate
 from dsg_env.eval.config import EvalConfig
 from dsg_env.mapping.config import AssociationConfig, MapConfig
 from dsg_env.perception import make_detector
@@ -126,3 +126,34 @@ def test_dsg_seed_reaches_the_perception_noise(frames):
     assert run(0) == _detection_bytes(make_detector("oracle-noisy"), frames)
     # the benchmark's seed is the one its methods (and the oracle-map ceiling) get
     assert config_detector(BenchConfig(perception="oracle-noisy", seed=3).dsg_config("dsg")).config.noise.seed == 3
+
+
+def test_dotted_overrides_copy_convert_and_name_the_field():
+    cfg = DSGConfig()
+    new = override(cfg, ["map.optim.iterations=20", "map.device=cuda", "change.current.tau_low=0.25",
+                         "visual_context=false", "relations.candidates={}"])
+    assert (new.map.optim.iterations, new.map.device, new.change.current.tau_low, new.visual_context) == \
+        (20, "cuda", 0.25, False)
+    assert cfg == DSGConfig()  # a copy
+    assert override(cfg, []) == cfg
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.optim: no field 'iterationz'; OptimConfig has iterations"):
+        override(cfg, ["map.optim.iterationz=3"])
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.optim\.iterations: expected int, got 'many'"):
+        override(cfg, ["map.optim.iterations=many"])
+    with pytest.raises(ValueError, match=r"DSGConfig\.map\.width is a int, not a configuration"):
+        override(cfg, ["map.width.x=3"])
+    with pytest.raises(ValueError, match="expected PATH=VALUE"):
+        override(cfg, ["map.optim.iterations"])
+    with pytest.raises(ValueError, match=r"change\.current: tau_low \(0\.95\) must be < tau_high"):
+        override(cfg, ["change.current.tau_low=0.95"])
+
+
+def test_bench_overrides_reach_every_method_and_its_cache_key():
+    b = BenchConfig(overrides=["map.optim.iterations=3"])
+    assert b.dsg_config("dynamicgsg").map.optim.iterations == 3
+    assert b.dsg_config("dsg") == BenchConfig(map_iterations=3).dsg_config("dsg")
+    assert b.task_hash("dsg") != BenchConfig().task_hash("dsg")  # the resolved config is in the cache key
+    with pytest.raises(ValueError, match="--methods"):
+        BenchConfig(overrides=["method=dsg"]).validate()
+    with pytest.raises(ValueError, match="iterationz"):
+        BenchConfig(overrides=["map.optim.iterationz=3"]).validate()

@@ -67,6 +67,8 @@ class BenchConfig:
         split: ``train`` | ``test`` | None (all).
         seed: seed of every random choice (perception noise, the map).
         eval: thresholds of the metrics (the paper's defaults).
+        overrides: ``dotted.path=VALUE`` assignments to every method's ``DSGConfig``, applied last
+            (:func:`dsg_env.config.override`; the CLI's ``--set``).
     """
 
     methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
@@ -81,6 +83,7 @@ class BenchConfig:
     split: str | None = None
     seed: int = 0
     eval: EvalConfig = field(default_factory=EvalConfig)
+    overrides: list[str] = field(default_factory=list)
 
     def validate(self) -> BenchConfig:
         unknown = [m for m in self.methods if m not in METHODS and m not in CEILING_METHODS]
@@ -92,6 +95,11 @@ class BenchConfig:
             raise ValueError(f"stride must be >= 1, got {self.stride}")
         if self.map_iterations is not None and int(self.map_iterations) < 0:
             raise ValueError(f"map iterations per keyframe (--iterations) must be >= 0, got {self.map_iterations}")
+        if any(str(a).partition("=")[0].strip() == "method" for a in self.overrides):
+            raise ValueError("--set method=...: the benchmark sets each task's method; choose them with --methods")
+        for m in self.methods:  # a bad assignment names its field here, before any task runs
+            if m in METHODS:
+                self.dsg_config(m)
         return self
 
     def to_dict(self) -> dict:
@@ -102,12 +110,12 @@ class BenchConfig:
         cfg.map.width, cfg.map.height, cfg.map.seed = self.width, self.height, self.seed
         if self.map_iterations is not None:
             cfg.map.optim.iterations = int(self.map_iterations)
-        return cfg
+        return _config.override(cfg, self.overrides) if self.overrides else cfg
 
     def task_hash(self, method: str) -> str:
         """Hash of everything that determines one task's result (not the method list or the workers)."""
         d = self.to_dict()
-        for k in ("methods", "sequences", "split"):
+        for k in ("methods", "sequences", "split", "overrides"):  # overrides: their effect is in d["dsg"]
             d.pop(k)
         d["dsg"] = self.dsg_config(method).to_dict()
         d["version"] = __version__

@@ -18,6 +18,8 @@ from pathlib import Path
 __all__ = [
     "MIN_IMAGE_SIDE",
     "ArgParser",
+    "add_config_overrides",
+    "assignment",
     "image_side",
     "image_size",
     "input_dir",
@@ -189,3 +191,18 @@ def input_file(value: str) -> Path:
     if p.is_dir():
         raise argparse.ArgumentTypeError(f"{p} is a folder, not a file")
     return p
+
+
+def assignment(value: str) -> str:
+    """A ``--set`` item: ``dotted.path=VALUE`` (the path is checked against the configuration by the command)."""
+    path, sep, _ = value.partition("=")
+    if not sep or not all(k.strip() for k in path.split(".")):
+        raise argparse.ArgumentTypeError(f"expected PATH=VALUE, e.g. map.optim.iterations=20, got {value!r}")
+    return value
+
+
+def add_config_overrides(p: argparse.ArgumentParser) -> None:
+    """``--set PATH=VALUE`` (repeatable): a field of the run's ``DSGConfig`` by its dotted path."""
+    p.add_argument("--set", dest="overrides", action="append", default=[], type=assignment, metavar="PATH=VALUE",
+                   help="set a DSGConfig field by its dotted path, e.g. --set map.optim.iterations=20 "
+                        "(VALUE is JSON or text; repeatable; checked before any work)")

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from dsg_env.cli.args import image_side, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import add_config_overrides, image_side, non_negative_int, output_dir, positive_int
 
 
 def add_parser(sub) -> None:
@@ -38,6 +38,7 @@ def _dynthor_arguments(d: argparse.ArgumentParser) -> None:
     d.add_argument("--no-novisual", action="store_true", help="skip the w/o visual context edge ablation")
     d.add_argument("--seed", type=non_negative_int, default=0)
     d.add_argument("--json", action="store_true", help="print Table I/III as JSON instead of text")
+    add_config_overrides(d)
     d.set_defaults(func=_dynthor)
 
 
@@ -51,7 +52,7 @@ def _dynthor(args) -> int:
                       width=args.width, height=args.height, map_iterations=args.iterations,
                       sequences=[q.strip() for q in args.sequences.split(",") if q.strip()] or None
                       if args.sequences else None, split=args.split,
-                      seed=args.seed)
+                      seed=args.seed, overrides=list(args.overrides))
     cfg.validate()  # a ValueError is the CLI's one-line error
     if args.generate:
         from dsg_env.data.dynthor import GenerationError, generate_dataset, preset_config

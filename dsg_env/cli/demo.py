@@ -15,7 +15,14 @@ import argparse
 import time
 from pathlib import Path
 
-from dsg_env.cli.args import image_side, int_at_least, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import (
+    add_config_overrides,
+    image_side,
+    int_at_least,
+    non_negative_int,
+    output_dir,
+    positive_int,
+)
 
 
 def add_parser(sub) -> None:
@@ -33,6 +40,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="dsg", choices=sorted(METHODS), help="method of the pipeline registry")
     p.add_argument("--width", type=image_side, default=160)
     p.add_argument("--height", type=image_side, default=120)
+    add_config_overrides(p)
     p.set_defaults(func=_demo)
 
 
@@ -41,23 +49,28 @@ def _demo(args) -> int:
 
     try:
         run_demo(Path(args.out), seed=args.seed, keyframes=args.keyframes, relocated=args.relocated,
-                 method=args.method, width=args.width, height=args.height)
+                 method=args.method, width=args.width, height=args.height, overrides=args.overrides)
     except GenerationError as e:  # e.g. an image too small to see the relocated objects
         raise SystemExit(f"{e} (try a larger --width/--height or another --seed)") from e
     return 0
 
 
 def run_demo(out: Path, seed: int = 0, keyframes: int = 16, relocated: int = 3, method: str = "dsg",
-             width: int = 160, height: int = 120, progress: bool = True, log=print) -> dict:
-    """Run the demo into ``out``; returns the summary written to ``summary.json``."""
+             width: int = 160, height: int = 120, progress: bool = True, log=print, overrides=()) -> dict:
+    """Run the demo into ``out``; returns the summary written to ``summary.json``. ``overrides``:
+    ``dotted.path=VALUE`` assignments to the ``DSGConfig`` (:func:`dsg_env.config.override`)."""
     from tqdm.auto import tqdm
 
+    from dsg_env.config import override
     from dsg_env.data.dynthor import DynThorSequence, generate_sequence, preset_config, sequence_name
     from dsg_env.data.io import write_json_atomic
     from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
     from dsg_env.pipeline import DSG, DSGConfig
 
     t0 = time.perf_counter()
+    dcfg = DSGConfig(method=method)
+    dcfg.map.width, dcfg.map.height = width, height
+    dcfg = override(dcfg, overrides)  # a bad assignment fails here, before the generation
     out.mkdir(parents=True, exist_ok=True)
     cfg = preset_config("small", num_sequences=1, min_relocated=min(2, relocated), max_relocated=relocated,
                         trajectory={"keyframes": keyframes}, width=width, height=height)
@@ -68,8 +81,6 @@ def run_demo(out: Path, seed: int = 0, keyframes: int = 16, relocated: int = 3, 
         f"{r['objectType']} {r['fromReceptacle'].split('|')[0]} -> {r['toReceptacle'].split('|')[0]}"
         for r in seq.relocations))
 
-    dcfg = DSGConfig(method=method)
-    dcfg.map.width, dcfg.map.height = width, height
     dsg = DSG(dcfg)
     best_view = None  # (uncertain-object count, stage-2 keyframe, ChangeReport) with an optimal viewpoint
     for k, stage in enumerate(seq.stages):

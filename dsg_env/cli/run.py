@@ -20,7 +20,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from dsg_env.cli.args import image_side, input_dir, output_dir, positive_int
+from dsg_env.cli.args import add_config_overrides, image_side, input_dir, output_dir, positive_int
 
 if TYPE_CHECKING:
     from dsg_env.geometry import Frame
@@ -47,6 +47,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=image_side, default=120)
     p.add_argument("--resume-map", default=None, type=input_dir, help="a map folder saved by an earlier run: continue from it")
     p.add_argument("--no-relations", action="store_true", help="skip relation reasoning")
+    add_config_overrides(p)
     p.set_defaults(func=_run)
 
 
@@ -170,13 +171,15 @@ def node_metrics_line(nm: dict) -> str:
 
 
 def _run(args) -> int:
+    from dsg_env.config import override
     from dsg_env.pipeline import DSG, DSGConfig
 
     cfg = DSGConfig(method=args.method, perception=args.perception)
     cfg.map.width, cfg.map.height = args.width, args.height
+    cfg = override(cfg, args.overrides)  # a bad --set is the CLI's one-line error, before any work
     # unreadable data (ValueError, DataError, OSError) is the CLI's one-line error, before any work
     stages = stages_of(args.format, args.data, args.rescan, args.stride)
-    stages = [(n, _checked(fr, args.perception)) for n, fr in stages]
+    stages = [(n, _checked(fr, cfg.perception)) for n, fr in stages]
     evaluate = ground_truth_of(args.format, args.data)
     dsg = DSG(cfg)
     if args.resume_map:

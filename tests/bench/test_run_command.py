@@ -26,8 +26,11 @@ def test_dsg_run_writes_stage_graphs_changes_and_the_map(tiny_data, tmp_path, ca
 
     # a user's second visit on the saved map: the map continues as the next stage
     rc = main(["run", "--format", "dynthor", "--data", str(seq), "--method", "dsg", "--out", str(tmp_path / "r2"),
-               "--width", "96", "--height", "72", "--resume-map", str(out / "map"), "--no-relations"])
+               "--width", "96", "--height", "72", "--resume-map", str(out / "map"), "--no-relations",
+               "--set", "map.optim.iterations=2"])
     assert rc == 0 and load_map(tmp_path / "r2" / "map").stage == 3
+    cfg = json.loads((tmp_path / "r2" / "run.json").read_text())["run_info"]["config"]  # --set is recorded
+    assert cfg["map"]["optim"]["iterations"] == 2 and cfg["map"]["width"] == 96
 
 
 def test_dsg_run_rejects_bad_input(tmp_path, capsys):
