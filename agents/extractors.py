@@ -5,8 +5,8 @@
 ``edge_type``, ``edge_mask``), the ``goal`` (one-hot after SB3's preprocessing), the ``pose`` and the
 ``depth`` image:
 
-1. node input = node features + "is the goal category" (the node's category one-hot dotted with the
-   goal one-hot), through an MLP;
+1. node features (their ``goal`` column already marks the target category's nodes, see
+   ``env.unwrapped.node_feature_names``) through an MLP;
 2. ``rounds`` of masked message passing: a message per edge ``W [h_src ; e_type]`` summed into its
    object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
 3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
@@ -54,11 +54,9 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             raise TypeError(f"observation 'goal' must be Discrete, got {sp['goal']}")
         self.n_goal = int(sp["goal"].n)
         feat_dim = int(sp["node_feats"].shape[-1])
-        if feat_dim < self.n_goal:
-            raise ValueError(f"node_feats has {feat_dim} features, fewer than the {self.n_goal} goal categories")
         self.n_edge_types = int(sp["edge_type"].high.max()) + 1 if sp["edge_type"].high.size else len(vocab.PREDICATES)
         self.rounds = int(rounds)
-        self.node_in = nn.Sequential(nn.Linear(feat_dim + 1, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.node_in = nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
         self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
         self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU()) for _ in range(self.rounds)])
@@ -88,8 +86,7 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         mask = obs["node_mask"].float()
         B, N, _ = x.shape
         goal = obs["goal"].float().reshape(B, -1)  # SB3's one-hot may carry a singleton axis
-        is_goal = (x[..., : self.n_goal] * goal[:, None, :]).sum(-1, keepdim=True)
-        h = self.node_in(torch.cat([x, is_goal], -1)) * mask[..., None]
+        h = self.node_in(x) * mask[..., None]
         ei = obs["edge_index"].long().clamp(0, N - 1)
         et = obs["edge_type"].long().clamp(0, self.n_edge_types - 1)
         em = obs["edge_mask"].float()

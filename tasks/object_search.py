@@ -71,6 +71,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
         step_penalty: subtracted each step when shaping.
     """
 
+    has_goal = True  # node_feats' goal column marks the target category's nodes
+
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
                  success_distance: float = 1.0, success_reward: float = 1.0, reward_shaping: bool = False,
                  shaping_scale: float = 1.0, step_penalty: float = 0.01, **overrides):

@@ -25,7 +25,13 @@ from the agent's own frames every ``graph_every`` steps. The task hooks (:meth:`
 radians, positive looking down); ``goal`` ``Discrete(len(categories))`` (the target category
 index; 0 for tasks without one); and the :class:`~dsg_env.graph.encode.GraphEncoder` arrays
 ``node_feats [MAX_N, F]``, ``node_mask [MAX_N]``, ``edge_index [MAX_E, 2]``, ``edge_type [MAX_E]``,
-``edge_mask [MAX_E]`` of the current graph in the camera frame. ``info["scene_graph"]`` is the
+``edge_mask [MAX_E]`` of the current graph. ``node_feats`` columns are named by
+``env.unwrapped.node_feature_names``: the category one-hot, a ``goal`` flag (the node's category is
+the target; tasks with a goal set it), the node position relative to the agent (``node_frame``,
+default ``"egocentric"``: horizontal distance, bearing cos/sin in the heading frame, height relative
+to the camera; ``"camera"`` and ``"world"`` are the other frames), the box extent, the state one-hot
+(stable / appeared / missing) and ``log1p`` of the observation count (the README's "Observation"
+section lists every column). ``info["scene_graph"]`` is the
 :class:`~dsg_env.graph.scene_graph.SceneGraph` itself.
 
 ## Rewards
@@ -57,7 +63,7 @@ from gymnasium import error, spaces
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
 from dsg_env.envs.navigation import NavGrid
 from dsg_env.geometry import Frame, yaw_pitch_pose
-from dsg_env.graph.encode import GraphEncoder
+from dsg_env.graph.encode import FRAMES, EncoderConfig, GraphEncoder, NodeTable
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.sim.base import scene_kind
 from dsg_env.sim.builtin import catalogue as cat
@@ -92,6 +98,9 @@ class EnvConfig:
         walkthrough_spacing: viewpoints of the walkthrough cover the reachable grid at this radius (m).
         walkthrough_horizon: camera pitch of the walkthrough (degrees, positive looks down).
         max_nodes, max_edges: graph encoding slots.
+        node_frame: frame of the node positions in ``node_feats`` (``EncoderConfig.frame``):
+            ``"egocentric"`` (distance, bearing, height from the agent; a policy steers by them),
+            ``"camera"`` (3-D camera frame) or ``"world"`` (with ``pose`` the agent must subtract itself).
         max_depth: depth clip (m).
         dsg: settings of DSG-family sources (mapping resolution, relations).
         info_graph: put the SceneGraph into ``info["scene_graph"]``.
@@ -113,6 +122,7 @@ class EnvConfig:
     walkthrough_horizon: float = 30.0
     max_nodes: int = 64
     max_edges: int = 128
+    node_frame: str = "egocentric"
     max_depth: float = 10.0
     dsg: DSGSourceConfig = field(default_factory=DSGSourceConfig)
     info_graph: bool = True
@@ -129,6 +139,8 @@ class EnvConfig:
             raise ValueError(f"num_moved must be >= 0 or None, got {self.num_moved}")
         if any(int(e) < 1 for e in self.events):
             raise ValueError(f"events must be agent steps >= 1, got {self.events}")
+        if self.node_frame not in FRAMES:
+            raise ValueError(f"node_frame must be one of {list(FRAMES)}, got {self.node_frame!r}")
         if self.walkthrough_spacing <= 0:
             raise ValueError(f"walkthrough_spacing must be positive, got {self.walkthrough_spacing}")
         return self
@@ -157,6 +169,8 @@ class DynamicSceneEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    #: tasks with a target category set this: the ``goal`` column of ``node_feats`` marks its nodes.
+    has_goal = False
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **overrides):
         self.config = _config_from(config, overrides)
@@ -168,7 +182,11 @@ class DynamicSceneEnv(gym.Env):
         self.sim = BuiltinSimulator(BuiltinConfig(width=int(c.width), height=int(c.height), fov=float(c.fov),
                                                   rotate_step=30.0, horizon_step=30.0))
         self.grid_size = self.sim.config.grid_size
-        self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
+        self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges,
+                                    config=EncoderConfig(frame=str(c.node_frame)))
+        #: the name of every ``node_feats`` column (:attr:`GraphEncoder.feature_names`).
+        self.node_feature_names: tuple[str, ...] = self.encoder.feature_names
+        self._table: NodeTable | None = None  # the encoder's table of self._graph; None: stale
         self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
         H, W = int(c.height), int(c.width)
         #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
@@ -269,7 +287,7 @@ class DynamicSceneEnv(gym.Env):
         self.trajectory = [self._agent_state()]
         self._frame = self.sim.frame()
         self.source.observe(self.sim, self._frame)
-        self._graph = self.source.graph()
+        self._set_graph(self.source.graph())
         self.goal_index = 0
         self._task_reset()
         self._needs_reset = False
@@ -311,7 +329,7 @@ class DynamicSceneEnv(gym.Env):
         self._frame = self.sim.frame()
         if name in ACTIONS and name != "Stop" and self.step_count % self.config.graph_every == 0:
             self.source.observe(self.sim, self._frame)
-            self._graph = self.source.graph()
+            self._set_graph(self.source.graph())
         self.trajectory.append(self._agent_state())
         reward, terminated, extra = self._task_step(name)
         terminated = bool(terminated or name == "Stop")
@@ -347,12 +365,21 @@ class DynamicSceneEnv(gym.Env):
         return np.array([T[0, 3], T[1, 3], T[2, 3], np.cos(yaw), np.sin(yaw), np.deg2rad(self.sim.horizon)],
                         np.float32)
 
+    def _set_graph(self, graph: SceneGraph) -> None:
+        """The graph the agent sees from now on; its encoder table is rebuilt on the next observation
+        (a source may also have updated the same object in place, so the table is always dropped)."""
+        self._graph = graph
+        self._table = None
+
     def _obs(self) -> dict:
         f = self._frame
         depth = np.clip(np.nan_to_num(f.depth, nan=0.0, posinf=0.0), 0.0, self.config.max_depth)
         obs = {"rgb": f.rgb.copy(), "depth": depth.astype(np.float32)[..., None], "pose": self.pose_vector(),
                "goal": int(self.goal_index)}
-        obs.update(self.encoder.encode(self._graph, f.T_wc))
+        if self._table is None:
+            self._table = self.encoder.tabulate(self._graph)
+        obs.update(self.encoder.encode(self._graph, f.T_wc, goal=self.goal_category if self.has_goal else None,
+                                       table=self._table))
         return obs
 
     def _info(self) -> dict:

@@ -34,7 +34,8 @@ class GymGraphObservation(gym.ObservationWrapper):
     def observation(self, observation: dict) -> dict:
         base = self.env.unwrapped
         out = {k: v for k, v in observation.items() if k not in GRAPH_KEYS}
-        out["graph"] = to_gym_graph(base.scene_graph, base.encoder, base._frame.T_wc)
+        out["graph"] = to_gym_graph(base.scene_graph, base.encoder, base._frame.T_wc,
+                                    goal=base.goal_category if base.has_goal else None)
         return out
 
 

@@ -3,16 +3,30 @@
 :class:`GraphEncoder` pads a graph into a flat ``Dict`` of numpy arrays that SB3 accepts
 (``agents/extractors.py`` consumes it), with the matching ``gymnasium.spaces.Dict`` of Boxes:
 
-- ``node_feats [MAX_N, F]`` float32, per node slot, concatenated in this order:
-  1. category: one-hot over ``categories`` plus a last "unknown" column (``C + 1`` values), or the
-     ``embed_dim`` values of ``embed_fn(label)`` when an embedding function is given;
-  2. box centre in the agent frame (3): ``R_cw (c - t_wc)`` of the pose ``T_wc``, clipped to
-     ``[-max_range, max_range]``; the node centroid when it has no box;
-  3. box extent in the agent frame (3): the size of the world AABB rotated into the agent axes
-     (``|R_cw| @ size``, the extent of the rotated box), clipped to ``[0, 2 max_range]``; 0 without a box;
-  4. state one-hot (3): stable / appeared / missing;
-  5. observation count (1): ``log1p(n_obs)``, clipped to ``log1p(max_count)``.
-  So ``F = (C + 1 or embed_dim) + 10``.
+- ``node_feats [MAX_N, F]`` float32, per node slot, concatenated in this order (the names of the
+  columns are :attr:`GraphEncoder.feature_names`, the blocks :attr:`GraphEncoder.slices`):
+  1. ``category``: one-hot over ``categories`` plus a last "unknown" column (``C + 1`` values,
+     ``category=<name>``), or the ``embed_dim`` values of ``embed_fn(label)`` (``embed_<i>``);
+  2. ``goal`` (1): 1 when the node's label is the goal category given to :meth:`GraphEncoder.encode`;
+  3. ``position`` of the box centre (the node centroid when it has no box; all 0 when it has neither),
+     in the frame ``EncoderConfig.frame`` names:
+
+     - ``"egocentric"`` (default, 4): ``distance`` (horizontal, m, clipped to ``max_range``),
+       ``bearing_cos``, ``bearing_sin`` of the angle from the agent's heading (the camera's forward
+       axis projected on the floor) to the node, counter-clockwise (positive = to the left; z is up),
+       and ``height`` (node z minus camera z, m);
+     - ``"camera"`` (3): ``x_cam, y_cam, z_cam`` = ``R_cw (c - t_wc)`` of the pose ``T_wc`` (OpenCV
+       axes: x right, y down, z forward), clipped to ``[-max_range, max_range]``;
+     - ``"world"`` (3): ``x, y, z`` in the world frame (z up), clipped likewise; pair it with the
+       env's ``pose`` observation;
+  4. ``extent`` (3) of the world AABB, expressed in the same axes (``|R| @ size``, the extent of the
+     rotated box): egocentric ``extent_forward, extent_left, extent_up``; camera
+     ``extent_x_cam, extent_y_cam, extent_z_cam``; world ``extent_x, extent_y, extent_z``; clipped to
+     ``[0, 2 max_range]``; 0 without a box;
+  5. ``state`` one-hot (3): ``state=stable`` / ``state=appeared`` / ``state=missing``;
+  6. ``log_count`` (1): ``log1p(n_obs)``, clipped to ``log1p(max_count)``.
+
+  So ``F = (C + 1 or embed_dim) + 1 + (4 or 3) + 7``.
 - ``node_mask [MAX_N]`` float32: 1 for filled slots.
 - ``edge_index [MAX_E, 2]`` int64: (subject slot, object slot) into the node slots; 0 when padded.
 - ``edge_type [MAX_E]`` int64: index of the predicate in ``vocab.PREDICATES``; 0 when padded.
@@ -23,6 +37,10 @@ nearest to the agent position (``T_wc[:3, 3]``, by centroid distance; nodes with
 ties by id) are kept; the kept nodes fill the slots sorted by id. Edges whose both ends are kept
 are sorted by (subject slot, object slot, predicate index); over ``MAX_E``, the most confident are
 kept (ties in that order) and then put back in that order.
+
+The pose-independent part of a graph (labels, boxes, states, edges) is :meth:`GraphEncoder.tabulate`'d
+once into a :class:`NodeTable`; :meth:`GraphEncoder.encode` accepts that table so that an env whose
+graph did not change re-encodes only the pose-dependent columns.
 
 Checked: ``gymnasium.utils.env_checker.check_env`` accepts this space without a warning;
 SB3's ``check_env`` warns that ``node_feats`` and ``edge_index`` have an "unconventional shape"
@@ -44,22 +62,51 @@ from dsg_env.geometry import check_rigid
 from dsg_env.graph import vocab
 from dsg_env.graph.scene_graph import NODE_STATES, SceneGraph
 
-__all__ = ["EncoderConfig", "GraphEncoder", "to_gym_graph"]
+__all__ = ["FRAMES", "EncoderConfig", "GraphEncoder", "NodeTable", "to_gym_graph"]
+
+#: ``EncoderConfig.frame`` values -> names of the position and extent columns.
+FRAMES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "egocentric": (("distance", "bearing_cos", "bearing_sin", "height"),
+                   ("extent_forward", "extent_left", "extent_up")),
+    "camera": (("x_cam", "y_cam", "z_cam"), ("extent_x_cam", "extent_y_cam", "extent_z_cam")),
+    "world": (("x", "y", "z"), ("extent_x", "extent_y", "extent_z")),
+}
 
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    """Bounds of the encoding.
+    """Bounds and frame of the encoding.
 
     Attributes:
-        max_range: clip of agent-frame box centres (m); extents clip at twice this.
+        max_range: clip of positions and distances (m); extents clip at twice this.
         max_count: observation counts above this saturate (feature clipped to ``log1p(max_count)``).
         include_missing: encode nodes in state ``missing`` (True: the state feature tells them apart).
+        frame: ``"egocentric"`` (distance, bearing, height from the agent: what a policy needs to
+            steer to a node), ``"camera"`` (3-D camera frame) or ``"world"`` (see the module docstring).
     """
 
     max_range: float = 20.0
     max_count: int = 10_000
     include_missing: bool = True
+    frame: str = "egocentric"
+
+
+@dataclass(frozen=True)
+class NodeTable:
+    """The pose-independent arrays of a graph's encodable nodes (sorted by id) and edges."""
+
+    ids: tuple[str, ...]
+    labels: tuple[str, ...]
+    category: np.ndarray  # [n, cat_dim]
+    position: np.ndarray  # [n, 3] box centre or centroid (world)
+    has_position: np.ndarray  # [n] bool
+    centroid: np.ndarray  # [n, 3] the truncation's distance point
+    has_centroid: np.ndarray  # [n] bool
+    size: np.ndarray  # [n, 3] world AABB size (0 without a box)
+    state: np.ndarray  # [n] index into NODE_STATES
+    log_count: np.ndarray  # [n]
+    edges: np.ndarray  # [k, 3] (subject row, object row, predicate index)
+    edge_conf: np.ndarray  # [k]
 
 
 class GraphEncoder:
@@ -71,11 +118,11 @@ class GraphEncoder:
         max_edges: ``MAX_E`` edge slots (> 0).
         embed_fn: optional ``label -> [embed_dim]`` embedding instead of the one-hot.
         embed_dim: length of ``embed_fn``'s output (required with ``embed_fn``).
-        config: bounds (:class:`EncoderConfig`).
+        config: bounds and frame (:class:`EncoderConfig`).
 
     Example:
         >>> enc = GraphEncoder(["Mug", "DiningTable"], max_nodes=32, max_edges=64)
-        >>> obs = enc.encode(graph, T_wc)  # doctest: +SKIP
+        >>> obs = enc.encode(graph, T_wc, goal="Mug")  # doctest: +SKIP
         >>> enc.observation_space().contains(obs)  # doctest: +SKIP
         True
     """
@@ -95,12 +142,15 @@ class GraphEncoder:
         self.config = config or EncoderConfig()
         if self.config.max_range <= 0 or self.config.max_count < 1:
             raise ValueError(f"bad EncoderConfig {self.config}")
+        if self.config.frame not in FRAMES:
+            raise ValueError(f"EncoderConfig.frame must be one of {list(FRAMES)}, got {self.config.frame!r}")
         self.embed_fn = embed_fn
         if embed_fn is not None:
             if embed_dim is None or int(embed_dim) <= 0:
                 raise ValueError("embed_fn needs a positive embed_dim")
             self.categories: tuple[str, ...] = tuple(categories or ())
             self.cat_dim = int(embed_dim)
+            cat_names = [f"embed_{i}" for i in range(self.cat_dim)]
         else:
             if not categories:
                 raise ValueError("give a non-empty category list (or an embed_fn with embed_dim)")
@@ -109,17 +159,22 @@ class GraphEncoder:
                 raise ValueError(f"categories contain duplicates: {cats}")
             self.categories = cats
             self.cat_dim = len(cats) + 1  # + "unknown"
+            cat_names = [f"category={c}" for c in cats] + ["category=unknown"]
         self._cat_index = {c: i for i, c in enumerate(self.categories)}
         self._embed_cache: dict[str, np.ndarray] = {}
-        self.feature_dim = self.cat_dim + 10
-        # Column offsets of the feature blocks.
-        self.slices = {
-            "category": slice(0, self.cat_dim),
-            "center": slice(self.cat_dim, self.cat_dim + 3),
-            "extent": slice(self.cat_dim + 3, self.cat_dim + 6),
-            "state": slice(self.cat_dim + 6, self.cat_dim + 9),
-            "count": slice(self.cat_dim + 9, self.cat_dim + 10),
-        }
+        pos_names, ext_names = FRAMES[self.config.frame]
+        blocks = [("category", cat_names), ("goal", ["goal"]), ("position", list(pos_names)),
+                  ("extent", list(ext_names)), ("state", [f"state={s}" for s in NODE_STATES]),
+                  ("count", ["log_count"])]
+        #: column offsets of the feature blocks.
+        self.slices: dict[str, slice] = {}
+        names: list[str] = []
+        for key, cols in blocks:
+            self.slices[key] = slice(len(names), len(names) + len(cols))
+            names += cols
+        #: the name of every ``node_feats`` column, in order.
+        self.feature_names: tuple[str, ...] = tuple(names)
+        self.feature_dim = len(names)
 
     # -- spaces -------------------------------------------------------------------------------
     def _feat_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +183,13 @@ class GraphEncoder:
         hi = np.ones(self.feature_dim, np.float32)
         if self.embed_fn is not None:
             lo[self.slices["category"]], hi[self.slices["category"]] = -np.inf, np.inf
-        lo[self.slices["center"]], hi[self.slices["center"]] = -r, r
+        p = self.slices["position"].start
+        if self.config.frame == "egocentric":
+            hi[p] = r  # distance
+            lo[p + 1: p + 3] = -1.0  # bearing cos, sin
+            lo[p + 3], hi[p + 3] = -r, r  # height
+        else:
+            lo[self.slices["position"]], hi[self.slices["position"]] = -r, r
         hi[self.slices["extent"]] = 2 * r
         hi[self.slices["count"]] = np.log1p(self.config.max_count)
         return lo, hi
@@ -167,82 +228,133 @@ class GraphEncoder:
         v[self._cat_index.get(label, self.cat_dim - 1)] = 1.0
         return v
 
-    def select_nodes(self, graph: SceneGraph, T_wc: np.ndarray) -> list[str]:
-        """The node ids that get slots, in slot order (the truncation policy of the module docstring)."""
+    def tabulate(self, graph: SceneGraph) -> NodeTable:
+        """The pose-independent arrays of ``graph`` (valid until the graph changes)."""
+        if not isinstance(graph, SceneGraph):
+            raise TypeError(f"encode needs a SceneGraph, got {type(graph).__name__}")
         nodes = graph.nx.nodes
-        ids = [nid for nid, st in nodes(data="state") if self.config.include_missing or st != "missing"]
-        if len(ids) > self.max_nodes:
-            pos = np.asarray(T_wc, dtype=np.float64)[:3, 3]
-            cents = [nodes[nid]["centroid"] for nid in ids]
-            dist = np.array([np.inf if c is None else 0.0 for c in cents])
-            have = np.isfinite(dist)
-            if have.any():
-                dist[have] = np.linalg.norm(np.stack([c for c in cents if c is not None]) - pos, axis=1)
-            order = sorted(range(len(ids)), key=lambda i: (dist[i], ids[i]))
-            ids = [ids[i] for i in order[: self.max_nodes]]
-        return sorted(ids)
-
-    def _node_features(self, graph: SceneGraph, ids: list[str], T_wc: np.ndarray) -> np.ndarray:
-        R_cw = T_wc[:3, :3].T
-        t = T_wc[:3, 3]
-        r = float(self.config.max_range)
+        ids = sorted(nid for nid, st in nodes(data="state") if self.config.include_missing or st != "missing")
         n = len(ids)
-        feats = np.zeros((n, self.feature_dim), np.float32)
-        centers = np.zeros((n, 3))
-        has_c = np.zeros(n, bool)
-        sizes = np.zeros((n, 3))
-        counts = np.zeros(n)
+        cat = np.zeros((n, self.cat_dim), np.float32)
+        pos, cen, size = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+        has_p, has_c = np.zeros(n, bool), np.zeros(n, bool)
+        state, counts = np.zeros(n, np.int64), np.zeros(n)
+        labels = []
         for i, nid in enumerate(ids):
-            d = graph.nx.nodes[nid]
-            feats[i, self.slices["category"]] = self.category_vector(d["label"])
-            box = d["box"]
-            c = box.center if box is not None else d["centroid"]
+            d = nodes[nid]
+            labels.append(d["label"])
+            cat[i] = self.category_vector(d["label"])
+            box, c = d["box"], d["centroid"]
             if c is not None:
-                centers[i], has_c[i] = c, True
+                cen[i], has_c[i] = c, True
+            p = box.center if box is not None else c
+            if p is not None:
+                pos[i], has_p[i] = p, True
             if box is not None:
-                sizes[i] = box.size
-            feats[i, self.cat_dim + 6 + NODE_STATES.index(d["state"])] = 1.0
+                size[i] = box.size
+            state[i] = NODE_STATES.index(d["state"])
             counts[i] = d["n_obs"]
-        local = (centers - t) @ R_cw.T
-        feats[:, self.slices["center"]] = np.where(has_c[:, None], np.clip(local, -r, r), 0.0)
-        feats[:, self.slices["extent"]] = np.clip(sizes @ np.abs(R_cw).T, 0.0, 2 * r)
-        feats[:, self.cat_dim + 9] = np.minimum(np.log1p(counts), np.log1p(self.config.max_count))
-        return feats
-
-    def _edges(self, graph: SceneGraph, ids: list[str]) -> np.ndarray:
-        """``[K, 3]`` int64 (subject slot, object slot, predicate index) after the truncation policy."""
-        slot = {nid: i for i, nid in enumerate(ids)}
+        row = {nid: i for i, nid in enumerate(ids)}
         pidx = {p: i for i, p in enumerate(vocab.PREDICATES)}
         rows, conf = [], []
         for s, o, p, c in graph.nx.edges(keys=True, data="confidence"):
-            if s in slot and o in slot:
-                rows.append((slot[s], slot[o], pidx[p]))
+            if s in row and o in row:
+                rows.append((row[s], row[o], pidx[p]))
                 conf.append(c)
-        if not rows:
+        edges = np.asarray(rows, np.int64).reshape(-1, 3)
+        return NodeTable(tuple(ids), tuple(labels), cat, pos, has_p, cen, has_c, size, state,
+                         np.minimum(np.log1p(counts), np.log1p(self.config.max_count)), edges,
+                         np.asarray(conf, np.float64))
+
+    def _select(self, table: NodeTable, T_wc: np.ndarray) -> np.ndarray:
+        """Row indices of ``table`` that get slots, in slot order (the truncation policy)."""
+        n = len(table.ids)
+        if n <= self.max_nodes:
+            return np.arange(n)
+        dist = np.where(table.has_centroid, np.linalg.norm(table.centroid - T_wc[:3, 3], axis=1), np.inf)
+        order = sorted(range(n), key=lambda i: (dist[i], table.ids[i]))
+        return np.sort(np.asarray(order[: self.max_nodes]))  # ids are sorted, so rows sort like ids
+
+    def select_nodes(self, graph: SceneGraph, T_wc: np.ndarray) -> list[str]:
+        """The node ids that get slots, in slot order (the truncation policy of the module docstring)."""
+        table = self.tabulate(graph)
+        return [table.ids[i] for i in self._select(table, np.asarray(T_wc, np.float64))]
+
+    def _positions(self, table: NodeTable, rows: np.ndarray, T_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``([n, P] position columns, [n, 3] extent columns)`` of ``rows`` in the configured frame."""
+        r = float(self.config.max_range)
+        p, has, size = table.position[rows], table.has_position[rows], table.size[rows]
+        t = T_wc[:3, 3]
+        frame = self.config.frame
+        if frame == "egocentric":
+            fwd = T_wc[:2, 2]
+            if np.linalg.norm(fwd) < 1e-6:  # looking straight down: image-up is the heading
+                fwd = -T_wc[:2, 1]
+            fwd = fwd / np.linalg.norm(fwd)
+            left = np.array([-fwd[1], fwd[0]])
+            d = p[:, :2] - t[:2]
+            dist = np.linalg.norm(d, axis=1)
+            safe = np.maximum(dist, 1e-9)
+            cos = np.where(dist > 1e-9, d @ fwd / safe, 1.0)
+            sin = np.where(dist > 1e-9, d @ left / safe, 0.0)
+            pos = np.stack([np.minimum(dist, r), cos, sin, np.clip(p[:, 2] - t[2], -r, r)], axis=1)
+            R = np.array([[fwd[0], fwd[1], 0.0], [left[0], left[1], 0.0], [0.0, 0.0, 1.0]])
+        elif frame == "camera":
+            R = T_wc[:3, :3].T
+            pos = np.clip((p - t) @ R.T, -r, r)
+        else:
+            R = np.eye(3)
+            pos = np.clip(p, -r, r)
+        ext = np.clip(size @ np.abs(R).T, 0.0, 2 * r)
+        return np.where(has[:, None], pos, 0.0), ext
+
+    def _features(self, table: NodeTable, rows: np.ndarray, T_wc: np.ndarray, goal: str | None) -> np.ndarray:
+        feats = np.zeros((len(rows), self.feature_dim), np.float32)
+        if not len(rows):
+            return feats
+        feats[:, self.slices["category"]] = table.category[rows]
+        if goal is not None:
+            feats[:, self.slices["goal"].start] = [table.labels[i] == goal for i in rows]
+        pos, ext = self._positions(table, rows, T_wc)
+        feats[:, self.slices["position"]] = pos
+        feats[:, self.slices["extent"]] = ext
+        feats[np.arange(len(rows)), self.slices["state"].start + table.state[rows]] = 1.0
+        feats[:, self.slices["count"].start] = table.log_count[rows]
+        return feats
+
+    def _edges(self, table: NodeTable, rows: np.ndarray) -> np.ndarray:
+        """``[K, 3]`` int64 (subject slot, object slot, predicate index) after the truncation policy."""
+        if not len(table.edges):
             return np.zeros((0, 3), np.int64)
-        arr = np.asarray(rows, np.int64)
+        slot = np.full(len(table.ids), -1, np.int64)
+        slot[rows] = np.arange(len(rows))
+        arr = np.column_stack([slot[table.edges[:, 0]], slot[table.edges[:, 1]], table.edges[:, 2]])
+        keep = (arr[:, 0] >= 0) & (arr[:, 1] >= 0)
+        arr, conf = arr[keep], table.edge_conf[keep]
         order = np.lexsort((arr[:, 2], arr[:, 1], arr[:, 0]))
-        arr, conf = arr[order], np.asarray(conf, np.float64)[order]
+        arr, conf = arr[order], conf[order]
         if len(arr) > self.max_edges:
             keep = np.argsort(-conf, kind="stable")[: self.max_edges]
             arr = arr[np.sort(keep)]
         return arr
 
-    def encode(self, graph: SceneGraph, T_wc: np.ndarray) -> dict[str, np.ndarray]:
+    def encode(self, graph: SceneGraph, T_wc: np.ndarray, goal: str | None = None,
+               table: NodeTable | None = None) -> dict[str, np.ndarray]:
         """Pad ``graph`` into the arrays of :meth:`observation_space`.
 
         Args:
             graph: the scene graph.
             T_wc: ``[4, 4]`` agent (camera) pose, camera-to-world.
+            goal: the goal category (sets the ``goal`` column of its nodes); None: the column is 0.
+            table: ``self.tabulate(graph)`` when the caller keeps it (a graph that did not change).
 
         Returns:
             ``{"node_feats": [MAX_N, F] float32, "node_mask": [MAX_N] float32, "edge_index":
             [MAX_E, 2] int64, "edge_type": [MAX_E] int64, "edge_mask": [MAX_E] float32}``.
         """
-        if not isinstance(graph, SceneGraph):
-            raise TypeError(f"encode needs a SceneGraph, got {type(graph).__name__}")
         T_wc = check_rigid(T_wc, name="agent pose T_wc")
-        ids = self.select_nodes(graph, T_wc)
+        table = table if table is not None else self.tabulate(graph)
+        rows = self._select(table, T_wc)
         N, E = self.max_nodes, self.max_edges
         out = {
             "node_feats": np.zeros((N, self.feature_dim), np.float32),
@@ -251,10 +363,9 @@ class GraphEncoder:
             "edge_type": np.zeros(E, np.int64),
             "edge_mask": np.zeros(E, np.float32),
         }
-        if ids:
-            out["node_feats"][: len(ids)] = self._node_features(graph, ids, T_wc)
-            out["node_mask"][: len(ids)] = 1.0
-        e = self._edges(graph, ids)
+        out["node_feats"][: len(rows)] = self._features(table, rows, T_wc, goal)
+        out["node_mask"][: len(rows)] = 1.0
+        e = self._edges(table, rows)
         out["edge_index"][: len(e)] = e[:, :2]
         out["edge_type"][: len(e)] = e[:, 2]
         out["edge_mask"][: len(e)] = 1.0
@@ -265,7 +376,8 @@ class GraphEncoder:
         return self.select_nodes(graph, check_rigid(T_wc, name="agent pose T_wc"))
 
 
-def to_gym_graph(graph: SceneGraph, encoder: GraphEncoder, T_wc: np.ndarray) -> spaces.GraphInstance:
+def to_gym_graph(graph: SceneGraph, encoder: GraphEncoder, T_wc: np.ndarray,
+                 goal: str | None = None) -> spaces.GraphInstance:
     """The graph as a ``gymnasium.spaces.GraphInstance`` (same features and truncation as ``encode``).
 
     Returns:
@@ -273,7 +385,8 @@ def to_gym_graph(graph: SceneGraph, encoder: GraphEncoder, T_wc: np.ndarray) -> 
         int64)`` with ``N <= MAX_N``, ``E <= MAX_E``; it belongs to ``encoder.gym_graph_space()``.
     """
     T_wc = check_rigid(T_wc, name="agent pose T_wc")
-    ids = encoder.select_nodes(graph, T_wc)
-    nodes = encoder._node_features(graph, ids, T_wc) if ids else np.zeros((0, encoder.feature_dim), np.float32)
-    e = encoder._edges(graph, ids)
-    return spaces.GraphInstance(nodes=nodes, edges=e[:, 2].copy(), edge_links=e[:, :2].copy())
+    table = encoder.tabulate(graph)
+    rows = encoder._select(table, T_wc)
+    e = encoder._edges(table, rows)
+    return spaces.GraphInstance(nodes=encoder._features(table, rows, T_wc, goal), edges=e[:, 2].copy(),
+                                edge_links=e[:, :2].copy())

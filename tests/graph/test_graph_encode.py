@@ -1,4 +1,5 @@
-"""GraphEncoder: fixed-size arrays, agent-frame geometry, truncation, spaces, gymnasium Graph."""
+"""GraphEncoder: fixed-size arrays, egocentric / camera / world geometry, named columns, goal flag,
+truncation, spaces, gymnasium Graph."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 from gymnasium import spaces
 
 from dsg_env.geometry import AABB, yaw_pitch_pose
-from dsg_env.graph import GraphEncoder, SceneGraph, to_gym_graph, vocab
+from dsg_env.graph import EncoderConfig, GraphEncoder, SceneGraph, to_gym_graph, vocab
 
 CATS = ["Mug", "DiningTable", "Apple"]
 
@@ -22,21 +23,25 @@ def scene() -> SceneGraph:
     return g
 
 
+CAMERA = EncoderConfig(frame="camera")
+
+
 def test_encode_layout_and_values():
-    enc = GraphEncoder(CATS, max_nodes=5, max_edges=4)
-    assert enc.feature_dim == len(CATS) + 1 + 10
+    enc = GraphEncoder(CATS, max_nodes=5, max_edges=4, config=CAMERA)
+    assert enc.feature_dim == len(CATS) + 1 + 11
     T = yaw_pitch_pose([0.0, 0.0, 1.0], yaw_deg=0.0)  # at the origin, looking along +x
     obs = enc.encode(scene(), T)
     space = enc.observation_space()
     assert space.contains(obs)
-    assert obs["node_feats"].shape == (5, 14) and obs["node_feats"].dtype == np.float32
+    assert obs["node_feats"].shape == (5, 15) and obs["node_feats"].dtype == np.float32
     np.testing.assert_array_equal(obs["node_mask"], [1, 1, 1, 0, 0])
     f = obs["node_feats"]
     # slot order by id: a_mug, b_table, c_sofa
     np.testing.assert_array_equal(f[0, :4], [1, 0, 0, 0])
     np.testing.assert_array_equal(f[2, :4], [0, 0, 0, 1])  # Sofa is not a category -> unknown
     # camera axes: x right (= world -y), y down (= world -z), z forward (= world +x)
-    np.testing.assert_allclose(f[0, enc.slices["center"]], [-0.1, 0.15, 2.0], atol=1e-6)
+    np.testing.assert_allclose(f[0, enc.slices["position"]], [-0.1, 0.15, 2.0], atol=1e-6)
+    np.testing.assert_array_equal(f[:3, enc.slices["goal"]], 0.0)  # no goal given
     np.testing.assert_allclose(f[0, enc.slices["extent"]], [0.4, 0.1, 0.2], atol=1e-6)
     np.testing.assert_allclose(f[2, enc.slices["extent"]], 0.0)  # no box
     np.testing.assert_array_equal(f[:3, enc.slices["state"]], [[0, 1, 0], [1, 0, 0], [0, 0, 1]])
@@ -48,7 +53,7 @@ def test_encode_layout_and_values():
 
 
 def test_deterministic_and_pose_dependent():
-    enc = GraphEncoder(CATS, 8, 8)
+    enc = GraphEncoder(CATS, 8, 8, config=CAMERA)
     T = yaw_pitch_pose([0.5, 0.2, 1.2], 30.0, 20.0)
     a, b = enc.encode(scene(), T), enc.encode(scene().copy(), T)
     for k in a:
@@ -56,7 +61,7 @@ def test_deterministic_and_pose_dependent():
     c = enc.encode(scene(), yaw_pitch_pose([0.5, 0.2, 1.2], 120.0, 20.0))
     assert not np.allclose(a["node_feats"], c["node_feats"])
     # rotating the agent does not change the distance to a node
-    s = enc.slices["center"]
+    s = enc.slices["position"]
     np.testing.assert_allclose(np.linalg.norm(a["node_feats"][:3, s], axis=1),
                                np.linalg.norm(c["node_feats"][:3, s], axis=1), rtol=1e-5)
 
@@ -102,7 +107,7 @@ def test_embedding_fn_and_far_nodes_are_clipped():
     obs = enc.encode(g, np.eye(4))
     assert enc.observation_space().contains(obs)
     np.testing.assert_array_equal(obs["node_feats"][0, :2], [3, -3])
-    assert obs["node_feats"][3, enc.slices["center"]].max() == enc.config.max_range
+    assert obs["node_feats"][3, enc.slices["position"]][0] == enc.config.max_range  # egocentric distance
     with pytest.raises(ValueError, match="returned shape"):
         GraphEncoder(None, 4, 4, embed_fn=lambda s: np.zeros(3), embed_dim=2).encode(g, np.eye(4))
 
@@ -117,3 +122,63 @@ def test_to_gym_graph_matches_encode():
     np.testing.assert_array_equal(gi.nodes, obs["node_feats"][:3])
     np.testing.assert_array_equal(gi.edge_links, obs["edge_index"][:2])
     np.testing.assert_array_equal(gi.edges, obs["edge_type"][:2])
+
+
+def test_feature_names_match_the_blocks():
+    for frame, n_pos in (("egocentric", 4), ("camera", 3), ("world", 3)):
+        enc = GraphEncoder(CATS, 4, 4, config=EncoderConfig(frame=frame))
+        names = enc.feature_names
+        assert len(names) == enc.feature_dim == enc.observation_space()["node_feats"].shape[1]
+        assert len(set(names)) == len(names)
+        assert names[enc.slices["category"]] == tuple(f"category={c}" for c in CATS) + ("category=unknown",)
+        assert names[enc.slices["goal"]] == ("goal",)
+        assert len(names[enc.slices["position"]]) == n_pos and len(names[enc.slices["extent"]]) == 3
+        assert names[enc.slices["state"]] == ("state=stable", "state=appeared", "state=missing")
+        assert names[-1] == "log_count"
+        spans = sorted((s.start, s.stop) for s in enc.slices.values())
+        assert spans[0][0] == 0 and spans[-1][1] == enc.feature_dim
+        assert all(a[1] == b[0] for a, b in zip(spans, spans[1:]))  # blocks tile the columns
+    with pytest.raises(ValueError, match="frame"):
+        GraphEncoder(CATS, 4, 4, config=EncoderConfig(frame="polar"))
+
+
+def test_egocentric_distance_bearing_height_and_goal_flag():
+    enc = GraphEncoder(CATS, 5, 4)
+    assert enc.config.frame == "egocentric"
+    col = {n: i for i, n in enumerate(enc.feature_names)}
+    T = yaw_pitch_pose([0.0, 0.0, 1.0], yaw_deg=90.0, pitch_deg=30.0)  # heading +y, looking down
+    f = enc.encode(scene(), T, goal="Mug")["node_feats"]
+    # a_mug centre (2.0, 0.1, 0.85): 2 m along +x, which is to the right of a +y heading
+    mug = f[0]
+    assert mug[col["distance"]] == pytest.approx(np.hypot(2.0, 0.1), rel=1e-6)
+    bearing = np.arctan2(mug[col["bearing_sin"]], mug[col["bearing_cos"]])
+    assert bearing == pytest.approx(np.arctan2(-2.0, 0.1), abs=1e-6)
+    assert mug[col["height"]] == pytest.approx(0.85 - 1.0, abs=1e-6)
+    # extent in the heading frame: the mug box is 0.2 (x) by 0.4 (y) by 0.1 (z); forward is +y
+    np.testing.assert_allclose(mug[enc.slices["extent"]], [0.4, 0.2, 0.1], atol=1e-6)
+    # the goal flag marks exactly the goal category's nodes (a_mug), not the table or the sofa
+    np.testing.assert_array_equal(f[:3, col["goal"]], [1.0, 0.0, 0.0])
+    # the pitch does not change the egocentric columns, the heading does
+    g = enc.encode(scene(), yaw_pitch_pose([0.0, 0.0, 1.0], 90.0, 0.0), goal="Mug")["node_feats"]
+    np.testing.assert_allclose(g[:3], f[:3], atol=1e-6)
+    h = enc.encode(scene(), yaw_pitch_pose([0.0, 0.0, 1.0], 0.0, 0.0), goal="Mug")["node_feats"]
+    assert h[0, col["bearing_cos"]] == pytest.approx(2.0 / np.hypot(2.0, 0.1), rel=1e-6)
+    assert enc.observation_space().contains(enc.encode(scene(), T, goal="Mug"))
+
+
+def test_world_frame_is_pose_independent():
+    enc = GraphEncoder(CATS, 5, 4, config=EncoderConfig(frame="world"))
+    a = enc.encode(scene(), yaw_pitch_pose([0.0, 0.0, 1.0], 0.0))["node_feats"]
+    b = enc.encode(scene(), yaw_pitch_pose([1.0, 2.0, 1.0], 120.0, 30.0))["node_feats"]
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(a[0, enc.slices["position"]], [2.0, 0.1, 0.85], atol=1e-6)
+
+
+def test_table_reuse_matches_a_fresh_encode():
+    enc = GraphEncoder(CATS, 2, 1)  # truncation and edge limit active
+    g = scene()
+    table = enc.tabulate(g)
+    for T in (yaw_pitch_pose([0, 0, 1], 0.0), yaw_pitch_pose([-3.0, 0.5, 1.2], 200.0, 30.0)):
+        a, b = enc.encode(g, T, goal="Mug"), enc.encode(g, T, goal="Mug", table=table)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k])

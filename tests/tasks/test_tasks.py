@@ -248,3 +248,26 @@ def test_change_query_scores_on_truncation():
 def test_make_with_module_prefix_registers():
     env = gym.make("tasks:DSG/ObjectSearch-Bedroom-v0", **CHEAP)
     assert env.unwrapped.config.scene == "bedroom"
+
+
+def test_node_feature_names_and_goal_column_in_the_env():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
+    obs, info = env.reset(seed=1)
+    base = env.unwrapped
+    names = base.node_feature_names
+    assert len(names) == obs["node_feats"].shape[1] == env.observation_space["node_feats"].shape[1]
+    col = {n: i for i, n in enumerate(names)}
+    n = int(obs["node_mask"].sum())
+    slots = base.encoder.slot_ids(info["scene_graph"], base.sim.camera_pose())
+    labels = [info["scene_graph"].nx.nodes[s]["label"] for s in slots]
+    goal = obs["node_feats"][:n, col["goal"]]
+    np.testing.assert_array_equal(goal, [float(lab == info["goal_category"]) for lab in labels])
+    assert goal.sum() >= 1  # the oracle graph holds the target
+    # the category column of the goal's name agrees with the flag
+    np.testing.assert_array_equal(obs["node_feats"][:n, col[f"category={info['goal_category']}"]], goal)
+    world = gym.make("DSG/ObjectSearch-Kitchen-v0", node_frame="world", **CHEAP)
+    assert world.unwrapped.node_feature_names[col["distance"]:col["distance"] + 3] == ("x", "y", "z")
+    with pytest.raises(ValueError, match="node_frame"):
+        gym.make("DSG/ObjectSearch-Kitchen-v0", node_frame="polar", **CHEAP)
+    env.close()
+    world.close()
