@@ -35,6 +35,26 @@ def _graph_source(value: str) -> str:
     return value
 
 
+def _positive_float(value: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
+    return v
+
+
+def _non_negative_float(value: str) -> float:
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}") from None
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}")
+    return v
+
+
 def _kv(items) -> dict:
     out = {}
     for it in items or []:
@@ -91,12 +111,22 @@ def _eval(args) -> int:
 
 
 def _train(args) -> int:
+    import time
+
     from agents.ppo import evaluate_model, train
 
     env_kwargs = _env_options(args.task, args.env)
+    ppo = {"learning_rate": args.lr, "n_steps": args.n_steps, "batch_size": args.batch_size,
+           "n_epochs": args.n_epochs, "gamma": args.gamma, "ent_coef": args.ent_coef}
+    t0 = time.perf_counter()
     model = train(args.task, args.steps, graph_source=args.graph_source, n_envs=args.n_envs, seed=args.seed,
-                  log_dir=args.log_dir, vec=args.vec, **env_kwargs)
-    print(f"saved {args.log_dir}/model.zip")
+                  log_dir=args.log_dir, vec=args.vec, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                  checkpoint_every=args.checkpoint_every, device=args.device, torch_threads=args.torch_threads,
+                  progress=not args.no_progress, ppo_kwargs={k: v for k, v in ppo.items() if v is not None},
+                  **env_kwargs)
+    dt = time.perf_counter() - t0
+    print(f"saved {args.log_dir}/model.zip ({model.num_timesteps} env steps in {dt:.0f} s, "
+          f"{model.num_timesteps / dt:.1f} steps/s)")
     if args.eval_episodes > 0:
         print(json.dumps(evaluate_model(model, args.task, args.eval_episodes, graph_source=args.graph_source,
                                         **env_kwargs), indent=2))
@@ -125,11 +155,27 @@ def add_parser(subparsers) -> None:
     t.add_argument("--task", default="DSG/ObjectSearch-Kitchen-v0", type=_task_id)
     t.add_argument("--graph-source", default="oracle", type=_graph_source)
     t.add_argument("--steps", type=positive_int, default=100_000)
-    t.add_argument("--n-envs", type=positive_int, default=1)
-    t.add_argument("--vec", default="dummy", choices=["dummy", "subproc"])
+    t.add_argument("--n-envs", type=positive_int, default=2, help="parallel envs (default 2, one per core)")
+    t.add_argument("--vec", default="subproc", choices=["dummy", "subproc"],
+                   help="SubprocVecEnv (default: envs in worker processes) or DummyVecEnv (in this process)")
     t.add_argument("--seed", type=non_negative_int, default=0)
     t.add_argument("--log-dir", default="runs/ppo", type=output_dir)
-    t.add_argument("--eval-episodes", type=non_negative_int, default=5)
+    t.add_argument("--eval-every", type=non_negative_int, default=25_000,
+                   help="env steps between evaluations on held-out episodes (0: none); best model to LOG_DIR/best")
+    t.add_argument("--eval-episodes", type=non_negative_int, default=5,
+                   help="episodes of each periodic evaluation and of the final one (0: none)")
+    t.add_argument("--checkpoint-every", type=non_negative_int, default=25_000,
+                   help="env steps between checkpoints in LOG_DIR/checkpoints (0: none)")
+    t.add_argument("--device", default="cpu", help="torch device of the policy (cpu, cuda, auto)")
+    t.add_argument("--torch-threads", type=positive_int, default=1,
+                   help="torch intra-op threads (1: more only contend with the envs on few cores)")
+    t.add_argument("--lr", type=_positive_float, default=None, help="learning rate (default 3e-4)")
+    t.add_argument("--n-steps", type=positive_int, default=None, help="rollout steps per env (default 256)")
+    t.add_argument("--batch-size", type=positive_int, default=None, help="minibatch size (default 64)")
+    t.add_argument("--n-epochs", type=positive_int, default=None, help="epochs per rollout (default 4)")
+    t.add_argument("--gamma", type=_positive_float, default=None, help="discount (default 0.99)")
+    t.add_argument("--ent-coef", type=_non_negative_float, default=None, help="entropy bonus (default 0.01)")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
     t.set_defaults(func=_train)
     p.set_defaults(func=lambda args: (p.print_help(), 0)[1])

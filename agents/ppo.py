@@ -15,13 +15,19 @@ dict (``<name>.policy.pt``) and its JSON constructor settings (``<name>.policy.j
 to ``PPO.load`` only for a model without them.
 
 Logs go to ``log_dir`` as TensorBoard event files when ``tensorboard`` is installed, and as CSV
-(``progress.csv``) always; training shows a tqdm bar. Training envs drop ``rgb`` (the extractor
-reads depth) and leave the SceneGraph out of ``info`` (cheap to ship between processes); reward
-shaping is on by default for training (see ``tasks.object_search``).
+(``progress.csv``) always; training shows SB3's progress bar (``progress_bar=True``). Vector envs
+come from SB3's ``make_vec_env`` (``SubprocVecEnv`` with 2 spawned workers by default); periodic
+evaluation on held-out episode seeds is :class:`TaskEvalCallback` (an ``EvalCallback``),
+checkpoints SB3's ``CheckpointCallback``. Training envs drop ``rgb`` (the extractor reads depth) and
+leave the SceneGraph out of ``info`` (cheap to ship between processes). The reward is the task's
+default (shaping, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
+``tasks.object_search``); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
+the penalty and the episode goes on: far fewer resets), evaluation keeps the RoboTHOR rule.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 from pathlib import Path
@@ -30,48 +36,54 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common import env_util
+from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-from tqdm.auto import tqdm
 
+import tasks
 from agents.extractors import SceneGraphExtractor
 from dsg_env.envs.wrappers import DropKeys
 
-__all__ = ["PPOAgent", "TqdmCallback", "evaluate_model", "load_policy", "make_env_fn", "make_ppo", "make_vec_env",
-           "save_model", "train"]
+gym.register_envs(tasks)  # the parent process makes ids too (evaluation), not only the workers
+
+__all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "load_policy", "make_ppo",
+           "make_vec_env", "save_model", "train"]
+
+#: PPO hyperparameters of the training recipe (``dsg agents train`` flags override them).
+#: ``n_steps`` is per env (2 envs: 512 steps a rollout, 8 minibatches of 64, 4 epochs).
+PPO_DEFAULTS: dict = {"n_steps": 256, "batch_size": 64, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
+                      "gae_lambda": 0.95, "ent_coef": 0.01, "clip_range": 0.2}
+
+#: evaluation episodes use seeds from here on, training envs ``seed + rank`` (a different stream).
+EVAL_SEED = 10_000
 
 
-def make_env_fn(task: str, seed: int = 0, drop_rgb: bool = True, **env_kwargs):
-    """A picklable thunk building one monitored env (for DummyVecEnv / SubprocVecEnv)."""
-
-    def _thunk():
-        import tasks  # noqa: F401  (registers the ids in a fresh worker process)
-
-        env = gym.make(task, **env_kwargs)
-        if drop_rgb:
-            env = DropKeys(env, ("rgb",))
-        env = Monitor(env)
-        env.reset(seed=seed)
-        return env
-
-    return _thunk
+def _make_task_env(task: str, **env_kwargs) -> gym.Env:
+    """One env of ``task`` (top level, so that a ``SubprocVecEnv`` worker can unpickle it; importing
+    this module registers the ids in that worker)."""
+    return gym.make(task, **env_kwargs)
 
 
-def make_vec_env(task: str, n_envs: int = 1, seed: int = 0, vec: str = "dummy", **env_kwargs):
-    """``n_envs`` copies (seeds ``seed + i``) in a ``DummyVecEnv`` or ``SubprocVecEnv`` (``vec="subproc"``)."""
+def make_vec_env(task: str, n_envs: int = 1, seed: int = 0, vec: str = "dummy", drop_rgb: bool = True,
+                 **env_kwargs):
+    """SB3's ``make_vec_env``: ``n_envs`` monitored copies of ``task`` (seeds ``seed + i``) in a
+    ``DummyVecEnv`` or a ``SubprocVecEnv`` (``vec="subproc"``, spawned workers); ``rgb`` dropped
+    (the extractor reads depth) and the SceneGraph left out of ``info`` (cheap to ship)."""
     if vec not in ("dummy", "subproc"):
         raise ValueError(f"vec must be 'dummy' or 'subproc', got {vec!r}")
     env_kwargs.setdefault("info_graph", False)
-    fns = [make_env_fn(task, seed + i, **env_kwargs) for i in range(int(n_envs))]
-    return SubprocVecEnv(fns, start_method="spawn") if vec == "subproc" else DummyVecEnv(fns)
+    cls, cls_kw = (SubprocVecEnv, {"start_method": "spawn"}) if vec == "subproc" else (DummyVecEnv, None)
+    return env_util.make_vec_env(functools.partial(_make_task_env, task), n_envs=int(n_envs), seed=int(seed),
+                                 env_kwargs=env_kwargs, vec_env_cls=cls, vec_env_kwargs=cls_kw,
+                                 wrapper_class=DropKeys if drop_rgb else None,
+                                 wrapper_kwargs={"keys": ("rgb",)} if drop_rgb else None)
 
 
 def make_ppo(env, seed: int = 0, features_dim: int = 256, log_dir: str | None = None, torch_threads: int | None = 1,
-             **ppo_kwargs) -> PPO:
-    """PPO(MultiInputPolicy) with the scene-graph extractor; logger to ``log_dir`` (TensorBoard if
-    installed, CSV).
+             device: str = "cpu", **ppo_kwargs) -> PPO:
+    """PPO(MultiInputPolicy) with the scene-graph extractor and :data:`PPO_DEFAULTS`; logger to
+    ``log_dir`` (TensorBoard if installed, CSV).
 
     ``torch_threads`` (default 1): the networks are small and batches short, so intra-op threads
     only contend with the renderer and other processes (on a loaded 2-core machine, 2 threads made
@@ -82,47 +94,88 @@ def make_ppo(env, seed: int = 0, features_dim: int = 256, log_dir: str | None = 
     policy_kwargs = {"features_extractor_class": SceneGraphExtractor,
                      "features_extractor_kwargs": {"features_dim": int(features_dim)},
                      **ppo_kwargs.pop("policy_kwargs", {})}
-    defaults = {"n_steps": 256, "batch_size": 64, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
-                "ent_coef": 0.01}
     model = PPO("MultiInputPolicy", env, seed=seed, policy_kwargs=policy_kwargs, verbose=0,
-                device="cpu", **{**defaults, **ppo_kwargs})
+                device=device, **{**PPO_DEFAULTS, **ppo_kwargs})
     if log_dir is not None:
         formats = ["csv"] + (["tensorboard"] if importlib.util.find_spec("tensorboard") else [])
         model.set_logger(configure(str(log_dir), formats))
     return model
 
 
-class TqdmCallback(BaseCallback):
-    """A tqdm bar over the training timesteps."""
+class TaskEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` on the same held-out episodes every time (the eval env is re-seeded
+    with ``eval_seed`` before each evaluation), logging the task's ``info["success"]`` as
+    ``eval/success_rate`` and its SPL as ``eval/spl``; ``history`` keeps
+    ``(timesteps, success, spl, mean reward, mean length)`` per evaluation."""
 
-    def __init__(self, total: int):
-        super().__init__()
-        self.total = int(total)
-        self.bar = None
-
-    def _on_training_start(self) -> None:
-        self.bar = tqdm(total=self.total, desc="ppo", unit="step", disable=None)  # none in a log file
+    def __init__(self, eval_env, eval_seed: int = EVAL_SEED, **kwargs):
+        super().__init__(eval_env, **kwargs)
+        self.eval_seed = int(eval_seed)
+        self._spl: list[float] = []
+        self.history: list[dict] = []
 
     def _on_step(self) -> bool:
-        self.bar.update(self.training_env.num_envs)
-        return True
+        due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
+        if due:
+            self.eval_env.seed(self.eval_seed)
+            self._spl = []
+        ok = super()._on_step()
+        if due:
+            self.history.append({"timesteps": int(self.num_timesteps),
+                                 "success": float(np.mean(self._is_success_buffer)) if self._is_success_buffer
+                                 else 0.0, "spl": float(np.mean(self._spl)) if self._spl else 0.0,
+                                 "reward": float(self.last_mean_reward),
+                                 "length": float(np.mean(self.evaluations_length[-1]))})
+        return ok
 
-    def _on_training_end(self) -> None:
-        self.bar.close()
+    def _log_success_callback(self, locals_: dict, globals_: dict) -> None:
+        if locals_["done"]:
+            info = locals_["info"]
+            self._is_success_buffer.append(bool(info.get("success", False)))
+            self._spl.append(float(info.get("spl", 0.0)))
+            self.logger.record("eval/spl", float(np.mean(self._spl)))
 
 
-def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs: int = 1, seed: int = 0,
-          log_dir: str | None = None, vec: str = "dummy", progress: bool = True, ppo_kwargs: dict | None = None,
-          **env_kwargs) -> PPO:
-    """Train PPO on ``task``; saves ``model.zip`` into ``log_dir`` when given."""
-    if "ObjectSearch" in task:
-        env_kwargs.setdefault("reward_shaping", True)
-    venv = make_vec_env(task, n_envs, seed, vec, graph_source=graph_source, **env_kwargs)
-    model = make_ppo(venv, seed=seed, log_dir=log_dir, **(ppo_kwargs or {}))
-    model.learn(total_timesteps=int(total_timesteps), callback=TqdmCallback(total_timesteps) if progress else None)
+def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs: int = 2, seed: int = 0,
+          log_dir: str | None = None, vec: str = "subproc", progress: bool = True, ppo_kwargs: dict | None = None,
+          eval_every: int = 0, eval_episodes: int = 10, checkpoint_every: int = 0, device: str = "cpu",
+          torch_threads: int | None = 1, callbacks=(), **env_kwargs) -> PPO:
+    """Train PPO on ``task`` with the env's default reward (the recipe, see ``tasks.object_search``);
+    object-search training envs get ``failed_stop_ends=False`` unless ``env_kwargs`` says otherwise,
+    the evaluation env keeps the task's rule.
+
+    Args:
+        eval_every: env steps between evaluations (:class:`TaskEvalCallback`, ``eval_episodes``
+            held-out episodes from seed :data:`EVAL_SEED`, best model to ``log_dir/best``); 0: none.
+        checkpoint_every: env steps between ``CheckpointCallback`` saves to ``log_dir/checkpoints``; 0: none.
+        callbacks: further SB3 callbacks.
+
+    Saves ``model.zip`` (and the weights-only copy, :func:`save_model`) into ``log_dir`` when given.
+    """
+    train_kwargs = dict(env_kwargs)
+    if "ObjectSearch" in task:  # a failed Stop goes on in training only (see ObjectSearchEnv.failed_stop_ends)
+        train_kwargs.setdefault("failed_stop_ends", False)
+    venv = make_vec_env(task, n_envs, seed, vec, graph_source=graph_source, **train_kwargs)
+    model = make_ppo(venv, seed=seed, log_dir=log_dir, device=device, torch_threads=torch_threads,
+                     **(ppo_kwargs or {}))
+    cbs = list(callbacks)
+    per_call = max(int(n_envs), 1)  # callbacks count vec-env steps (n_envs env steps each)
+    if eval_every > 0:
+        eval_env = make_vec_env(task, 1, EVAL_SEED, "dummy", graph_source=graph_source, **env_kwargs)
+        cbs.append(TaskEvalCallback(eval_env, n_eval_episodes=int(eval_episodes),
+                                    eval_freq=max(int(eval_every) // per_call, 1),
+                                    best_model_save_path=None if log_dir is None else str(Path(log_dir) / "best"),
+                                    log_path=None if log_dir is None else str(log_dir), deterministic=True))
+    if checkpoint_every > 0 and log_dir is not None:
+        cbs.append(CheckpointCallback(max(int(checkpoint_every) // per_call, 1), str(Path(log_dir) / "checkpoints"),
+                                      name_prefix="ppo"))
+    try:
+        model.learn(total_timesteps=int(total_timesteps), callback=CallbackList(cbs) if cbs else None,
+                    progress_bar=bool(progress))
+    finally:
+        venv.close()
     if log_dir is not None:
         save_model(model, Path(log_dir) / "model.zip")
-    venv.close()
     return model
 
 
@@ -220,7 +273,7 @@ class PPOAgent:
         return int(a)
 
 
-def evaluate_model(model: PPO, task: str, episodes: int = 10, seed: int = 10_000, **env_kwargs) -> dict:
+def evaluate_model(model: PPO, task: str, episodes: int = 10, seed: int = EVAL_SEED, **env_kwargs) -> dict:
     """Mean success, SPL and episode length of ``model`` over seeds ``seed .. seed + episodes - 1``."""
     env = gym.make(task, **env_kwargs)
     agent = PPOAgent(model)

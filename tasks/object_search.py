@@ -15,15 +15,19 @@ and the padded scene graph).
 
 ## Rewards
 
-Sparse by default: ``success_reward`` (1.0) when ``Stop`` succeeds, else 0. With
-``reward_shaping=True`` each step adds ``shaping_scale * (d_prev - d_now) - step_penalty``, where
-``d`` is the geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid node
-to the nearest node within ``success_distance`` of a target instance: a potential-based term, so
-the optimal policy does not change.
+The defaults are the training recipe (``dsg agents train`` uses them as they are): ``success_reward``
+(2.5) when ``Stop`` succeeds, ``-failed_stop_penalty`` (1.0) when it fails, and each step
+``shaping_scale * (d_prev - d_now) - step_penalty`` (``reward_shaping=True``), where ``d`` is the
+geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid node to the nearest
+node within ``success_distance`` of a target instance: a potential-based term, so the optimal policy
+does not change. ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
+RoboTHOR reward. Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
+of scripted policies under the old and the new reward (see ``ObjectSearchEnv``).
 
 ## Termination
 
-``Stop`` terminates. It is a success (RoboTHOR's rule) when an instance of the target category is
+``Stop`` terminates (with ``failed_stop_ends=False``, a training option, only a successful one
+does; a failed one costs the penalty and the episode goes on). It is a success (RoboTHOR's rule) when an instance of the target category is
 visible in the final frame (``SimObject.visible``: on screen, within the visibility distance) and
 within ``success_distance`` (1.0 m) of the agent, measured horizontally from the agent's position
 to the instance's box footprint. ``max_steps`` (500) truncates. ``info`` then has ``success``,
@@ -65,8 +69,22 @@ class ObjectSearchEnv(DynamicSceneEnv):
         config: :class:`~dsg_env.envs.EnvConfig`; keyword arguments override its fields.
         render_mode: None or ``"rgb_array"``.
         success_distance: the RoboTHOR success radius (m).
-        success_reward: reward of a successful ``Stop``.
-        reward_shaping: add the geodesic-progress term and the step penalty.
+        success_reward: reward of a successful ``Stop``. 2.5 (Habitat's ObjectNav value), not 1: with
+            1 a success was worth less than the progress term of a 3 m walk, so the return of walking
+            to the goal barely depended on stopping there.
+        failed_stop_penalty: subtracted when ``Stop`` fails. Measured reason: with 0 (the old
+            default) ``Stop`` at step 1 returns ~0, more than the uniform-random start of PPO
+            (each step costs ``step_penalty``, the progress term averages ~0, success by chance ~0),
+            so PPO collapsed to "Stop at step 1" (success 0.0 after 4k and 8k steps); with 1.0 an
+            early Stop is the worst choice and the policy keeps moving until the shaping pays.
+        failed_stop_ends: a failed ``Stop`` terminates (the RoboTHOR rule, the default: evaluate with
+            it). ``agents.ppo.train`` sets False. Measured reason: PPO starts uniform, so it stops
+            after ~6 steps (1/6 of the actions); an episode is then ~5 steps and a reset (~1.5 s:
+            room, relocation, the goal's success positions) cost more than the steps, 3 env
+            steps/s in the first rollout of a 100k run (2 workers, load 8); with False an episode
+            runs until success or ``max_steps`` and the penalty teaches the same lesson.
+        reward_shaping: add the geodesic-progress term and the step penalty (on by default: the
+            sparse reward alone taught PPO nothing in 8k steps).
         shaping_scale: weight of the progress term (per metre).
         step_penalty: subtracted each step when shaping.
     """
@@ -74,13 +92,17 @@ class ObjectSearchEnv(DynamicSceneEnv):
     has_goal = True  # node_feats' goal column marks the target category's nodes
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
-                 success_distance: float = 1.0, success_reward: float = 1.0, reward_shaping: bool = False,
-                 shaping_scale: float = 1.0, step_penalty: float = 0.01, **overrides):
+                 success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
+                 failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0, step_penalty: float = 0.01, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if success_distance <= 0:
             raise ValueError(f"success_distance must be positive, got {success_distance}")
         self.success_distance = float(success_distance)
         self.success_reward = float(success_reward)
+        if failed_stop_penalty < 0:
+            raise ValueError(f"failed_stop_penalty must be >= 0, got {failed_stop_penalty}")
+        self.failed_stop_penalty = float(failed_stop_penalty)
+        self.failed_stop_ends = bool(failed_stop_ends)
         self.reward_shaping = bool(reward_shaping)
         self.shaping_scale = float(shaping_scale)
         self.step_penalty = float(step_penalty)
@@ -173,13 +195,15 @@ class ObjectSearchEnv(DynamicSceneEnv):
         terminated = False
         if action_name == "Stop":
             self.success = self.is_success()
-            terminated = True
-            if self.success:
-                reward += self.success_reward
+            terminated = self._stop_ends_episode()
+            reward += self.success_reward if self.success else -self.failed_stop_penalty
         info = {"success": bool(self.success), "spl": spl(self.success, self.shortest_path_length, self.path_length),
                 "shortest_path_length": self.shortest_path_length, "distance_to_goal": d,
                 "goal_category": self.goal_category}
         return reward, terminated, info
+
+    def _stop_ends_episode(self) -> bool:
+        return bool(self.success or self.failed_stop_ends)
 
     def _info(self) -> dict:
         info = super()._info()

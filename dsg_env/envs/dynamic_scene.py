@@ -40,7 +40,8 @@ Task-defined (0 here).
 
 ## Termination
 
-``Stop`` terminates; ``max_steps`` truncates. The episode contract: ``step`` after a
+``Stop`` terminates (a task may let a failed ``Stop`` go on, as a training option); ``max_steps``
+truncates. The episode contract: ``step`` after a
 ``terminated`` or ``truncated`` step raises ``gymnasium.error.ResetNeeded`` until ``reset``; an
 action must be an integer in the action space (a bool such as ``True`` is refused); ``step`` or
 ``reset`` after ``close()`` raises ``gymnasium.error.ClosedEnvironmentError`` (``close`` itself may
@@ -332,7 +333,7 @@ class DynamicSceneEnv(gym.Env):
             self._set_graph(self.source.graph())
         self.trajectory.append(self._agent_state())
         reward, terminated, extra = self._task_step(name)
-        terminated = bool(terminated or name == "Stop")
+        terminated = bool(terminated or (name == "Stop" and self._stop_ends_episode()))
         truncated = bool(not terminated and self.step_count >= self.config.max_steps)
         self._needs_reset = terminated or truncated
         info = self._info()
@@ -353,6 +354,11 @@ class DynamicSceneEnv(gym.Env):
 
     def _on_event(self, relocations) -> None:
         """Called after an extra relocation event during the episode."""
+
+    def _stop_ends_episode(self) -> bool:
+        """Whether the ``Stop`` just taken terminates the episode (always, here; a task may let a
+        failed ``Stop`` go on for training, see ``ObjectSearchEnv.failed_stop_ends``)."""
+        return True
 
     # -- observation -------------------------------------------------------------------------
     def _agent_state(self) -> tuple[float, float, float, float]:

@@ -138,7 +138,7 @@ def _to_goal(env):
 
 @pytest.mark.parametrize("env_id", ["DSG/ObjectSearch-Kitchen-v0", "DSG/MovedObjectSearch-LivingRoom-v0"])
 def test_success_rule_and_spl(env_id):
-    env = gym.make(env_id, **CHEAP)
+    env = gym.make(env_id, reward_shaping=False, **CHEAP)  # the Stop terms alone
     obs, info = env.reset(seed=2)
     base = env.unwrapped
     assert base.categories[obs["goal"]] == info["goal_category"]
@@ -147,14 +147,44 @@ def test_success_rule_and_spl(env_id):
     assert info["shortest_path_length"] >= 0 and len(base.goal_nodes) > 0
     _to_goal(env)
     _, r, term, _, info = env.step(STOP)
-    assert term and info["success"] and r == 1.0
+    assert term and info["success"] and r == 2.5  # the default success_reward
     assert info["spl"] == 1.0  # teleported: no path walked, SPL = l / max(l, 0)
     # far away facing the wall: Stop fails
     env.reset(seed=2)
     far = int(np.argmax(base._dist))
     base.sim.step("Teleport", position=base.nav.xy[far], yaw_deg=0.0, horizon=-30.0)
     _, r, term, _, info = env.step(STOP)
-    assert term and not info["success"] and r == 0.0 and info["spl"] == 0.0
+    assert term and not info["success"] and r == -1.0 and info["spl"] == 0.0  # the failed-Stop penalty
+
+
+def test_default_reward_is_the_training_recipe():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
+    base = env.unwrapped
+    assert (base.reward_shaping, base.success_reward, base.failed_stop_penalty, base.step_penalty) == \
+        (True, 2.5, 1.0, 0.01)
+    env.reset(seed=2)
+    d0 = base.distance_to_goal()
+    far = int(np.argmax(base._dist))
+    base.sim.step("Teleport", position=base.nav.xy[far], yaw_deg=0.0, horizon=-30.0)
+    _, r, term, _, info = env.step(STOP)  # a failed Stop: progress term, step penalty and the penalty
+    assert term and not info["success"]
+    assert r == pytest.approx((d0 - base.distance_to_goal()) - 0.01 - 1.0)
+    with pytest.raises(ValueError, match="failed_stop_penalty"):
+        gym.make("DSG/ObjectSearch-Kitchen-v0", failed_stop_penalty=-1.0, **CHEAP)
+
+
+def test_failed_stop_goes_on_when_asked_and_success_still_ends():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", failed_stop_ends=False, reward_shaping=False, **CHEAP)
+    env.reset(seed=2)
+    base = env.unwrapped
+    far = int(np.argmax(base._dist))
+    base.sim.step("Teleport", position=base.nav.xy[far], yaw_deg=0.0, horizon=-30.0)
+    _, r, term, trunc, info = env.step(STOP)
+    assert r == -1.0 and not term and not trunc and not info["success"]
+    env.step(ACTIONS.index("RotateLeft"))  # the episode goes on
+    _to_goal(env)
+    _, r, term, _, info = env.step(STOP)
+    assert term and info["success"] and r == 2.5
 
 
 def test_spl_formula():
