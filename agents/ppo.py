@@ -112,20 +112,21 @@ class TaskEvalCallback(EvalCallback):
         super().__init__(eval_env, **kwargs)
         self.eval_seed = int(eval_seed)
         self._spl: list[float] = []
+        self._len: list[int] = []
         self.history: list[dict] = []
 
     def _on_step(self) -> bool:
         due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         if due:
             self.eval_env.seed(self.eval_seed)
-            self._spl = []
+            self._spl, self._len = [], []
         ok = super()._on_step()
         if due:
             self.history.append({"timesteps": int(self.num_timesteps),
                                  "success": float(np.mean(self._is_success_buffer)) if self._is_success_buffer
                                  else 0.0, "spl": float(np.mean(self._spl)) if self._spl else 0.0,
                                  "reward": float(self.last_mean_reward),
-                                 "length": float(np.mean(self.evaluations_length[-1]))})
+                                 "length": float(np.mean(self._len)) if self._len else 0.0})
         return ok
 
     def _log_success_callback(self, locals_: dict, globals_: dict) -> None:
@@ -133,6 +134,7 @@ class TaskEvalCallback(EvalCallback):
             info = locals_["info"]
             self._is_success_buffer.append(bool(info.get("success", False)))
             self._spl.append(float(info.get("spl", 0.0)))
+            self._len.append(int(info.get("step", 0)))
             self.logger.record("eval/spl", float(np.mean(self._spl)))
 
 

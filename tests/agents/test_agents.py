@@ -105,8 +105,8 @@ def test_ppo_learns_saves_and_loads(tmp_path):
     from agents.ppo import PPOAgent, train
 
     model = train("DSG/ObjectSearch-Kitchen-v0", 128, graph_source="oracle", log_dir=str(tmp_path), progress=False,
-                  scene="FloorPlan1", max_steps=40, ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1},
-                  **CHEAP)
+                  n_envs=1, vec="dummy", scene="FloorPlan1", max_steps=40,
+                  ppo_kwargs={"n_steps": 64, "batch_size": 32, "n_epochs": 1}, **CHEAP)
     assert (tmp_path / "model.zip").exists() and (tmp_path / "progress.csv").exists()
     assert (tmp_path / "model.policy.pt").exists()  # the weights-only copy (see test_sb3_model_loads_weights_only)
     if importlib.util.find_spec("tensorboard"):
@@ -118,6 +118,40 @@ def test_ppo_learns_saves_and_loads(tmp_path):
     keys = list(loaded.observation_space.spaces)
     a1, _ = model.predict({k: obs[k] for k in keys}, deterministic=True)
     assert agent.act(obs) == int(a1)
+
+
+@pytest.mark.slow
+def test_cli_train_with_subproc_workers_evaluates_in_the_parent(tmp_path, capsys):
+    # spawned workers register the ids themselves; the final evaluation runs in this process (the
+    # NamespaceNotFound of issue 17) and the eval / checkpoint callbacks write their files
+    from dsg_env.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["agents", "train", "--steps", "256", "--n-envs", "2", "--vec", "subproc", "--n-steps", "64",
+               "--batch-size", "32", "--n-epochs", "1", "--eval-every", "128", "--eval-episodes", "1",
+               "--checkpoint-every", "128", "--no-progress", "--log-dir", str(out),
+               "--env", "max_steps=20", "width=48", "height=48"])
+    assert rc == 0
+    assert (out / "model.zip").exists() and (out / "evaluations.npz").exists()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["ppo_128_steps.zip", "ppo_256_steps.zip"]
+    text = capsys.readouterr().out
+    res = json.loads(text[text.index("{"):])
+    assert res["episodes"] == 1 and 0.0 <= res["success"] <= 1.0
+    assert main(["agents", "train", "--lr", "-1", "--log-dir", str(out)]) == 2
+
+
+def test_task_eval_callback_logs_success_and_spl_on_fixed_seeds():
+    from agents.ppo import TaskEvalCallback, make_ppo, make_vec_env
+
+    kw = {"graph_source": "oracle", "scene": "FloorPlan1", "max_steps": 15, **CHEAP}
+    model = make_ppo(make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", **kw), n_steps=32, batch_size=32,
+                     n_epochs=1, features_dim=32)
+    cb = TaskEvalCallback(make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", **kw), n_eval_episodes=2,
+                          eval_freq=32, verbose=0)
+    model.learn(64, callback=cb)
+    assert [h["timesteps"] for h in cb.history] == [32, 64]
+    for h in cb.history:
+        assert 0.0 <= h["spl"] <= h["success"] <= 1.0 and h["length"] <= 15
 
 
 @pytest.mark.slow
