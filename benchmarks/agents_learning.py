@@ -114,8 +114,9 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
     from agents.ppo import TaskEvalCallback, evaluate_model, make_vec_env, train
 
     source = ARMS[arm]
+    kw = {} if args.max_steps is None else {"max_steps": args.max_steps, "max_episode_steps": args.max_steps}
     t0 = time.perf_counter()
-    eval_env = make_vec_env(task, 1, 0, "dummy", graph_source=source)
+    eval_env = make_vec_env(task, 1, 0, "dummy", graph_source=source, **kw)
     cb = TaskEvalCallback(eval_env, n_eval_episodes=args.eval_episodes,
                           eval_freq=max(args.eval_every // args.n_envs, 1), deterministic=True, verbose=0)
 
@@ -132,12 +133,12 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
     clock = Clock()
     log_dir = Path(args.out) / "runs" / f"{task.replace('/', '_')}_{arm}_s{seed}"
     model = train(task, args.steps, graph_source=source, n_envs=args.n_envs, seed=seed, log_dir=str(log_dir),
-                  progress=args.progress, callbacks=[cb, clock])
+                  progress=args.progress, callbacks=[cb, clock], **kw)
     train_s = time.perf_counter() - t0
     eval_env.close()
     curve = [{"task": task, "arm": arm, "seed": seed, **h, "wall_s": w}
              for h, w in zip(cb.history, clock.walls + [train_s] * (len(cb.history) - len(clock.walls)))]
-    fin = evaluate_model(model, task, args.final_episodes, seed=FINAL_SEED, graph_source=source)
+    fin = evaluate_model(model, task, args.final_episodes, seed=FINAL_SEED, graph_source=source, **kw)
     final = {"task": task, "arm": arm, "seed": seed, "steps": int(model.num_timesteps), "train_s": train_s,
              "steps_per_s": model.num_timesteps / train_s, **fin}
     print(f"  {task} {arm} seed {seed}: {final}", flush=True)
@@ -221,6 +222,8 @@ def main(argv=None) -> int:
     p.add_argument("--eval-every", type=int, default=10_000)
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--final-episodes", type=int, default=30)
+    p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the task's, 500); "
+                   "a smaller one only for a quick check of the script")
     p.add_argument("--progress", action="store_true")
     p.add_argument("--out", default="results/agents_learning")
     args = p.parse_args(argv)
