@@ -22,7 +22,8 @@ geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid 
 node within ``success_distance`` of a target instance: a potential-based term, so the optimal policy
 does not change. ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
 RoboTHOR reward. Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
-of scripted policies under the old and the new reward (see ``ObjectSearchEnv``).
+of scripted policies under the old and the new reward, and ``ObjectSearchEnv`` says what each
+value did in training (they stop the collapse to "Stop at step 1", not yet a policy that succeeds).
 
 ## Termination
 
@@ -70,19 +71,20 @@ class ObjectSearchEnv(DynamicSceneEnv):
         render_mode: None or ``"rgb_array"``.
         success_distance: the RoboTHOR success radius (m).
         success_reward: reward of a successful ``Stop``. 2.5 (Habitat's ObjectNav value), not 1: with
-            1 a success was worth less than the progress term of a 3 m walk, so the return of walking
-            to the goal barely depended on stopping there.
+            1 a success was worth less than the progress term of a 3 m walk.
         failed_stop_penalty: subtracted when ``Stop`` fails. Measured reason: with 0 (the old
-            default) ``Stop`` at step 1 returns ~0, more than the uniform-random start of PPO
-            (each step costs ``step_penalty``, the progress term averages ~0, success by chance ~0),
-            so PPO collapsed to "Stop at step 1" (success 0.0 after 4k and 8k steps); with 1.0 an
-            early Stop is the worst choice and the policy keeps moving until the shaping pays.
+            default) PPO collapsed to "Stop at step 1" (success 0.0 after 4k and 8k steps): over 10
+            episodes ``Stop`` at once returned +0.09 (it starts within reach 10% of the time), more
+            than the uniform policy PPO starts from (-0.08). With 1.0 (and ``failed_stop_ends=False``
+            in training) PPO no longer stops at once, but by 25k steps it had learnt never to stop
+            (Stop probability 0.000, LookDown 0.50: a no-op at the pitch limit); a 100k run did not
+            fit the session (13 env steps/s at load 13). Not yet a recipe that learns: see issue 17.
         failed_stop_ends: a failed ``Stop`` terminates (the RoboTHOR rule, the default: evaluate with
             it). ``agents.ppo.train`` sets False. Measured reason: PPO starts uniform, so it stops
             after ~6 steps (1/6 of the actions); an episode is then ~5 steps and a reset (~1.5 s:
             room, relocation, the goal's success positions) cost more than the steps, 3 env
-            steps/s in the first rollout of a 100k run (2 workers, load 8); with False an episode
-            runs until success or ``max_steps`` and the penalty teaches the same lesson.
+            steps/s in the first rollout of a 100k run (2 workers, load 8); with False, 13-19 steps/s
+            on the same loaded machine, an episode runs until success or ``max_steps``.
         reward_shaping: add the geodesic-progress term and the step penalty (on by default: the
             sparse reward alone taught PPO nothing in 8k steps).
         shaping_scale: weight of the progress term (per metre).
@@ -93,7 +95,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
                  success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
-                 failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0, step_penalty: float = 0.01, **overrides):
+                 failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
+                 step_penalty: float = 0.01, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if success_distance <= 0:
             raise ValueError(f"success_distance must be positive, got {success_distance}")
