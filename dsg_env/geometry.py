@@ -18,6 +18,7 @@ import numpy as np
 
 __all__ = [
     "AABB",
+    "TELEPORTED",
     "Frame",
     "aabb_from_points",
     "backproject",
@@ -355,6 +356,10 @@ def box_iou_3d(a: AABB, b: AABB) -> float:
 # ---------------------------------------------------------------------------------------------
 # Frames
 # ---------------------------------------------------------------------------------------------
+#: ``Frame.meta`` key: the pose is a known teleport (see :class:`Frame`).
+TELEPORTED = "teleported"
+
+
 @dataclass
 class Frame:
     """One posed RGB-D observation.
@@ -367,7 +372,9 @@ class Frame:
         index: keyframe index in its sequence.
         instance: optional ``[H, W]`` int32 ground-truth instance ids (0 = none).
         instance_ids: optional map from instance id to object id (``Type|+x.xx|+y.yy|+z.zz``).
-        meta: free-form extras (scene name, stage, timestamps).
+        meta: free-form extras (scene name, stage, timestamps). ``meta[TELEPORTED]`` true: the camera
+            was placed at ``T_wc`` (a known, ground-truth pose with no continuity to the last frame,
+            e.g. a walkthrough that teleports), so no pose-jump guard applies to it.
     """
 
     rgb: np.ndarray

@@ -20,6 +20,12 @@ def _shared_dir() -> Path:
     return REPO.parent / "shared"
 
 
+@pytest.fixture(autouse=True)
+def _map_cache_in_tmp(tmp_path_factory, monkeypatch):
+    """Each test gets its own empty walkthrough map cache (dsg_env.envs.map_cache), never the user's."""
+    monkeypatch.setenv("DSG_CACHE_DIR", str(tmp_path_factory.mktemp("dsg-cache")))
+
+
 @pytest.fixture(scope="session")
 def shared_dir() -> Path:
     return _shared_dir()

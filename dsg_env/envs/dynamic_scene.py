@@ -6,7 +6,9 @@ Each episode: (1) a room is loaded (a FloorPlan name, or one drawn from a room k
 *walkthrough*: a fixed coverage tour teleports a camera through viewpoints spread over the
 reachable grid (four headings each, looking ``walkthrough_horizon`` degrees down) and the graph
 source builds its prior scene graph from it (DSG-family sources map the rendered frames, then
-``begin_stage()``; ``stale`` keeps the ground truth of this moment); (3) a *relocation event*
+``begin_stage()``; ``stale`` keeps the ground truth of this moment). The tour depends on the layout
+alone (not on the agent's random start), so DSG-family sources map it once per layout and load the
+map from ``cache_dir`` on later resets (:mod:`dsg_env.envs.map_cache`); (3) a *relocation event*
 moves up to ``num_moved`` movable objects (``sim.relocate``), optionally again at the steps in
 ``events``; (4) the agent acts from a random reachable start, and the graph is kept up to date
 from the agent's own frames every ``graph_every`` steps. The task hooks (:meth:`_task_reset`,
@@ -53,8 +55,10 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import gymnasium as gym
 import numpy as np
 from gymnasium import error, spaces
+from gymnasium.utils import seeding
 
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
+from dsg_env.envs.map_cache import Walkthrough, default_cache_dir
 from dsg_env.envs.navigation import NavGrid
 from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import GraphEncoder
@@ -95,6 +99,9 @@ class EnvConfig:
         max_depth: depth clip (m).
         dsg: settings of DSG-family sources (mapping resolution, relations).
         info_graph: put the SceneGraph into ``info["scene_graph"]``.
+        cache_dir: folder of the walkthrough map cache of DSG-family sources (default
+            :func:`~dsg_env.envs.map_cache.default_cache_dir`: ``$DSG_CACHE_DIR``, else the user cache
+            folder); None or ``""``: no cache, every reset maps its walkthrough again.
     """
 
     scene: str = "kitchen"
@@ -116,6 +123,8 @@ class EnvConfig:
     max_depth: float = 10.0
     dsg: DSGSourceConfig = field(default_factory=DSGSourceConfig)
     info_graph: bool = True
+    # a cold "dsg" reset maps the walkthrough (4-70 s on 2 cores); a warm one loads it (benchmarks/env_throughput.py)
+    cache_dir: str | None = field(default_factory=default_cache_dir)
 
     def validate(self) -> EnvConfig:
         s = str(self.scene)
@@ -169,7 +178,7 @@ class DynamicSceneEnv(gym.Env):
                                                   rotate_step=30.0, horizon_step=30.0))
         self.grid_size = self.sim.config.grid_size
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
-        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
+        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg, c.cache_dir or None)
         H, W = int(c.height), int(c.width)
         #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
         self.action_names: tuple[str, ...] = ACTIONS
@@ -210,9 +219,10 @@ class DynamicSceneEnv(gym.Env):
 
     def walkthrough_poses(self) -> list[np.ndarray]:
         """``T_wc`` poses of the walkthrough tour: farthest-point viewpoints covering the reachable
-        grid at ``walkthrough_spacing``, visited nearest-neighbour first, ending at the agent start."""
+        grid at ``walkthrough_spacing``, visited nearest-neighbour first, ending at the layout's start
+        (the simulator's start position: the tour is a function of the layout alone)."""
         xy = self.nav.xy
-        start = self.nav.nearest(self.sim.agent_xy)
+        start = self.nav.nearest(self._layout_start)
         chosen = [start]
         d = np.linalg.norm(xy - xy[start], axis=1)
         while d.max() > self.config.walkthrough_spacing:
@@ -239,9 +249,7 @@ class DynamicSceneEnv(gym.Env):
         super().reset(seed=seed)
         self._needs_reset = True  # until this reset has finished
         c = self.config
-        self.scene_name = self._choose_scene()
-        self.sim.reset(self.scene_name, self._rand_seed() if c.random_layout else None)
-        self.nav = NavGrid(self.sim.reachable_positions(), self.grid_size)
+        self._load_layout(*self._draw_layout())
         if c.random_start:
             k = self._rand_int(0, len(self.nav))
             r = self.sim.step("Teleport", position=self.nav.xy[k], yaw_deg=90.0 * self._rand_int(0, 4), horizon=0.0)
@@ -249,14 +257,7 @@ class DynamicSceneEnv(gym.Env):
                 raise RuntimeError(f"{self.scene_name}: teleport to a reachable start failed: {r.error_message}")
         # walkthrough: prior graph
         self.prior_objects = [o for o in self.sim.objects() if not o.structural]
-        frames = []
-        if self.source.renders_walkthrough:
-            for i, T in enumerate(self.walkthrough_poses()):
-                f = self.sim.render_pose(T)
-                f.index = i
-                frames.append(f)
-        self.source.start(self.sim, frames)
-        self.walkthrough_graph = self.source.graph().copy()
+        self._start_source()
         # relocation event
         n = c.num_moved
         self.relocations = self.sim.relocate(None if n is None else int(n), seed=self._rand_seed()) if n != 0 else []
@@ -274,6 +275,53 @@ class DynamicSceneEnv(gym.Env):
         self._task_reset()
         self._needs_reset = False
         return self._obs(), self._info()
+
+    def _draw_layout(self) -> tuple[str, int | None]:
+        """The episode's (scene, layout seed) from ``np_random`` (the first draws of a reset)."""
+        scene = self._choose_scene()
+        return scene, (self._rand_seed() if self.config.random_layout else None)
+
+    def _load_layout(self, scene: str, layout: int | None) -> None:
+        self.scene_name = scene
+        self.sim.reset(scene, layout)
+        self.nav = NavGrid(self.sim.reachable_positions(), self.grid_size)
+        self._layout_start = np.array(self.sim.agent_xy, np.float64)
+
+    def _start_source(self) -> None:
+        """The walkthrough (rendered only if the source needs it and has no cached map) into the source."""
+        frames = Walkthrough(self.sim, self.walkthrough_poses()) if self.source.renders_walkthrough else []
+        self.source.start(self.sim, frames)
+        self.walkthrough_graph = self.source.graph().copy()
+
+    def layouts(self, n: int | None = None) -> list[tuple[str, int | None]]:
+        """The (scene, layout seed) pairs episodes draw: every FloorPlan of ``scene`` in order when
+        layouts are canonical (the first ``n``), else those of ``reset(seed=0..n-1)`` (n required)."""
+        s = str(self.config.scene)
+        if not self.config.random_layout:
+            kinds = tuple(_KIND_BASE) if s == "any" else (s,) if s in _KIND_BASE else ()
+            out = [(f"FloorPlan{_KIND_BASE[k] + i}", None) for k in kinds for i in range(1, 31)] if kinds \
+                else [(s, None)]
+            return out[:n] if n is not None else out
+        if n is None:
+            raise ValueError("random_layout=True draws a new layout per seed: say how many (n)")
+        out, saved = [], (self._np_random, self._np_random_seed)
+        try:
+            for seed in range(int(n)):
+                self._np_random, self._np_random_seed = seeding.np_random(seed)  # as reset(seed=seed) does
+                out.append(self._draw_layout())
+        finally:
+            self._np_random, self._np_random_seed = saved
+        return list(dict.fromkeys(out))
+
+    def prepare_layout(self, scene: str, layout: int | None = None) -> str:
+        """Map the walkthrough of one layout into the cache (nothing else of a reset); returns the
+        source's ``cache_status`` (``hit``: it was there, ``miss``: mapped now, ``off``: no cache)."""
+        if self._closed:
+            raise error.ClosedEnvironmentError("prepare_layout() on a closed environment; make a new one")
+        self._needs_reset = True  # the scene changed under any episode in progress
+        self._load_layout(scene, layout)
+        self._start_source()
+        return getattr(self.source, "cache_status", "off")
 
     def _check_action(self, action) -> int:
         """The action as an int; raises ``ValueError`` for anything but an integer in the action space."""

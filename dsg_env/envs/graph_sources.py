@@ -127,11 +127,16 @@ class DSGSourceConfig:
 
 
 class DSGSource(GraphSource):
-    """A :class:`dsg_env.pipeline.DSG` builder of the given method."""
+    """A :class:`dsg_env.pipeline.DSG` builder of the given method.
+
+    With a ``cache_dir`` (:mod:`dsg_env.envs.map_cache`) the stage-1 map of a walkthrough is built
+    once and loaded on every later start with the same inputs; ``cache_status`` says which happened
+    (``"hit"``, ``"miss"``: mapped and stored, ``"off"``: no cache or frames without known cameras).
+    """
 
     renders_walkthrough = True
 
-    def __init__(self, method: str, config: DSGSourceConfig | None = None):
+    def __init__(self, method: str, config: DSGSourceConfig | None = None, cache_dir: str | None = None):
         from dsg_env.pipeline import METHODS
 
         if method not in METHODS:
@@ -141,6 +146,8 @@ class DSGSource(GraphSource):
         super().__init__()
         self.dsg = None
         self._index = 0
+        self.cache_dir = cache_dir or None
+        self.cache_status = "off"
 
     def _new(self):
         from dsg_env.mapping import MapConfig
@@ -158,11 +165,28 @@ class DSGSource(GraphSource):
         self.dsg.update(f)
 
     def start(self, sim, walkthrough_frames: list[Frame]) -> None:
+        from dsg_env.envs.map_cache import MapCache, Walkthrough, cache_inputs, cache_key
+
         self.dsg = self._new()
         self._index = 0
+        self.cache_status = "off"
+        cache = key = inputs = None
+        if self.cache_dir and isinstance(walkthrough_frames, Walkthrough):  # cameras known without rendering
+            cache = MapCache(self.cache_dir)
+            inputs = cache_inputs(sim, walkthrough_frames, self.dsg.config.to_dict(), self.config.relations)
+            key = cache_key(inputs)
+            graph = cache.load(key, self.dsg)
+            if graph is not None:
+                self._index = len(walkthrough_frames)
+                self._graph = graph
+                self.cache_status = "hit"
+                return
         for f in walkthrough_frames:
             self._feed(f)
         self._graph = self.dsg.scene_graph(relations=self.config.relations)
+        if cache is not None:
+            cache.store(key, self.dsg, self._graph, inputs)
+            self.cache_status = "miss"
 
     def begin_episode(self, sim, moved_ids=()) -> None:
         self.dsg.begin_stage()
@@ -172,8 +196,10 @@ class DSGSource(GraphSource):
         self._graph = self.dsg.scene_graph(relations=self.config.relations)
 
 
-def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None) -> GraphSource:
-    """The source called ``name`` (one of :data:`GRAPH_SOURCES`)."""
+def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None,
+                      cache_dir: str | None = None) -> GraphSource:
+    """The source called ``name`` (one of :data:`GRAPH_SOURCES`); DSG-family sources cache their
+    walkthrough maps in ``cache_dir`` (None: no cache)."""
     if name == "oracle":
         return OracleSource()
     if name == "stale":
@@ -181,5 +207,5 @@ def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None) -> G
     if name == "none":
         return GraphSource()
     if name in DSG_SOURCES:
-        return DSGSource(name, dsg_config)
+        return DSGSource(name, dsg_config, cache_dir)
     raise ValueError(f"unknown graph_source {name!r}; choose one of {list(GRAPH_SOURCES)}")

@@ -2,7 +2,10 @@
 
 A saved map is a folder: ``gaussians.npz`` (raw parameters + object ids), ``keyframes.npz``
 (the keyframes kept for window optimisation), ``map.json`` (config, objects, stage, removal
-history, best-view keyframes, and the size and SHA-256 of both ``.npz`` files).
+history, best-view keyframes, the window's random state, and the size and SHA-256 of both ``.npz``
+files). ``gaussians.npz`` also holds the node supports, the best-view masks and the association
+clouds, so a loaded map continues exactly as the saved one would have (the env's walkthrough map
+cache relies on it).
 
 :func:`save_map` writes the folder as one unit: every file goes into a temporary sibling folder,
 is fsynced, and the folder is renamed into place (exchanged atomically with an existing map where
@@ -118,12 +121,22 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
         def cat(name, empty):
             return np.concatenate([getattr(s, name) for _, s in sup]) if sup else empty
 
+        bvs = [(o.obj_id, o.best_view) for o in m.objects_by_id.values() if o.best_view is not None]
+        clouds = [(o.obj_id, o.cloud) for o in m.objects_by_id.values() if o.cloud is not None]
         arrays = {**m.store.to_numpy(),  # node supports (mapping.support) beside the Gaussians
                   "support_points": cat("points", np.zeros((0, 3))),
                   "support_ids": _cat_ids(sup, "points"),
                   "vote_keys": cat("vote_keys", np.zeros(0, np.int64)),
                   "vote_counts": cat("vote_counts", np.zeros(0, np.int64)),
-                  "vote_ids": _cat_ids(sup, "vote_keys")}
+                  "vote_ids": _cat_ids(sup, "vote_keys"),
+                  # best-view masks as seeded (a detection mask, not its keyframe's label image)
+                  "best_view_ids": np.array([i for i, _ in bvs], np.int64),
+                  "best_view_masks": np.stack([b.mask for _, b in bvs]) if bvs
+                  else np.zeros((0, m.config.height, m.config.width), bool),
+                  # ConceptGraphs-style association clouds
+                  "cloud_points": np.concatenate([c for _, c in clouds]) if clouds else np.zeros((0, 3)),
+                  "cloud_ids": np.concatenate([np.full(len(c), i, np.int64) for i, c in clouds]) if clouds
+                  else np.zeros(0, np.int64)}
         files = {"gaussians.npz": _write_npz(tmp / "gaussians.npz", arrays)}
         kf_arrays = {}
         for i, kf in enumerate(m.keyframes):
@@ -143,6 +156,9 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
             ],
             "removed": m.removed,
             "merged": m.merged,
+            "stage_start": m._stage_start,
+            "rng_state": m._rng.bit_generator.state,  # the window's keyframe draws go on where they were
+            "backend_used": m.backend_used,
             "files": files,
         }
         write_json_atomic(tmp / "map.json", meta, sort_keys=False)
@@ -327,6 +343,21 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
         for k in sorted(set(np.unique(si).tolist()) | set(np.unique(vi).tolist())):
             supports[int(k)] = Support(cfg.support_voxel, cfg.support_vote_voxel, sp[si == k].astype(np.float64),
                                        vk[vi == k].astype(np.int64), vc[vi == k].astype(np.int64))
+    masks: dict[int, np.ndarray] = {}
+    if "best_view_masks" in g:  # maps saved before kept none: the keyframe's label image stands in
+        bm = g["best_view_masks"]
+        bi = _array(g, "best_view_ids", gp, (len(bm),), "i")
+        if bm.dtype != bool or bm.ndim != 3:
+            raise MapFileError(f"{gp}: best_view_masks must be [N, H, W] bool, got {bm.dtype} {list(bm.shape)}")
+        masks = {int(k): bm[j] for j, k in enumerate(bi)}
+    clouds: dict[int, np.ndarray] = {}
+    if "cloud_points" in g:
+        cp = _array(g, "cloud_points", gp, (None, 3), "f")
+        ci = _array(g, "cloud_ids", gp, (len(cp),), "i")
+        bad = sorted(set(np.unique(ci).tolist()) - set(ids))
+        if bad:
+            raise MapFileError(f"{gp}: cloud_ids {bad[:5]} are not objects of map.json")
+        clouds = {int(k): cp[ci == k].astype(np.float64) for k in np.unique(ci)}
     keyframes = _load_keyframes(folder / "keyframes.npz", n_kf)
 
     m = SemanticGaussianMap(cfg)
@@ -336,13 +367,24 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
     for o, bv in objects:
         if bv and bv["keyframe"] in by_index:
             kf = by_index[bv["keyframe"]]
-            o.best_view = BestView(kf.index, int(bv["area"]), kf.rgb, kf.labels == o.obj_id, kf.labels)
+            mask = masks.get(o.obj_id)
+            if mask is None or mask.shape != kf.labels.shape:
+                mask = kf.labels == o.obj_id
+            o.best_view = BestView(kf.index, int(bv["area"]), kf.rgb, mask, kf.labels)
         o.support = supports.get(o.obj_id)
+        o.cloud = clouds.get(o.obj_id)
         m.objects_by_id[o.obj_id] = o
     m.stage = stage
     m._next_id = next_id
     m.removed = list(meta["removed"])
     m.merged = list(meta.get("merged", []))
+    m._stage_start = _int_field(meta, "stage_start", mj) if "stage_start" in meta else 0
+    if meta.get("rng_state") is not None:
+        try:
+            m._rng.bit_generator.state = meta["rng_state"]
+        except (TypeError, ValueError, KeyError) as e:
+            raise MapFileError(f"{mj}: rng_state: {e}") from e
+    m.backend_used = meta.get("backend_used")
     return m
 
 

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import torch
 
-from dsg_env.geometry import AABB, Frame, aabb_from_points, backproject, project
+from dsg_env.geometry import AABB, TELEPORTED, Frame, aabb_from_points, backproject, project
 from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
@@ -216,7 +216,10 @@ class SemanticGaussianMap:
         return rep
 
     def check_frame(self, frame: Frame) -> str | None:
-        """Why ``frame`` cannot be integrated (invalid, no depth, pose jump), or None."""
+        """Why ``frame`` cannot be integrated (invalid, no depth, pose jump), or None.
+
+        The pose-jump guard (``max_pose_jump``) catches a tracked pose gone wrong; a frame whose
+        ``meta[TELEPORTED]`` is set was placed at a known pose, so it never trips it."""
         try:
             frame.validate()
         except ValueError as e:
@@ -224,7 +227,7 @@ class SemanticGaussianMap:
         valid = np.isfinite(frame.depth) & (frame.depth > 0)
         if not valid.any():
             return f"frame {frame.index}: no valid depth (zero or invalid everywhere)"
-        if len(self.keyframes) > self._stage_start:
+        if len(self.keyframes) > self._stage_start and not frame.meta.get(TELEPORTED):
             jump = float(np.linalg.norm(np.asarray(frame.T_wc)[:3, 3] - self.keyframes[-1].T_wc[:3, 3]))
             if jump > self.config.max_pose_jump:
                 return (f"frame {frame.index}: camera moved {jump:.2f} m since the last keyframe "

@@ -104,6 +104,70 @@ def test_save_load_round_trip(box_scene, tmp_path):
         load_map(tmp_path / "map")
 
 
+def test_pose_jump_guard_spares_teleported_frames(box_scene):
+    """A tracked pose that jumps is rejected; a frame placed at a known pose (a teleport) is not."""
+    from dsg_env.geometry import TELEPORTED
+
+    for teleported, skipped in ((False, True), (True, False)):
+        m = SemanticGaussianMap(_cfg(max_pose_jump=0.05))
+        reps = []
+        for i, T in enumerate(poses(2)):  # 0.1 m apart
+            f = box_scene.render(T, i)
+            f.meta[TELEPORTED] = teleported
+            reps.append(m.integrate(f, detections(f)))
+        assert reps[0].skipped is None
+        assert (reps[1].skipped is not None and "pose rejected" in reps[1].skipped) == skipped
+
+
+def map_state(m) -> dict:
+    """Everything a map carries into its next update (the walkthrough map cache reloads it)."""
+    objs = {}
+    for oid, o in m.objects_by_id.items():
+        bv = o.best_view
+        objs[oid] = (o.to_dict(), None if bv is None else (bv.keyframe, bv.area, bv.rgb, bv.mask, bv.labels_image),
+                     None if o.support is None else (o.support.points, o.support.vote_keys, o.support.vote_counts),
+                     o.cloud)
+    kfs = [(k.index, k.rgb, k.depth, k.K, k.T_wc, k.labels, k.stage) for k in m.keyframes]
+    return {"store": m.store.to_numpy(), "objects": objs, "keyframes": kfs, "stage": m.stage,
+            "stage_start": m._stage_start, "next_id": m._next_id, "removed": m.removed, "merged": m.merged,
+            "rng": m._rng.bit_generator.state, "config": m.config.to_dict()}
+
+
+def assert_same_state(a, b, path="map"):
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), path
+        for k in a:
+            assert_same_state(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_state(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype, path
+        np.testing.assert_array_equal(a, b, err_msg=path)
+    else:
+        assert a == b, path
+
+
+@pytest.mark.parametrize("mode", ["mask", "points"])
+def test_save_load_keeps_everything_the_next_update_needs(box_scene, tmp_path, mode):
+    """The loaded map is the saved one field by field (best-view masks, clouds, the window's random
+    state included: the default window draws from it once there are 3 keyframes), and the next stage
+    continues on both identically."""
+    cfg = _cfg()
+    cfg.association.mode = mode
+    m = build(box_scene, 4, cfg)
+    m2 = load_map(save_map(m, tmp_path / "map"))
+    assert_same_state(map_state(m), map_state(m2))
+    assert mode != "points" or all(o.cloud is not None for o in m2.objects_by_id.values())
+    for x in (m, m2):
+        x.begin_stage()
+        for i, T in enumerate(poses(6)[4:]):
+            f = box_scene.render(T, 10 + i)
+            x.update(f, detections(f))
+    assert_same_state(map_state(m), map_state(m2))
+
+
 def test_saved_map_is_transactional_and_validated(box_scene, tmp_path, monkeypatch):
     """A save is one unit (a failure midway keeps the old map); load_map raises only MapFileError, naming file and field."""
     import json
