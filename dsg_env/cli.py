@@ -15,6 +15,7 @@ COMMANDS: list[str] = [
     "dsg_env.data.commands",
     "dsg_env.run_commands",
     "dsg_env.bench.commands",
+    "dsg_env.bench.prepare",
     "dsg_env.demo",
 ]
 

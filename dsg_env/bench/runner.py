@@ -457,8 +457,9 @@ def run_benchmark(
             "package_version": __version__}
 
 
-def _run_ray(tasks: Sequence[tuple], workers: int):
-    """Spread tasks over Ray (a running cluster from ``RAY_ADDRESS``, else a local instance)."""
+def _run_ray(tasks: Sequence[tuple], workers: int, fn=None):
+    """Spread tasks over Ray (a running cluster from ``RAY_ADDRESS``, else a local instance); each
+    task is ``fn(task)`` (default: a benchmark task)."""
     try:
         import ray
     except ImportError as e:  # pragma: no cover - depends on the optional extra
@@ -469,7 +470,7 @@ def _run_ray(tasks: Sequence[tuple], workers: int):
                  include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1)(_worker)
+        remote = ray.remote(num_cpus=1)(fn or _worker)
         pending = [remote.remote(t) for t in tasks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)

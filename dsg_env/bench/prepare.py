@@ -1,0 +1,229 @@
+"""``dsg env prepare``: fill a walkthrough map cache ahead of training (:mod:`dsg_env.envs.map_cache`).
+
+    dsg env prepare --task DSG/ObjectSearch-Kitchen-v0 --layouts 30 --workers 2 [--cache-dir DIR]
+    dsg env prepare --task DSG/ObjectSearch-v0 --env random_layout=true --layouts 200 --executor ray
+
+One work item per layout the task's episodes draw (:meth:`DynamicSceneEnv.layouts`): the env of the
+task is made with its defaults and the ``--env`` overrides, and :meth:`DynamicSceneEnv.prepare_layout`
+maps the layout's walkthrough into the cache (a layout already there costs a load). Items run in
+``--workers`` processes or as Ray tasks (``--executor ray``, the executors of
+:mod:`dsg_env.bench.runner`); a progress bar counts them, and a failed item is one line on stderr
+(the others go on; the exit code is 1 then).
+
+Task ids are Gymnasium ids. The ``DSG/...`` ids are registered by the ``tasks`` package, which
+``dsg_env`` never imports: it is loaded through the ``dsg_env.envs`` entry-point group (declared in
+``pyproject.toml``), or name its module in the id (``tasks:DSG/ObjectSearch-v0``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+from dsg_env.cli_args import output_dir, positive_int
+
+__all__ = ["PrepareResult", "add_parser", "prepare_maps"]
+
+
+@dataclass
+class PrepareResult:
+    """What :func:`prepare_maps` did: per-layout status (``hit`` | ``miss`` | ``off``) and errors."""
+
+    cache_dir: str
+    done: list[dict] = field(default_factory=list)
+    errors: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def _make_env(task: str, env_kwargs: dict):
+    import gymnasium as gym
+
+    return gym.make(task, **env_kwargs).unwrapped
+
+
+def _prepare_one(args) -> dict:
+    """Worker: map one layout's walkthrough into the cache; a failure is returned, not raised."""
+    task, env_kwargs, scene, layout = args
+    from dsg_env.bench.runner import worker_threads
+
+    worker_threads()
+    t0 = time.perf_counter()
+    rec = {"scene": scene, "layout": layout}
+    try:
+        env = _make_env(task, env_kwargs)
+        try:
+            rec["status"] = env.prepare_layout(scene, layout)
+        finally:
+            env.close()
+    except Exception as e:  # one line per failed layout; the others go on
+        rec["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
+    rec["seconds"] = time.perf_counter() - t0
+    return rec
+
+
+def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, executor: str = "local",
+                 env_kwargs: dict | None = None, cache_dir: str | None = None, progress: bool = True,
+                 log=None) -> PrepareResult:
+    """Fill the walkthrough map cache for the first ``layouts`` layouts of ``task``.
+
+    Args:
+        task: a Gymnasium id (registered, or ``module:id``).
+        layouts: how many layouts (None: every canonical one; required with ``random_layout``).
+        workers: parallel processes (``local``) or Ray tasks (``ray``).
+        executor: ``"local"`` or ``"ray"``.
+        env_kwargs: overrides of the task env's defaults (``graph_source``, ``dsg``, ...).
+        cache_dir: the cache folder (default: the env's, ``$DSG_CACHE_DIR`` or the user cache).
+        progress: a tqdm bar on stderr.
+        log: one-line messages (the errors), default stderr.
+
+    Raises:
+        ValueError: a source without a walkthrough map, no cache folder, or an executor not known.
+    """
+    from dsg_env.bench.runner import _process_pool, _run_ray
+    from dsg_env.envs.graph_sources import DSG_SOURCES
+
+    if executor not in ("local", "ray"):
+        raise ValueError(f"unknown executor {executor!r} (local | ray)")
+    kwargs = dict(env_kwargs or {})
+    if cache_dir is not None:
+        kwargs["cache_dir"] = str(cache_dir)
+    env = _make_env(task, kwargs)
+    try:
+        c = env.config
+        if c.graph_source not in DSG_SOURCES:
+            raise ValueError(f"{task}: graph_source {c.graph_source!r} maps no walkthrough; nothing to prepare "
+                             f"(one of {', '.join(DSG_SOURCES)} caches its maps)")
+        if not c.cache_dir:
+            raise ValueError("no cache folder: pass --cache-dir or set DSG_CACHE_DIR to a folder")
+        items = env.layouts(layouts)
+        kwargs["cache_dir"] = c.cache_dir  # workers use the folder this process resolved
+    finally:
+        env.close()
+    say = log or (lambda s: print(s, file=sys.stderr))
+    res = PrepareResult(cache_dir=str(kwargs["cache_dir"]))
+    work = [(task, kwargs, scene, layout) for scene, layout in items]
+    bar = None
+    if progress and work:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(work), desc="walkthrough maps", unit="layout", disable=None, file=sys.stderr)
+        say = log or (lambda s: tqdm.write(s, file=sys.stderr))
+
+    def done(rec):
+        if "error" in rec:
+            res.errors.append(f"{rec['scene']} layout {rec['layout']}: {rec['error']}")
+            say(f"dsg env prepare: error: {res.errors[-1]}")
+        else:
+            res.done.append(rec)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{rec['scene']} {rec.get('status', 'error')}")
+
+    t0 = time.perf_counter()
+    try:
+        if executor == "ray":
+            for rec in _run_ray(work, workers, fn=_prepare_one):
+                done(rec)
+        elif workers <= 1 or len(work) <= 1:
+            for w in work:
+                done(_prepare_one(w))
+        else:
+            from concurrent.futures import as_completed
+
+            os.environ["DSG_BENCH_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
+            with _process_pool(workers) as pool:
+                for fu in as_completed([pool.submit(_prepare_one, w) for w in work]):
+                    done(fu.result())
+    finally:
+        if bar is not None:
+            bar.close()
+    res.wall_s = time.perf_counter() - t0
+    return res
+
+
+# -- command line ---------------------------------------------------------------------------------
+def _load_task_plugins() -> None:
+    """Register the ids of installed task packages (entry-point group ``dsg_env.envs``)."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="dsg_env.envs"):
+        ep.load()()
+
+
+def _task_id(value: str) -> str:
+    """``type=`` of ``--task``: a registered Gymnasium id or ``module:id``."""
+    from gymnasium.envs.registration import registry
+
+    if ":" in value:
+        import importlib
+
+        mod, _, env_id = value.partition(":")
+        try:
+            importlib.import_module(mod)
+        except ImportError as e:
+            raise argparse.ArgumentTypeError(f"cannot import {mod!r} for {value!r}: {e}") from None
+        value = env_id
+    if value not in registry:
+        _load_task_plugins()
+    if value not in registry:
+        known = sorted(k for k in registry if k.startswith("DSG/"))
+        hint = f"registered: {', '.join(known)}" if known else "no DSG/ ids are registered: name the module (tasks:ID)"
+        raise argparse.ArgumentTypeError(f"unknown task {value!r}; {hint}")
+    return value
+
+
+def _env_items(items) -> dict:
+    """``--env KEY=VALUE`` items (values as JSON when they parse, else strings)."""
+    import json
+
+    out = {}
+    for it in items or []:
+        key, sep, val = it.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--env: expected KEY=VALUE, got {it!r}")
+        try:
+            out[key] = json.loads(val)
+        except ValueError:
+            out[key] = val
+    return out
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser("env", help="the embodied environment: prepare its walkthrough map cache")
+    es = p.add_subparsers(dest="env_command", metavar="ENV_COMMAND")
+    q = es.add_parser("prepare", help="precompute the walkthrough maps of a task's layouts",
+                      description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("--task", required=True, type=_task_id, help="Gymnasium id, e.g. DSG/ObjectSearch-Kitchen-v0")
+    q.add_argument("--layouts", type=positive_int, default=None,
+                   help="how many layouts (default: every canonical layout of the task's room kinds)")
+    q.add_argument("--workers", type=positive_int, default=1)
+    q.add_argument("--executor", default="local", choices=["local", "ray"])
+    q.add_argument("--cache-dir", type=output_dir, default=None,
+                   help="cache folder (default: $DSG_CACHE_DIR, else the user cache folder)")
+    q.add_argument("--env", action="append", metavar="KEY=VALUE", help="env option, e.g. graph_source=dsg")
+    q.set_defaults(func=_prepare)
+    p.set_defaults(func=lambda a: p.print_help() or 0)
+
+
+def _prepare(args) -> int:
+    if args.executor == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise ImportError("--executor ray needs Ray: pip install 'dsg-env[distributed]'")
+    try:
+        kwargs = _env_items(args.env)
+        import gymnasium as gym
+
+        gym.make(args.task, **kwargs).close()  # an unknown option or bad value fails here, before any work
+    except TypeError as e:
+        raise ValueError(f"--env: {e}") from None
+    res = prepare_maps(args.task, args.layouts, args.workers, args.executor, kwargs,
+                       None if args.cache_dir is None else str(args.cache_dir))
+    n = {s: sum(r.get("status") == s for r in res.done) for s in ("miss", "hit", "off")}
+    print(f"{len(res.done)} layouts in {res.cache_dir}: {n['miss']} mapped, {n['hit']} already cached; "
+          f"{len(res.errors)} failed; {res.wall_s:.1f} s")
+    return 1 if res.errors else 0
