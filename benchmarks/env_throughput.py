@@ -3,9 +3,13 @@
     .venv/bin/python benchmarks/env_throughput.py                       # throughput + planner table
     .venv/bin/python benchmarks/env_throughput.py --episodes 30 --planner-sources oracle,stale,none,dsg
 
-Part 1 (throughput): one env per source on ``DSG/ObjectSearch-Kitchen-v0`` (96x96), reset once
-(timed apart: it includes the walkthrough), then ``--steps`` random non-Stop actions; steps/s with
-the ratio to the oracle and the target (oracle >= 100 steps/s; DSG-family with graph_every=5 >= 3).
+Part 1 (throughput): one env per source on ``DSG/ObjectSearch-Kitchen-v0`` (96x96, defaults), with
+a walkthrough map cache in a fresh folder (``--cache-dir``, default a temporary one, never the
+user's): a cold reset (DSG-family sources map the walkthrough and fill the cache), a warm reset of
+the same seed (the map loaded from the cache), then ``--steps`` random non-Stop actions; steps/s
+with the ratio to the oracle in the same run, and the targets of issue 16 (oracle >= 500 steps/s,
+DSG-family with graph_every=5 >= 20 steps/s, warm reset <= 1.0 s). The load average is printed
+beside the table (the machine is shared: compare ratios, not seconds, across runs).
 
 Part 2 (planner): :class:`agents.planner.GraphPlannerAgent` on ``--task`` (default
 ``DSG/MovedObjectSearch-v0``) over ``--episodes`` seeds per source (the same seeds for every
@@ -35,14 +39,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import tasks  # noqa: E402,F401
 from agents.evaluate import evaluate_sources, format_table  # noqa: E402
 
-TARGETS = {"oracle": 100.0, "dsg": 3.0, "dsg-single": 3.0, "dynamicgsg": 3.0, "conceptgraphs": 3.0}
+# issue 16 targets (2 cores, 96x96): steps/s per source; warm-cache reset seconds of the DSG-family sources
+TARGETS = {"oracle": 500.0, "dsg": 20.0, "dsg-single": 20.0, "dynamicgsg": 20.0, "conceptgraphs": 20.0}
+WARM_RESET_TARGET_S = 1.0
 
 
-def throughput(source: str, steps: int, graph_every: int, seed: int = 0) -> dict:
-    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source=source, graph_every=graph_every)
+def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: int = 0) -> dict:
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source=source, graph_every=graph_every, cache_dir=cache_dir)
+    t0 = time.perf_counter()
+    env.reset(seed=seed)
+    t_cold = time.perf_counter() - t0
     t0 = time.perf_counter()
     env.reset(seed=seed)
     t_reset = time.perf_counter() - t0
+    status = getattr(env.unwrapped.source, "cache_status", "")
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     n = 0
@@ -53,7 +63,8 @@ def throughput(source: str, steps: int, graph_every: int, seed: int = 0) -> dict
             env.reset()
     dt = time.perf_counter() - t0
     env.close()
-    return {"source": source, "graph_every": graph_every, "reset_s": t_reset, "steps": n, "steps_per_s": n / dt}
+    return {"source": source, "graph_every": graph_every, "cold_reset_s": t_cold, "reset_s": t_reset,
+            "cache": status, "steps": n, "steps_per_s": n / dt}
 
 
 def main(argv=None) -> int:
@@ -69,28 +80,46 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=None, help="write the numbers as JSON here")
     p.add_argument("--threads", type=int, default=int(os.environ.get("DSG_BENCH_THREADS", "1")),
                    help="torch intra-op threads (DSG_BENCH_THREADS sets the OpenMP/numba ones)")
+    p.add_argument("--cache-dir", default=None,
+                   help="walkthrough map cache folder (default: a fresh temporary folder, so the first reset is cold)")
+    p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     results: dict = {"argv": sys.argv[1:]}
     if not args.skip_throughput:
+        import tempfile
+
         rows = []
-        for s in [x for x in args.sources.split(",") if x]:
-            live = s in TARGETS and s != "oracle"
-            rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1))
-            print(f"  measured {s}: {rows[-1]['steps_per_s']:.1f} steps/s", flush=True)
+        load0 = os.getloadavg()
+        with tempfile.TemporaryDirectory(prefix="dsg-bench-cache-") as tmp:
+            cache = args.cache_dir or tmp
+            for s in [x for x in args.sources.split(",") if x]:
+                live = s in TARGETS and s != "oracle"
+                rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1, cache, args.seed))
+                print(f"  measured {s}: cold reset {rows[-1]['cold_reset_s']:.2f} s, warm reset "
+                      f"{rows[-1]['reset_s']:.2f} s, {rows[-1]['steps_per_s']:.1f} steps/s", flush=True)
+        load1 = os.getloadavg()
         base = next((r["steps_per_s"] for r in rows if r["source"] == "oracle"), None)
-        print("\nEnv throughput, DSG/ObjectSearch-Kitchen-v0, 96x96, random actions")
-        head = f"{'source':<14} {'graph_every':>11} {'reset s':>8} {'steps':>6} {'steps/s':>8} {'vs oracle':>9} " \
-               f"{'target':>7} {'ok':>3}"
+        print("\nEnv throughput, DSG/ObjectSearch-Kitchen-v0, 96x96, random actions "
+              f"(seed {args.seed}; load average {load0[0]:.2f} at start, {load1[0]:.2f} at end, "
+              f"{os.cpu_count()} CPUs)")
+        head = f"{'source':<14} {'graph_every':>11} {'cold reset s':>12} {'warm reset s':>12} {'cold/warm':>9} " \
+               f"{'cache':>5} {'steps':>6} {'steps/s':>8} {'vs oracle':>9} {'target':>7} {'ok':>3}"
         print(head)
         print("-" * len(head))
         for r in rows:
             tgt = TARGETS.get(r["source"])
             ratio = r["steps_per_s"] / base if base else float("nan")
-            ok = "" if tgt is None else ("yes" if r["steps_per_s"] >= tgt else "NO")
-            print(f"{r['source']:<14} {r['graph_every']:>11} {r['reset_s']:>8.2f} {r['steps']:>6} "
-                  f"{r['steps_per_s']:>8.1f} {ratio:>9.3f} {'' if tgt is None else tgt:>7} {ok:>3}")
+            ok = tgt is None or r["steps_per_s"] >= tgt
+            if r["cache"] in ("hit", "miss"):
+                ok = ok and r["reset_s"] <= WARM_RESET_TARGET_S
+            print(f"{r['source']:<14} {r['graph_every']:>11} {r['cold_reset_s']:>12.2f} {r['reset_s']:>12.2f} "
+                  f"{r['cold_reset_s'] / max(r['reset_s'], 1e-9):>9.1f} {r['cache']:>5} {r['steps']:>6} "
+                  f"{r['steps_per_s']:>8.1f} {ratio:>9.3f} {'' if tgt is None else tgt:>7} "
+                  f"{'yes' if ok else 'NO':>3}")
+        print(f"targets: steps/s as listed; warm reset of a cached walkthrough map <= {WARM_RESET_TARGET_S} s")
         results["throughput"] = rows
+        results["load_average"] = {"start": load0, "end": load1}
     srcs = [x for x in args.planner_sources.split(",") if x]
     cheap = [s for s in srcs if s not in TARGETS or s == "oracle"]
     live = [s for s in srcs if s not in cheap]

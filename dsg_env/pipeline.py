@@ -186,8 +186,9 @@ class DSG:
             view = None
             bv = o.best_view
             if bv is not None and bv.mask.any():
+                shown = set(np.unique(bv.labels_image).tolist())  # once per view, not once per map object
                 view = View(bv.rgb, bv.mask, bv.labels_image.astype(np.int32),
-                            {k: v for k, v in names.items() if k in np.unique(bv.labels_image)},
+                            {k: v for k, v in names.items() if k in shown},
                             instance_id=info.obj_id, frame_index=bv.keyframe)
             out.append(RelationObject(names[info.obj_id][0], info.label, info.points, info.box, view))
         return out
