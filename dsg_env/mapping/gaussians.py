@@ -113,6 +113,14 @@ class GaussianStore:
         return GaussianStore(*(getattr(self, n).detach()[mask].clone() for n in PARAM_NAMES),
                              self.obj_ids[mask].clone())
 
+    def write_subset(self, mask: Tensor, sub: GaussianStore) -> None:
+        """Put the parameters of ``sub`` (= ``self.select(mask)``, since changed) back at ``mask``."""
+        mask = torch.as_tensor(mask, dtype=torch.bool, device=self.device)
+        for name in PARAM_NAMES:
+            t = getattr(self, name).detach().clone()
+            t[mask] = getattr(sub, name).detach()
+            setattr(self, name, t)
+
     def clone(self) -> GaussianStore:
         return self.select(torch.ones(len(self), dtype=torch.bool, device=self.device))
 

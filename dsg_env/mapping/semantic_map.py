@@ -34,6 +34,7 @@ from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
 from dsg_env.mapping.support import Support, detection_points
 from dsg_env.perception.detection import Detection, validate_detections
+from dsg_env.splat import drawn
 from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
 
 log = logging.getLogger(__name__)
@@ -411,16 +412,61 @@ class SemanticGaussianMap:
         window = keyframes if keyframes is not None else self._window()
         if iters <= 0 or not window or len(self.store) == 0:
             return []
-        params = self.store.parameters()
+        dev = self.store.device
+        targets = self._targets(window, dev)
+        full, sel = self.store, None
+        if cfg.cull_undrawn:
+            # Gaussians that no window keyframe draws get zero gradients, so a fresh Adam never moves them and
+            # they stay undrawn: fitting the drawn ones alone gives the same Gaussians (up to float32 rounding of
+            # vectorised kernels) for less work (the whole room's map against a few views: optimize was 76% of
+            # an env observe)
+            sel = self._drawn_in(window).any(dim=0)
+            if bool(sel.all()):
+                sel = None
+        work = full if sel is None else full.select(sel)
+        params = work.parameters()
         f = lr_scale or {}
         lrs = {"means": cfg.lr_means, "color_logits": cfg.lr_colors, "opacity_logits": cfg.lr_opacity,
                "log_scales": cfg.lr_scales, "quats": cfg.lr_quats}
         opt = torch.optim.Adam([{"params": [params[k]], "lr": lr * f.get(k, 1.0)} for k, lr in lrs.items()])
         frozen = None
         if only is not None:
-            frozen = ~torch.isin(self.store.obj_ids, torch.as_tensor(list(only), dtype=self.store.obj_ids.dtype,
-                                                                     device=self.store.device))
-        dev = self.store.device
+            frozen = ~torch.isin(work.obj_ids, torch.as_tensor(list(only), dtype=work.obj_ids.dtype, device=dev))
+        losses = []
+        for it in range(iters):
+            kf, ids, rgb, depth, onehot, vm = targets[it % len(targets)]
+            r = render_gaussians(work, kf.K, self.config.width, self.config.height, viewmat=vm,
+                                 object_ids=ids, backend=self.config.backend)
+            loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb)
+            loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
+            if ids:
+                loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if frozen is not None:  # zero gradients keep Adam's step at exactly zero for a fresh optimiser
+                for k in lrs:
+                    if params[k].grad is not None:
+                        params[k].grad[frozen] = 0.0
+            opt.step()
+            losses.append(float(loss.detach()))
+            self.backend_used = r.backend
+        work.freeze()
+        if sel is not None:
+            full.write_subset(sel, work)
+        self.timings["optimize"] += time.perf_counter() - t0
+        return losses
+
+    def _drawn_in(self, window: list[Keyframe]) -> torch.Tensor:
+        """``[len(window), N]`` bool: the Gaussians the rasterizer draws in each window keyframe."""
+        s, dev = self.store, self.store.device
+        vms = torch.stack([viewmat_from_pose(kf.T_wc, dev) for kf in window])
+        Ks = torch.stack([torch.as_tensor(np.asarray(kf.K), dtype=torch.float32, device=dev) for kf in window])
+        return drawn(s.means, s.quats, s.scales, s.opacities, vms, Ks, self.config.width, self.config.height,
+                     backend=self.config.backend)
+
+    def _targets(self, window: list[Keyframe], dev) -> list[tuple]:
+        """Per window keyframe: (keyframe, object ids, rgb, depth, object one-hots, viewmat) to fit."""
+        cfg = self.config.optim
         targets = []
         for kf in window:
             ids = [int(i) for i in np.unique(kf.labels) if i != 0 and int(i) in self.objects_by_id]
@@ -447,27 +493,7 @@ class SemanticGaussianMap:
                                                .to(torch.float32)[..., None] for s_ in same], dim=-1)
                 ids = ids + absent
             targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev)))
-        losses = []
-        for it in range(iters):
-            kf, ids, rgb, depth, onehot, vm = targets[it % len(targets)]
-            r = render_gaussians(self.store, kf.K, self.config.width, self.config.height, viewmat=vm,
-                                 object_ids=ids, backend=self.config.backend)
-            loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb)
-            loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
-            if ids:
-                loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if frozen is not None:  # zero gradients keep Adam's step at exactly zero for a fresh optimiser
-                for k in lrs:
-                    if params[k].grad is not None:
-                        params[k].grad[frozen] = 0.0
-            opt.step()
-            losses.append(float(loss.detach()))
-            self.backend_used = r.backend
-        self.store.freeze()
-        self.timings["optimize"] += time.perf_counter() - t0
-        return losses
+        return targets
 
     def prune(self) -> int:
         """Remove transparent or huge Gaussians; objects left without Gaussians are dropped."""

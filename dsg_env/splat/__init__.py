@@ -7,7 +7,7 @@ per-channel), the mapping losses, and SE(3) pose increments (:func:`se3_exp`,
 
 from dsg_env.splat.losses import LossConfig, depth_l1_loss, l1_loss, rendering_loss, ssim_loss
 from dsg_env.splat.pose import apply_pose_delta, se3_exp, se3_hat
-from dsg_env.splat.rasterize import BACKENDS, RENDER_MODES, rasterization, resolve_backend
+from dsg_env.splat.rasterize import BACKENDS, RENDER_MODES, drawn, rasterization, resolve_backend
 from dsg_env.splat.ssim import ssim, ssim_map
 
 __all__ = [
@@ -17,6 +17,7 @@ __all__ = [
     "apply_pose_delta",
     "depth_l1_loss",
     "l1_loss",
+    "drawn",
     "rasterization",
     "rendering_loss",
     "resolve_backend",

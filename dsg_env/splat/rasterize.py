@@ -7,7 +7,7 @@ from torch import Tensor
 
 from dsg_env.splat._torch_ref import project_gaussians, rasterize_pairs
 
-__all__ = ["BACKENDS", "RENDER_MODES", "rasterization", "resolve_backend"]
+__all__ = ["BACKENDS", "RENDER_MODES", "drawn", "rasterization", "resolve_backend"]
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 BACKENDS = ("auto", "torch", "cpu", "gsplat")
@@ -226,3 +226,28 @@ def rasterization(
         n_cameras=C, render_mode=render_mode,
     )
     return render, alphas, meta
+
+
+def drawn(means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, viewmats: Tensor, Ks: Tensor,
+          width: int, height: int, near_plane: float = 0.01, far_plane: float = 1e10, eps2d: float = 0.3,
+          backend: str = "auto", truncate: bool = True) -> Tensor:
+    """``[C, N]`` bool: the Gaussians :func:`rasterization` with these arguments draws in each camera.
+
+    It runs the projection :func:`rasterization` runs (no gradient): a Gaussian it culls (footprint
+    off the image, outside ``(near, far)``, opacity below 1/255) takes part in no pixel and gets a zero
+    gradient. On gsplat (its own culling) every entry is True.
+    """
+    used = resolve_backend(backend, means.device)
+    C, N = viewmats.shape[0], means.shape[0]
+    if used == "gsplat":
+        return torch.ones(C, N, dtype=torch.bool, device=means.device)
+    with torch.no_grad():
+        if used == "cpu" and not Ks.requires_grad:
+            from dsg_env.splat._cpu_project import project_cpu
+
+            proj = project_cpu(means, quats, scales, opacities, viewmats, Ks, width, height, near_plane, far_plane,
+                               eps2d, truncate)
+        else:
+            proj = project_gaussians(means, quats, scales, opacities, viewmats, Ks, width, height, near_plane,
+                                     far_plane, eps2d, truncate)
+    return (proj.radii[..., 0] > 0) & (proj.radii[..., 1] > 0)

@@ -119,6 +119,35 @@ def test_pose_jump_guard_spares_teleported_frames(box_scene):
         assert (reps[1].skipped is not None and "pose rejected" in reps[1].skipped) == skipped
 
 
+def test_fitting_only_drawn_gaussians_changes_nothing(box_scene):
+    """optimize() fits only the Gaussians a window keyframe draws: the map is the one fitting all gives."""
+    from dsg_env.geometry import yaw_pitch_pose
+
+    frames = [box_scene.render(yaw_pitch_pose([0.0, -0.3 + 0.15 * i, 1.0], yaw_deg=-45 + 18 * i, pitch_deg=25), i)
+              for i in range(6)]
+    maps, undrawn = [], []
+    for cull in (False, True):
+        cfg = _cfg()
+        cfg.optim.cull_undrawn = cull
+        m = SemanticGaussianMap(cfg)
+        if cull:
+            real = m._drawn_in
+            m._drawn_in = lambda w, real=real: undrawn.append(int((~(d := real(w)).any(0)).sum())) or d
+        for i, f in enumerate(frames):
+            if i == 4:
+                m.begin_stage()  # a revisit: absent-object supervision and the stage's window
+            m.integrate(f, detections(f))
+            m.optimize()
+            m.prune()
+        maps.append(m)
+    assert max(undrawn) > 0  # the culled fit did skip Gaussians
+    # the same map up to float32 rounding (vectorised kernels round an element by its position in the
+    # tensor, so a shorter tensor may differ in the last bit); objects, ids and states exactly
+    a, b = (map_state(m) for m in maps)
+    assert a.pop("config")["optim"]["cull_undrawn"] is False and b.pop("config")["optim"]["cull_undrawn"] is True
+    assert_same_state(a, b, rtol=1e-5)
+
+
 def map_state(m) -> dict:
     """Everything a map carries into its next update (the walkthrough map cache reloads it)."""
     objs = {}
@@ -133,18 +162,22 @@ def map_state(m) -> dict:
             "rng": m._rng.bit_generator.state, "config": m.config.to_dict()}
 
 
-def assert_same_state(a, b, path="map"):
+def assert_same_state(a, b, path="map", rtol=0.0):
+    """Equal field by field; float arrays within ``rtol`` (0: bit-identical)."""
     if isinstance(a, dict):
         assert isinstance(b, dict) and sorted(a) == sorted(b), path
         for k in a:
-            assert_same_state(a[k], b[k], f"{path}.{k}")
+            assert_same_state(a[k], b[k], f"{path}.{k}", rtol)
     elif isinstance(a, (list, tuple)):
         assert isinstance(b, (list, tuple)) and len(a) == len(b), path
         for i, (x, y) in enumerate(zip(a, b)):
-            assert_same_state(x, y, f"{path}[{i}]")
+            assert_same_state(x, y, f"{path}[{i}]", rtol)
     elif isinstance(a, np.ndarray):
         assert isinstance(b, np.ndarray) and a.dtype == b.dtype, path
-        np.testing.assert_array_equal(a, b, err_msg=path)
+        if rtol and a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol, err_msg=path)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=path)
     else:
         assert a == b, path
 
