@@ -38,7 +38,9 @@ class PrepareResult:
     wall_s: float = 0.0
 
 
-def _make_env(task: str, env_kwargs: dict):
+def _make_env(task, env_kwargs: dict):
+    """The unwrapped env of ``task`` (an id, ``module:id`` or an ``EnvSpec``: a spawned worker makes it
+    from the spec's entry point without the registry of the parent)."""
     import gymnasium as gym
 
     return gym.make(task, **env_kwargs).unwrapped
@@ -87,10 +89,13 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
 
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r} (local | ray)")
+    import gymnasium as gym
+
     kwargs = dict(env_kwargs or {})
     if cache_dir is not None:
         kwargs["cache_dir"] = str(cache_dir)
-    env = _make_env(task, kwargs)
+    spec = gym.spec(task)
+    env = _make_env(spec, kwargs)
     try:
         c = env.config
         if c.graph_source not in DSG_SOURCES:
@@ -104,7 +109,7 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
         env.close()
     say = log or (lambda s: print(s, file=sys.stderr))
     res = PrepareResult(cache_dir=str(kwargs["cache_dir"]))
-    work = [(task, kwargs, scene, layout) for scene, layout in items]
+    work = [(spec, kwargs, scene, layout) for scene, layout in items]
     bar = None
     if progress and work:
         from tqdm.auto import tqdm
@@ -157,6 +162,7 @@ def _task_id(value: str) -> str:
     """``type=`` of ``--task``: a registered Gymnasium id or ``module:id``."""
     from gymnasium.envs.registration import registry
 
+    env_id = value
     if ":" in value:
         import importlib
 
@@ -165,14 +171,13 @@ def _task_id(value: str) -> str:
             importlib.import_module(mod)
         except ImportError as e:
             raise argparse.ArgumentTypeError(f"cannot import {mod!r} for {value!r}: {e}") from None
-        value = env_id
-    if value not in registry:
+    if env_id not in registry:
         _load_task_plugins()
-    if value not in registry:
+    if env_id not in registry:
         known = sorted(k for k in registry if k.startswith("DSG/"))
         hint = f"registered: {', '.join(known)}" if known else "no DSG/ ids are registered: name the module (tasks:ID)"
-        raise argparse.ArgumentTypeError(f"unknown task {value!r}; {hint}")
-    return value
+        raise argparse.ArgumentTypeError(f"unknown task {env_id!r}; {hint}")
+    return env_id
 
 
 def _env_items(items) -> dict:
