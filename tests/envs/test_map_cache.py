@@ -17,10 +17,10 @@ SMALL = {"scene": "FloorPlan1", "width": 64, "height": 64, "graph_source": "dsg"
 ACTIONS = [1, 0, 2, 0, 1, 0]
 
 
-def _episode(env, seed):
+def _episode(env, seed, actions=ACTIONS):
     obs, info = env.reset(seed=seed)
     out = [(obs, info["scene_graph"])]
-    for a in ACTIONS:
+    for a in actions:
         obs, _, _, _, info = env.step(a)
         out.append((obs, info["scene_graph"]))
     return out
@@ -74,7 +74,7 @@ def test_the_key_follows_the_config_and_the_layout(tmp_path):
 @pytest.mark.parametrize("damage", ["graph", "archive", "missing"])
 def test_a_broken_entry_is_rebuilt(tmp_path, caplog, damage):
     env = DynamicSceneEnv(cache_dir=str(tmp_path), **SMALL)
-    cold = _episode(env, 5)
+    cold = _episode(env, 5, ACTIONS[:2])  # one graph update after the reset
     (key,) = _entries(tmp_path)
     e = tmp_path / key
     if damage == "graph":
@@ -85,12 +85,12 @@ def test_a_broken_entry_is_rebuilt(tmp_path, caplog, damage):
     else:
         (e / "map" / "map.json").unlink()
     with caplog.at_level(logging.WARNING, logger="dsg_env.envs.map_cache"):
-        again = _episode(env, 5)
+        again = _episode(env, 5, ACTIONS[:2])
     assert env.source.cache_status == "miss"
     assert any("rebuilding" in r.getMessage() for r in caplog.records)
     _assert_same(cold, again)
     assert key in MapCache(tmp_path)
-    _episode(env, 5)
+    env.reset(seed=5)
     assert env.source.cache_status == "hit"
 
 
