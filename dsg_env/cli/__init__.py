@@ -24,6 +24,7 @@ COMMANDS: list[str] = [
     "dsg_env.cli.data",
     "dsg_env.cli.run",
     "dsg_env.cli.bench",
+    "dsg_env.cli.env",
     "dsg_env.cli.demo",
 ]
 # Command groups of the packages above dsg_env (agents) register through this entry-point group, so
