@@ -5,6 +5,8 @@
 
     dsg agents eval --task DSG/MovedObjectSearch-v0 --graph-sources oracle,dsg,dynamicgsg,stale,none \\
         --episodes 30 [--agent planner|random|ppo --model runs/ppo/model.zip] [--workers 2] [--out results/agents]
+    dsg agents eval --task DSG/MovedObjectSearch-Kitchen-v0 --graph-sources oracle,dsg,stale \
+        --noise bench_out/results.json --noise-sweep 0,0.5,1,2 --episodes 10
     dsg agents train --task DSG/ObjectSearch-Kitchen-v0 --graph-source oracle --steps 100000 --log-dir runs/ppo
 """
 
@@ -16,6 +18,8 @@ import json
 from dsg_env.cli_args import input_file, non_negative_int, output_dir, positive_int
 
 __all__ = ["add_parser"]
+
+_DEFAULT_SCALES = (0, 0.25, 0.5, 1, 1.5, 2)  # agents.evaluate.DEFAULT_SCALES (not imported: `dsg --help` stays fast)
 
 
 def _task_id(value: str) -> str:
@@ -69,24 +73,74 @@ def _env_options(task: str, items) -> dict:
     return kw
 
 
+def _noise(value, method: str = "dsg"):
+    """The noisy-oracle's NoiseModel from ``--noise`` (a ``dsg bench`` results.json path or a JSON object)
+    or ``--env graph_noise=...``; errors are one line."""
+    from dsg_env.envs.noisy_graph import NoiseModel
+
+    if isinstance(value, str) and value.strip().startswith("{"):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError as e:
+            raise SystemExit(f"--noise: not a JSON object: {e}") from None
+    try:
+        if isinstance(value, str):
+            return NoiseModel.from_results(value, method=method)
+        return NoiseModel.coerce(value)
+    except (ValueError, OSError) as e:
+        raise SystemExit(f"--noise: {e}") from None
+
+
+def _scales(value: str) -> list[float]:
+    """``type=`` of ``--noise-sweep``: comma-separated scales >= 0."""
+    try:
+        out = [float(x) for x in value.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {value!r}") from None
+    if not out or any(not (x >= 0 and x < float("inf")) for x in out):
+        raise argparse.ArgumentTypeError(f"expected comma-separated finite scales >= 0, got {value!r}")
+    return out
+
+
 def _eval(args) -> int:
-    from agents.evaluate import evaluate_sources, format_table, write_report
+    from agents.evaluate import (
+        evaluate_sources,
+        format_sweep,
+        format_table,
+        noise_sweep,
+        write_report,
+        write_sweep,
+    )
     from dsg_env.envs.graph_sources import GRAPH_SOURCES
 
     sources = [s.strip() for s in args.graph_sources.split(",") if s.strip()]
     bad = [s for s in sources if s not in GRAPH_SOURCES]
     if bad:
         raise SystemExit(f"--graph-sources: unknown graph source(s) {bad}; choose from {list(GRAPH_SOURCES)}")
+    if not sources and args.noise_sweep is None:
+        raise SystemExit("--graph-sources is empty and there is no --noise-sweep: nothing to evaluate")
     if args.agent == "ppo" and args.model is None:
         raise SystemExit("--agent ppo needs --model (a model.zip saved by `dsg agents train`)")
     env_kwargs = _env_options(args.task, args.env)
     if args.graph_every is not None:
         env_kwargs["graph_every"] = args.graph_every
-    rep = evaluate_sources(args.task, sources, args.episodes, agent=args.agent, seed=args.seed, workers=args.workers,
-                           model_path=args.model, env_kwargs=env_kwargs)
-    print(format_table(rep))
-    js, png = write_report(rep, args.out)
-    print(f"wrote {js} and {png}")
+    if args.noise is not None:
+        env_kwargs["graph_noise"] = _noise(args.noise, args.noise_method).to_dict()
+    elif "noisy-oracle" in sources or args.noise_sweep is not None:
+        env_kwargs["graph_noise"] = _noise(env_kwargs.get("graph_noise"), args.noise_method).to_dict()
+    rep = None
+    if sources:
+        rep = evaluate_sources(args.task, sources, args.episodes, agent=args.agent, seed=args.seed,
+                               workers=args.workers, model_path=args.model, env_kwargs=env_kwargs)
+        print(format_table(rep))
+        js, png = write_report(rep, args.out)
+        print(f"wrote {js} and {png}")
+    if args.noise_sweep is not None:
+        sw = noise_sweep(args.task, args.episodes, args.noise_sweep, agent=args.agent, seed=args.seed,
+                         workers=args.workers, model_path=args.model, env_kwargs=env_kwargs,
+                         noise=env_kwargs["graph_noise"])
+        print(format_sweep(sw))
+        print("wrote " + ", ".join(str(p) for p in write_sweep(sw, args.out, rep)))
     return 0
 
 
@@ -119,6 +173,14 @@ def add_parser(subparsers) -> None:
     e.add_argument("--seed", type=non_negative_int, default=0)
     e.add_argument("--graph-every", type=positive_int, default=None)
     e.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="extra env options (JSON values)")
+    e.add_argument("--noise", default=None, metavar="RESULTS_JSON|JSON",
+                   help="the noisy-oracle's noise model: a `dsg bench dynthor` results.json (calibrated from "
+                        "--noise-method's records) or a JSON object of NoiseModel fields; default: NoiseModel()")
+    e.add_argument("--noise-method", default="dsg", help="the bench method --noise is calibrated from")
+    e.add_argument("--noise-sweep", nargs="?", type=_scales, default=None, const=",".join(map(str, _DEFAULT_SCALES)),
+                   metavar="SCALES",
+                   help="also run the agent on noisy-oracle at these multiples of the noise model (default "
+                        f"{','.join(map(str, _DEFAULT_SCALES))}): agents_sweep.json/.csv/.png, success vs node F1")
     e.add_argument("--out", default="results/agents", type=output_dir)
     e.set_defaults(func=_eval)
     t = sub.add_parser("train", help="train SB3 PPO with the scene-graph extractor")

@@ -6,6 +6,10 @@ success, SPL, episode length, and the accuracy of the graph the agent saw at the
 (node precision / recall / F1 and MRR, :meth:`dsg_env.envs.DynamicSceneEnv.graph_accuracy`:
 ``evaluate_nodes`` against the simulator's ground truth, boxes, exact labels). Means per source go
 into a JSON report and a PNG plot of success (and SPL) against node F1.
+
+:func:`noise_sweep` runs the agent on the ``noisy-oracle`` source at several scales of one noise
+model (:meth:`dsg_env.envs.noisy_graph.NoiseModel.scaled`, the same seeds at every scale): the
+curve of task success against the node F1 of the graph, written as JSON, CSV and PNG.
 """
 
 from __future__ import annotations
@@ -19,9 +23,12 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-__all__ = ["AGENTS", "evaluate_sources", "make_agent", "plot_results", "run_episodes"]
+__all__ = ["AGENTS", "DEFAULT_SCALES", "evaluate_sources", "format_sweep", "make_agent", "noise_sweep",
+           "plot_results", "run_episodes", "write_sweep"]
 
 AGENTS = ("planner", "random", "ppo")
+#: Noise scales of a sweep: the oracle, fractions and multiples of the calibrated model.
+DEFAULT_SCALES = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0)
 
 
 def make_agent(name: str, env, seed: int = 0, model_path: str | None = None):
@@ -108,9 +115,96 @@ def evaluate_sources(task: str, graph_sources, episodes: int, agent: str = "plan
                 records[futs[f]].extend(f.result())
         for s in sources:
             records[s].sort(key=lambda r: r["seed"])
-    return {"task": task, "agent": agent, "episodes": int(episodes), "seed": int(seed),
-            "env_kwargs": dict(env_kwargs or {}),
+    return {"task": task, "agent": agent, "model": None if model_path is None else str(model_path),
+            "episodes": int(episodes), "seed": int(seed), "env_kwargs": _jsonable_kwargs(env_kwargs),
             "summary": {s: _summary(records[s]) for s in sources}, "episodes_detail": records}
+
+
+def _jsonable_kwargs(env_kwargs: dict | None) -> dict:
+    kw = dict(env_kwargs or {})
+    if "graph_noise" in kw and hasattr(kw["graph_noise"], "to_dict"):
+        kw["graph_noise"] = kw["graph_noise"].to_dict()
+    return kw
+
+
+def noise_sweep(task: str, episodes: int, scales=DEFAULT_SCALES, agent: str = "planner", seed: int = 0,
+                workers: int = 1, model_path: str | None = None, env_kwargs: dict | None = None,
+                noise=None, progress: bool = True) -> dict:
+    """The agent on ``noisy-oracle`` at ``noise.scaled(k)`` for every ``k`` in ``scales`` (same seeds).
+
+    ``noise``: what :meth:`~dsg_env.envs.noisy_graph.NoiseModel.coerce` accepts (a ``dsg bench``
+    ``results.json``, a dict, None for the defaults). One row per scale: the summary of
+    :func:`evaluate_sources` (success, SPL, node P/R/F1, MRR) beside the rates used.
+    """
+    from dsg_env.envs.noisy_graph import NoiseModel
+
+    base = NoiseModel.coerce(noise)
+    kw = {k: v for k, v in (env_kwargs or {}).items() if k != "graph_noise"}
+    rows, detail = [], {}
+    for k in scales:
+        model = base.scaled(float(k))
+        rep = evaluate_sources(task, ["noisy-oracle"], episodes, agent=agent, seed=seed, workers=workers,
+                               model_path=model_path, env_kwargs={**kw, "graph_noise": model.to_dict()},
+                               progress=progress)
+        rows.append({"scale": float(k), **rep["summary"]["noisy-oracle"],
+                     "noise": {n: getattr(model, n) for n in _RATES}})
+        detail[f"{float(k):g}"] = rep["episodes_detail"]["noisy-oracle"]
+    return {"task": task, "agent": agent, "model": None if model_path is None else str(model_path),
+            "episodes": int(episodes), "seed": int(seed), "scales": [float(k) for k in scales],
+            "env_kwargs": kw, "base_noise": base.to_dict(), "rows": rows, "episodes_detail": detail}
+
+
+_RATES = ("miss_rate", "label_rate", "box_error_rate", "box_jitter", "duplicate_rate", "ghost_rate", "spurious_rate")
+_SWEEP_COLUMNS = ("scale", "success", "spl", "length", "node_f1", "node_precision", "node_recall", "mrr",
+                  "episodes", "seconds")
+
+
+def format_sweep(sweep: dict) -> str:
+    """The sweep as an aligned text table (one row per noise scale)."""
+    head = f"{'scale':>6} {'success':>8} {'SPL':>6} {'length':>7} {'node F1':>8} {'node P':>7} {'node R':>7} " \
+           f"{'MRR':>6} {'miss':>5} {'ghost':>5}"
+    lines = [f"{sweep['task']}  agent={sweep['agent']}  noisy-oracle sweep, {sweep['episodes']} episodes per scale",
+             head, "-" * len(head)]
+    for r in sweep["rows"]:
+        lines.append(f"{r['scale']:>6.2f} {r['success']:>8.3f} {r['spl']:>6.3f} {r['length']:>7.1f} "
+                     f"{r['node_f1']:>8.3f} {r['node_precision']:>7.3f} {r['node_recall']:>7.3f} {r['mrr']:>6.3f} "
+                     f"{r['noise']['miss_rate']:>5.2f} {r['noise']['ghost_rate']:>5.2f}")
+    from dsg_env.eval.tables import MRR_NOTE
+
+    return "\n".join(lines + [MRR_NOTE])
+
+
+def write_sweep(sweep: dict, out_dir: str | Path, sources: dict | None = None) -> tuple[Path, Path, Path]:
+    """``<out_dir>/agents_sweep.json`` (everything, with the config), ``agents_sweep.csv`` (one row per
+    scale) and ``agents_sweep.png`` (success against node F1; ``sources``: an :func:`evaluate_sources`
+    report whose graph sources are drawn beside the curve)."""
+    import csv
+    import io
+
+    from dsg_env.io import write_text_atomic
+    from dsg_env.viz.common import save_figure
+    from dsg_env.viz.plots import success_vs_accuracy_figure
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    full = {**sweep, "sources": None if sources is None else
+            {k: sources[k] for k in ("summary", "env_kwargs", "episodes", "seed")}}
+    js = write_text_atomic(out / "agents_sweep.json", json.dumps(full, indent=2, default=float))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow([*_SWEEP_COLUMNS, *_RATES])
+    for r in sweep["rows"]:
+        w.writerow([r[c] for c in _SWEEP_COLUMNS] + [r["noise"][n] for n in _RATES])
+    cs = write_text_atomic(out / "agents_sweep.csv", buf.getvalue())
+    pts = [(r["node_f1"], r["success"], f"x{r['scale']:g}", "noisy-oracle sweep") for r in sweep["rows"]]
+    for name, m in ((sources or {}).get("summary") or {}).items():
+        pts.append((m["node_f1"], m["success"], name, "graph sources"))
+    pts = [p for p in pts if math.isfinite(p[0]) and math.isfinite(p[1])]
+    fig = success_vs_accuracy_figure([p[0] for p in pts], [p[1] for p in pts], labels=[p[2] for p in pts],
+                                     groups=[p[3] for p in pts], xlabel="node F1 of the agent's graph (episode end)",
+                                     title=f"{sweep['task']} ({sweep['agent']}, {sweep['episodes']} episodes per point)")
+    png = save_figure(fig, out / "agents_sweep.png", close=True)
+    return Path(js), Path(cs), Path(png)
 
 
 def format_table(report: dict) -> str:
@@ -158,5 +252,7 @@ def write_report(report: dict, out_dir: str | Path) -> tuple[Path, Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     js = out / "agents_eval.json"
-    js.write_text(json.dumps(report, indent=2, default=float))
+    from dsg_env.io import write_text_atomic
+
+    write_text_atomic(js, json.dumps(report, indent=2, default=float))
     return js, plot_results(report, out / "agents_eval.png")

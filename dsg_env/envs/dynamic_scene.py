@@ -56,6 +56,7 @@ from gymnasium import error, spaces
 
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
 from dsg_env.envs.navigation import NavGrid
+from dsg_env.envs.noisy_graph import NoiseModel, episode_rng
 from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import GraphEncoder
 from dsg_env.graph.scene_graph import SceneGraph
@@ -80,8 +81,11 @@ class EnvConfig:
         scene: a FloorPlan name (``"FloorPlan1"``), a room kind (``"kitchen"``, ``"living_room"``,
             ``"bedroom"``, ``"bathroom"``: a FloorPlan of that kind is drawn per episode) or ``"any"``.
         random_layout: False: the FloorPlan's canonical layout; True: a seeded layout per episode.
-        graph_source: ``oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` | ``dynamicgsg`` |
-            ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
+        graph_source: ``oracle`` | ``noisy-oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` |
+            ``dynamicgsg`` | ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
+        graph_noise: the ``noisy-oracle``'s :class:`~dsg_env.envs.noisy_graph.NoiseModel`, its dict, a
+            ``dsg bench`` ``results.json`` path, or ``{"results": PATH, "method": M, "scale": K}``;
+            None: the model's defaults (calibrated on DSG). Ignored by the other sources.
         graph_every: update the graph from every k-th agent frame.
         width, height, fov: observation size and vertical field of view (degrees).
         max_steps: truncation.
@@ -115,6 +119,7 @@ class EnvConfig:
     max_edges: int = 128
     max_depth: float = 10.0
     dsg: DSGSourceConfig = field(default_factory=DSGSourceConfig)
+    graph_noise: NoiseModel | dict | str | None = None
     info_graph: bool = True
 
     def validate(self) -> EnvConfig:
@@ -131,6 +136,8 @@ class EnvConfig:
             raise ValueError(f"events must be agent steps >= 1, got {self.events}")
         if self.walkthrough_spacing <= 0:
             raise ValueError(f"walkthrough_spacing must be positive, got {self.walkthrough_spacing}")
+        if self.graph_source == "noisy-oracle" or self.graph_noise is not None:
+            self.graph_noise = NoiseModel.coerce(self.graph_noise)
         return self
 
 
@@ -169,7 +176,7 @@ class DynamicSceneEnv(gym.Env):
                                                   rotate_step=30.0, horizon_step=30.0))
         self.grid_size = self.sim.config.grid_size
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges)
-        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg)
+        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg, c.graph_noise)
         H, W = int(c.height), int(c.width)
         #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
         self.action_names: tuple[str, ...] = ACTIONS
@@ -237,6 +244,7 @@ class DynamicSceneEnv(gym.Env):
         if self._closed:
             raise error.ClosedEnvironmentError("reset() on a closed environment; make a new one")
         super().reset(seed=seed)
+        self.source.rng = episode_rng(self.np_random)  # the noisy-oracle's draws; np_random is not advanced
         self._needs_reset = True  # until this reset has finished
         c = self.config
         self.scene_name = self._choose_scene()

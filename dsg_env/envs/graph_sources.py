@@ -5,6 +5,8 @@
 - ``dsg``, ``dsg-single``, ``dsg-noremove``, ``dynamicgsg``, ``conceptgraphs``: the live builder
   :class:`dsg_env.pipeline.DSG` with that method, fed the walkthrough frames, then
   ``begin_stage()``, then the agent's own frames (every ``graph_every``-th step).
+- ``noisy-oracle``: the ground truth corrupted at the rates of a noise model
+  (:mod:`dsg_env.envs.noisy_graph`).
 - ``stale``: the graph of the walkthrough (the ground truth before the relocation), never updated.
 - ``none``: an empty graph.
 
@@ -25,7 +27,7 @@ from dsg_env.graph.scene_graph import SceneGraph
 __all__ = ["DSG_SOURCES", "GRAPH_SOURCES", "GraphSource", "ground_truth_graph", "make_graph_source"]
 
 DSG_SOURCES = ("dsg", "dsg-single", "dsg-noremove", "dynamicgsg", "conceptgraphs")
-GRAPH_SOURCES = ("oracle", *DSG_SOURCES, "stale", "none")
+GRAPH_SOURCES = ("oracle", "noisy-oracle", *DSG_SOURCES, "stale", "none")
 
 
 def ground_truth_graph(sim, moved_ids=(), name: str = "oracle") -> SceneGraph:
@@ -172,10 +174,15 @@ class DSGSource(GraphSource):
         self._graph = self.dsg.scene_graph(relations=self.config.relations)
 
 
-def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None) -> GraphSource:
-    """The source called ``name`` (one of :data:`GRAPH_SOURCES`)."""
+def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None, noise=None) -> GraphSource:
+    """The source called ``name`` (one of :data:`GRAPH_SOURCES`); ``noise``: the ``noisy-oracle``'s
+    :class:`~dsg_env.envs.noisy_graph.NoiseModel` (or what ``NoiseModel.coerce`` accepts)."""
     if name == "oracle":
         return OracleSource()
+    if name == "noisy-oracle":
+        from dsg_env.envs.noisy_graph import NoisyOracleSource
+
+        return NoisyOracleSource(noise)
     if name == "stale":
         return StaleSource()
     if name == "none":
