@@ -85,7 +85,7 @@ def _noise(value, method: str = "dsg"):
             raise SystemExit(f"--noise: not a JSON object: {e}") from None
     try:
         if isinstance(value, str):
-            return NoiseModel.from_results(value, method=method)
+            return NoiseModel.load(value, method=method)
         return NoiseModel.coerce(value)
     except (ValueError, OSError) as e:
         raise SystemExit(f"--noise: {e}") from None
@@ -175,7 +175,8 @@ def add_parser(subparsers) -> None:
     e.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="extra env options (JSON values)")
     e.add_argument("--noise", default=None, metavar="RESULTS_JSON|JSON",
                    help="the noisy-oracle's noise model: a `dsg bench dynthor` results.json (calibrated from "
-                        "--noise-method's records) or a JSON object of NoiseModel fields; default: NoiseModel()")
+                        "--noise-method's records), a saved NoiseModel JSON file, or a JSON object of NoiseModel "
+                        "fields; default: NoiseModel()")
     e.add_argument("--noise-method", default="dsg", help="the bench method --noise is calibrated from")
     e.add_argument("--noise-sweep", nargs="?", type=_scales, default=None, const=",".join(map(str, _DEFAULT_SCALES)),
                    metavar="SCALES",

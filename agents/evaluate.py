@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-__all__ = ["AGENTS", "DEFAULT_SCALES", "evaluate_sources", "format_sweep", "make_agent", "noise_sweep",
+__all__ = ["AGENTS", "DEFAULT_SCALES", "calibrate_noise", "evaluate_sources", "format_sweep", "make_agent", "noise_sweep",
            "plot_results", "run_episodes", "write_sweep"]
 
 AGENTS = ("planner", "random", "ppo")
@@ -80,6 +80,40 @@ def run_episodes(task: str, graph_source: str, seeds, agent: str = "planner", mo
                     "mrr": acc["mrr"], "seconds": time.perf_counter() - t0})
     env.close()
     return out
+
+
+def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "planner",
+                    model_path: str | None = None, env_kwargs: dict | None = None, progress: bool = False):
+    """A :class:`~dsg_env.envs.noisy_graph.NoiseModel` measured on the env's own ``graph_source``
+    graphs: the agent's episodes on ``seeds`` (use seeds you do not report on), each episode-end
+    graph against the ground truth of then (:meth:`NoiseModel.from_episodes`); the ghost rate counts
+    only the moved objects whose old place one of the agent's graph-update frames showed
+    (:func:`~dsg_env.envs.noisy_graph.place_seen`), as the ``noisy-oracle`` applies it."""
+    import gymnasium as gym
+
+    import tasks  # noqa: F401
+    from dsg_env.envs.noisy_graph import NoiseModel, place_seen
+
+    env = gym.make(task, graph_source=graph_source, **(env_kwargs or {}))
+    base = env.unwrapped
+    ag = make_agent(agent, env, model_path=model_path)
+    eps = []
+    for seed in tqdm(list(seeds), desc=f"calibrate {graph_source}", disable=None if progress else True):
+        obs, info = env.reset(seed=int(seed))
+        ag.reset(obs, info)
+        old = {f"{o.object_id}#old": o.aabb for o in base.prior_objects if o.object_id in set(base.moved_ids)}
+        px = NoiseModel().seen_pixels
+        looked = {k for k, b in old.items() if place_seen(b, base._frame, px)}
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(ag.act(obs, info))
+            done = term or trunc
+            if base.step_count % base.config.graph_every == 0:
+                looked |= {k for k, b in old.items() if k not in looked and place_seen(b, base._frame, px)}
+        eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked})
+    env.close()
+    return NoiseModel.from_episodes(eps, {"task": task, "graph_source": graph_source, "agent": agent,
+                                          "seeds": [int(s) for s in seeds], "env_kwargs": dict(env_kwargs or {})})
 
 
 def _nanmean(xs) -> float:

@@ -8,8 +8,10 @@ over the seeds ``--seed .. --seed + --episodes - 1`` for every source (the same 
 goals and starts). Every finished episode is appended to ``--out`` (JSON lines), so an interrupted
 run resumes where it stopped; the table at the end gives success, SPL and the node F1 / MRR of the
 episode-end graph per source, and the success gap of ``noisy-oracle`` to ``dsg`` (the target is
-|gap| <= 0.1). The noise model is calibrated from ``--noise`` (a ``dsg bench dynthor`` results.json;
-say in the report which run it came from), ``NoiseModel()`` when absent.
+|gap| <= 0.1). The noise model is calibrated from ``--noise`` (a ``dsg bench dynthor`` results.json
+or a saved NoiseModel; say in the report which run it came from), or measured first on the live
+``dsg`` graphs of other seeds (``--calibrate-seeds``, :func:`agents.evaluate.calibrate_noise`),
+``NoiseModel()`` when neither is given.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.evaluate import run_episodes  # noqa: E402
+from agents.evaluate import calibrate_noise, run_episodes  # noqa: E402
 from dsg_env.envs.noisy_graph import NoiseModel  # noqa: E402
 
 
@@ -43,11 +45,27 @@ def main(argv=None) -> int:
     p.add_argument("--noise", default=None, help="dsg bench results.json to calibrate the noisy-oracle from")
     p.add_argument("--noise-method", default="dsg")
     p.add_argument("--out", required=True, help="JSON-lines file of finished episodes (resumed)")
+    p.add_argument("--calibrate-seeds", default=None, metavar="A:B",
+                   help="first measure a NoiseModel on the live dsg graphs of seeds A..B-1 (not the reported ones) "
+                        "and use it; it is saved to --calibrate-out")
+    p.add_argument("--calibrate-out", default=None, help="where the measured NoiseModel is saved (JSON)")
     args = p.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
-    noise = NoiseModel.from_results(args.noise, args.noise_method) if args.noise else NoiseModel()
+    if args.calibrate_seeds:
+        a, b = (int(x) for x in args.calibrate_seeds.split(":"))
+        if set(range(a, b)) & set(range(args.seed, args.seed + args.episodes)):
+            raise SystemExit("--calibrate-seeds overlap the reported seeds: calibrate on other episodes")
+        t0 = time.perf_counter()
+        noise = calibrate_noise(args.task, range(a, b), "dsg", progress=True)
+        print(f"calibrated on the live dsg graphs of seeds {a}..{b - 1} in {time.perf_counter() - t0:.0f} s "
+              f"(load {os.getloadavg()[0]:.1f}): " + json.dumps({k: v for k, v in noise.to_dict().items()
+                                                                   if k != "calibration"}), flush=True)
+        if args.calibrate_out:
+            noise.save(args.calibrate_out)
+    else:
+        noise = NoiseModel.load(args.noise, args.noise_method) if args.noise else NoiseModel()
     out = Path(args.out)
     done = {}
     if out.exists():

@@ -50,7 +50,7 @@ from dsg_env.envs.graph_sources import GraphSource, ground_truth_graph
 from dsg_env.geometry import AABB, Frame, project
 from dsg_env.graph.scene_graph import SceneGraph
 
-__all__ = ["NoiseModel", "NoisyOracleSource", "episode_rng"]
+__all__ = ["NoiseModel", "NoisyOracleSource", "episode_rng", "place_seen"]
 
 _PROBS = ("miss_rate", "label_rate", "box_error_rate", "ghost_rate")
 _MEANS = ("duplicate_rate", "spurious_rate", "box_jitter")
@@ -161,18 +161,19 @@ class NoiseModel:
     def coerce(cls, value) -> NoiseModel:
         """A :class:`NoiseModel` from what ``EnvConfig.graph_noise`` accepts: None (the defaults), a
         NoiseModel, its dict, a path to a ``dsg bench`` ``results.json`` (method ``dsg``), or
-        ``{"results": PATH, "method": M, "scale": K}`` (calibrated, then :meth:`scaled`)."""
+        ``{"results": PATH, "method": M, "scale": K}`` (calibrated, then :meth:`scaled`); a path may
+        also be a noise model saved by :meth:`save` (see :meth:`load`)."""
         if value is None:
             return cls()
         if isinstance(value, NoiseModel):
             return value.validate()
         if isinstance(value, (str, os.PathLike)):
-            return cls.from_results(value)
+            return cls.load(value)
         if isinstance(value, dict) and "results" in value:
             extra = sorted(set(value) - {"results", "method", "scale"})
             if extra:
                 raise ValueError(f"graph_noise: unknown key(s) {extra} beside 'results' (method, scale)")
-            m = cls.from_results(value["results"], method=value.get("method", "dsg"))
+            m = cls.load(value["results"], method=value.get("method", "dsg"))
             return m.scaled(float(value.get("scale", 1.0)))
         if isinstance(value, dict):
             return cls.from_dict(value)
@@ -188,6 +189,29 @@ class NoiseModel:
         ch = {n: min(1.0, getattr(self, n) * k) for n in _PROBS}
         ch.update({n: getattr(self, n) * k for n in _MEANS})
         return replace(self, **ch, calibration={**self.calibration, "scale": k * self.calibration.get("scale", 1.0)})
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write :meth:`to_dict` as JSON (atomically); :meth:`load` reads it back."""
+        from dsg_env.io import write_text_atomic
+
+        return Path(write_text_atomic(path, json.dumps(self.to_dict(), indent=1, default=str) + "\n"))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, method: str = "dsg") -> NoiseModel:
+        """A ``dsg bench`` results.json (calibrated from ``method``'s records, :meth:`from_results`) or a
+        noise model written by :meth:`save`."""
+        p = Path(path)
+        if p.is_file():
+            try:
+                data = json.loads(p.read_text())
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+                raise ValueError(f"graph noise: {p} is not a JSON file: {e}") from None
+            if isinstance(data, dict) and "records" not in data and "miss_rate" in data:
+                try:
+                    return cls.from_dict(data)
+                except (TypeError, ValueError) as e:
+                    raise ValueError(f"graph noise: {p}: {e}") from None
+        return cls.from_results(p, method=method)
 
     # -- calibration ---------------------------------------------------------------------------
     @classmethod
@@ -237,30 +261,78 @@ class NoiseModel:
             for k in FP_CAUSES:
                 fp[k] += int(a["fp"].get(k, 0))
             ious += [float(m["iou"]) for m in n.get("matches", []) if "iou" in m]
-        G = tot["n_gt"]
-        if G <= 0:
+        if tot["n_gt"] <= 0:
             raise ValueError(f"graph noise: {p}: method {method} has no ground-truth objects")
+        return cls.from_counts(tot, lost, fp, ious, {"results": str(p.resolve()), "method": method,
+                                                     "sequences": len(mine), "config": data.get("config")},
+                               **overrides)
+
+    @classmethod
+    def from_counts(cls, tot: dict, lost: dict, fp: dict, ious, calibration: dict | None = None,
+                    ghost: tuple[int, int] | None = None, **overrides) -> NoiseModel:
+        """The rates of summed node counts (``tp n_pred n_gt n_missing n_residual``), loss attribution
+        counts (``lost``, ``fp``: :mod:`dsg_env.eval.attribution`) and the true positives' IoUs (the rule
+        is in :meth:`from_results`); ``ghost``: ``(residual, looked at)`` counts to use for the ghost rate
+        instead of ``n_residual / n_missing``."""
+        G = int(tot["n_gt"])
+        if G <= 0:
+            raise ValueError("graph noise: no ground-truth objects to calibrate from")
         missed = lost["never_created"] + lost["culled_stable"] + lost["taken"]
         K = max(1, G - missed)
         box = (lost["box_large"], lost["box_small"], lost["box_offset"])
         spur = fp["spurious"] + max(0, fp["mislocated"] - sum(box)) + max(0, fp["mislabelled"] - lost["label"])
+        ious = [float(x) for x in ious]
         jitter = 0.0
         if ious:
             sig, mean_iou = _jitter_iou_table()
-            target = float(np.mean(ious))
-            jitter = float(sig[int(np.argmin(np.abs(mean_iou - target)))])
+            jitter = float(sig[int(np.argmin(np.abs(mean_iou - float(np.mean(ious)))))])
+        res, seen = ghost if ghost is not None else (tot["n_residual"], tot["n_missing"])
         kw = {
             "miss_rate": missed / G, "label_rate": lost["label"] / K, "box_error_rate": sum(box) / K,
             "box_error_mix": tuple(float(b) for b in box) if sum(box) else (1.0, 1.0, 1.0),
             "box_jitter": jitter, "duplicate_rate": fp["duplicate"] / K,
-            "ghost_rate": tot["n_residual"] / tot["n_missing"] if tot["n_missing"] else 0.0,
-            "spurious_rate": spur / G,
-            "calibration": {"results": str(p.resolve()), "method": method, "sequences": len(mine),
-                            "config": data.get("config"), "counts": tot, "lost": lost, "fp": fp,
-                            "mean_tp_iou": float(np.mean(ious)) if ious else None},
+            "ghost_rate": res / seen if seen else 0.0, "spurious_rate": spur / G,
+            "calibration": {**(calibration or {}), "counts": dict(tot), "lost": dict(lost), "fp": dict(fp),
+                            "ghost": [int(res), int(seen)], "mean_tp_iou": float(np.mean(ious)) if ious else None},
         }
         kw.update(overrides)
         return cls(**kw)
+
+    @classmethod
+    def from_episodes(cls, episodes, calibration: dict | None = None, **overrides) -> NoiseModel:
+        """The rates of episode-end graphs against the env's ground truth of then.
+
+        ``episodes``: dicts with ``graph`` (a :class:`SceneGraph`), ``gt`` (the
+        :class:`~dsg_env.eval.nodes.GTObject` list of :meth:`DynamicSceneEnv.ground_truth_objects`) and
+        optionally ``looked`` (ids of its ``missing`` objects whose old place an agent frame showed):
+        then the ghost rate is the share of those still matched (a ghost the agent saw), not the MRR.
+        Scored as :meth:`DynamicSceneEnv.graph_accuracy` scores (graph boxes, exact labels).
+        """
+        from dsg_env.eval.attribution import FP_CAUSES, LOST_CAUSES, attribute_nodes
+        from dsg_env.eval.nodes import evaluate_nodes, exact_label_similarity, pred_objects_from_graph
+
+        episodes = list(episodes)
+        tot = dict.fromkeys(("tp", "n_pred", "n_gt", "n_missing", "n_residual"), 0)
+        lost, fp = dict.fromkeys(LOST_CAUSES, 0), dict.fromkeys(FP_CAUSES, 0)
+        ious, res, looked, any_looked = [], 0, 0, False
+        for ep in episodes:
+            preds = pred_objects_from_graph(ep["graph"])
+            m = evaluate_nodes(preds, ep["gt"], label_sim=exact_label_similarity)
+            a = attribute_nodes(preds, ep["gt"], m, label_sim=exact_label_similarity)
+            for k in tot:
+                tot[k] += int(getattr(m, k))
+            for k in LOST_CAUSES:
+                lost[k] += int(a.lost.get(k, 0))
+            for k in FP_CAUSES:
+                fp[k] += int(a.fp.get(k, 0))
+            ious += [x.iou for x in m.matches]
+            if ep.get("looked") is not None:
+                any_looked = True
+                seen = set(ep["looked"])
+                looked += len(seen)
+                res += len(seen & {r.gt_id for r in m.residuals})
+        return cls.from_counts(tot, lost, fp, ious, {**(calibration or {}), "episodes": len(episodes)},
+                               ghost=(res, looked) if any_looked else None, **overrides)
 
 
 def episode_rng(np_random: np.random.Generator) -> np.random.Generator:
@@ -394,7 +466,7 @@ class NoisyOracleSource(GraphSource):
                     self._seen_new.add(m)
                     changed = True
         for m, box in self._moved.items():
-            if m not in self._seen_old and _place_seen(box, frame, self.noise.seen_pixels):
+            if m not in self._seen_old and place_seen(box, frame, self.noise.seen_pixels):
                 self._seen_old.add(m)
                 changed = True
         return changed
@@ -467,7 +539,7 @@ class NoisyOracleSource(GraphSource):
                        attrs={"noise": "spurious"})
 
 
-def _place_seen(box: AABB, frame: Frame, min_pixels: int, tol: float = 0.15) -> bool:
+def place_seen(box: AABB, frame: Frame, min_pixels: int, tol: float = 0.15) -> bool:
     """Whether ``frame`` shows ``box``'s place: its projection covers at least ``min_pixels`` pixels
     of the image and its centre (or a corner pulled a fifth towards it) is not behind the observed
     depth (what the old place of a moved object needs for change detection to look at it)."""
