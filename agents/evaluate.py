@@ -230,13 +230,22 @@ def write_sweep(sweep: dict, out_dir: str | Path, sources: dict | None = None) -
     for r in sweep["rows"]:
         w.writerow([r[c] for c in _SWEEP_COLUMNS] + [r["noise"][n] for n in _RATES])
     cs = write_text_atomic(out / "agents_sweep.csv", buf.getvalue())
-    pts = [(r["node_f1"], r["success"], f"x{r['scale']:g}", "noisy-oracle sweep") for r in sweep["rows"]]
-    for name, m in ((sources or {}).get("summary") or {}).items():
-        pts.append((m["node_f1"], m["success"], name, "graph sources"))
-    pts = [p for p in pts if math.isfinite(p[0]) and math.isfinite(p[1])]
+    pts = [(r["node_f1"], r["success"], f"x{r['scale']:g}") for r in sweep["rows"]
+           if math.isfinite(r["node_f1"]) and math.isfinite(r["success"])]
     fig = success_vs_accuracy_figure([p[0] for p in pts], [p[1] for p in pts], labels=[p[2] for p in pts],
-                                     groups=[p[3] for p in pts], xlabel="node F1 of the agent's graph (episode end)",
+                                     groups=["noisy-oracle, noise scale xk"] * len(pts),
+                                     xlabel="node F1 of the agent's graph (episode end)",
                                      title=f"{sweep['task']} ({sweep['agent']}, {sweep['episodes']} episodes per point)")
+    ax = fig.axes[0]
+    ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", color="#1f77b4", alpha=0.4, zorder=1)
+    for name, m in ((sources or {}).get("summary") or {}).items():  # beside the curve, not in its fit
+        if math.isfinite(m["node_f1"]) and math.isfinite(m["success"]):
+            ax.scatter([m["node_f1"]], [m["success"]], marker="s", s=46, color="#ff7f0e", edgecolors="black",
+                       linewidths=0.6, zorder=3, label="graph sources" if name == next(iter(sources["summary"])) else None)
+            ax.annotate(name, (m["node_f1"], m["success"]), textcoords="offset points", xytext=(4, -10), fontsize=7)
+    ax.set_xlim(-0.05, 1.05)
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=8, loc="lower right")
     png = save_figure(fig, out / "agents_sweep.png", close=True)
     return Path(js), Path(cs), Path(png)
 

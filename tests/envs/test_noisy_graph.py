@@ -187,3 +187,29 @@ def test_env_with_the_noisy_oracle(tmp_path):
     assert env.unwrapped.graph_accuracy()["f1"] < 1.0 == ref.unwrapped.graph_accuracy()["f1"]
     with pytest.raises(FileNotFoundError):
         gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="noisy-oracle", graph_noise=str(tmp_path / "x.json"))
+
+
+def test_from_episodes_and_save_load(tmp_path):
+    from dsg_env.eval.nodes import GTObject
+    from dsg_env.graph.scene_graph import SceneGraph
+
+    sim = FakeSim(10)
+    gts = [GTObject(o.object_id, o.object_type, o.aabb) for o in sim.objects()]
+    old = AABB.from_center_size([30.0, 30.0, 0.5], [0.2, 0.3, 0.4])
+    gts.append(GTObject("Apple|0#old", "Apple", old, "missing"))
+    g = SceneGraph()
+    for o in sim.objects()[2:]:  # two objects missed
+        g.add_node(o.object_id, o.object_type, box=o.aabb)
+    g.add_node("ghost", "Apple", box=old)  # the old instance of the moved apple, still there
+    ep = {"graph": g, "gt": gts}
+    m = NoiseModel.from_episodes([ep, ep])
+    assert m.miss_rate == pytest.approx(0.2) and m.ghost_rate == 1.0 and m.spurious_rate == 0.0
+    assert m.calibration["episodes"] == 2 and m.calibration["counts"]["n_gt"] == 20
+    # the ghost rate counts only the old places the agent looked at
+    assert NoiseModel.from_episodes([{**ep, "looked": set()}]).ghost_rate == 0.0
+    assert NoiseModel.from_episodes([{**ep, "looked": {"Apple|0#old"}}]).ghost_rate == 1.0
+    p = m.save(tmp_path / "noise.json")
+    assert NoiseModel.load(p) == m == NoiseModel.coerce(str(p))
+    (tmp_path / "bad.json").write_text(json.dumps({"miss_rate": 3.0}))
+    with pytest.raises(ValueError, match="bad.json"):
+        NoiseModel.load(tmp_path / "bad.json")
