@@ -81,9 +81,11 @@ def _jitter_iou_table(n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
 class NoiseModel:
     """Rates of the ``noisy-oracle`` source (see the module docstring for what each one undoes).
 
-    The defaults are the rates :meth:`from_results` reads from the live DSG map of the env's own
-    settings: ``dsg data dynthor --small --seeds 60:62 --seed 11`` then ``dsg bench dynthor --methods
-    dsg --stride 2 --width 80 --height 60`` (the env's DSG maps at 80x60), oracle perception.
+    The defaults are the rates measured on the env's own live ``dsg`` graphs at its default settings
+    (:func:`agents.evaluate.calibrate_noise`: the planner on ``DSG/MovedObjectSearch-Kitchen-v0``,
+    seeds 100-107, each episode-end graph against the ground truth of then; 341 objects, 24 moved):
+    ``noisy-oracle`` is then about as wrong as ``dsg`` in the same env. :meth:`scaled` ``(0)`` is the
+    oracle with change tracking; ``NoiseModel.from_results`` reads the rates of a benchmark run.
 
     Attributes:
         miss_rate: probability that an object instance has no node.
@@ -102,17 +104,19 @@ class NoiseModel:
         calibration: where the rates came from (free-form, recorded with every result).
     """
 
-    miss_rate: float = 0.0
-    label_rate: float = 0.0
-    box_error_rate: float = 0.0
-    box_error_mix: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    box_jitter: float = 0.0
-    duplicate_rate: float = 0.0
-    ghost_rate: float = 0.0
-    spurious_rate: float = 0.0
+    # measured (see the class docstring): 117 of 341 objects never mapped, 1 taken
+    miss_rate: float = 0.346
+    label_rate: float = 0.0  # oracle perception: no label losses
+    box_error_rate: float = 0.067  # 15 of the 223 kept: 3 too large, 12 too small
+    box_error_mix: tuple[float, float, float] = (3.0, 12.0, 0.0)
+    box_jitter: float = 0.085  # the true positives' mean IoU, 0.657
+    duplicate_rate: float = 0.063  # 14 duplicate fragments
+    ghost_rate: float = 0.556  # 5 of the 9 old places the agent looked at kept the old instance
+    spurious_rate: float = 0.015  # 5 spurious nodes
     track_changes: bool = True
     seen_pixels: int = 25
-    calibration: dict = field(default_factory=dict)
+    calibration: dict = field(default_factory=lambda: {"source": "NoiseModel defaults: the live dsg graphs of "
+                                                       "DSG/MovedObjectSearch-Kitchen-v0 seeds 100-107 (planner)"})
 
     def validate(self) -> NoiseModel:
         for k in _PROBS:
@@ -145,7 +149,7 @@ class NoiseModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> NoiseModel:
-        """From :meth:`to_dict`'s output; unknown keys are refused by name."""
+        """From :meth:`to_dict`'s output (absent keys take the defaults); unknown keys are refused by name."""
         if not isinstance(d, dict):
             raise ValueError(f"a noise model must be a dict, got {type(d).__name__}")
         names = {f.name for f in fields(cls)}

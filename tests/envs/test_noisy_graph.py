@@ -83,10 +83,10 @@ def test_rates_are_respected():
 
 
 def test_zero_noise_is_the_oracle_and_scales_nest():
-    g0, sim, _ = _graph(NoiseModel(), n=100)
+    g0, sim, _ = _graph(NoiseModel().scaled(0), n=100)
     assert sorted(g0.node_ids()) == sorted(o.object_id for o in sim.objects())
     assert all(np.allclose(g0.node(o.object_id).box.min, o.aabb.min) for o in sim.objects())
-    base = NoiseModel(miss_rate=0.3, label_rate=0.2)
+    base = NoiseModel(miss_rate=0.3, label_rate=0.2, box_error_rate=0.0)
     missed = [set(o.object_id for o in sim.objects()) - set(_graph(base.scaled(k), n=100, seed=5)[0].node_ids())
               for k in (0.5, 1.0, 2.0)]
     assert missed[0] <= missed[1] <= missed[2] and len(missed[0]) < len(missed[2])
@@ -101,7 +101,7 @@ def test_equal_seeds_give_equal_graphs():
 
 
 def test_moves_are_known_once_seen():
-    nm = NoiseModel(ghost_rate=0.0)  # track_changes by default
+    nm = NoiseModel().scaled(0)  # no noise; track_changes by default
     moved = ["Apple|0"]
     g, sim, src = _graph(nm, n=20, moved=moved)
     assert "Apple|0" not in g and "Apple|0#old" in g  # the walkthrough's instance, at the old place
