@@ -9,6 +9,7 @@ imports and registers them on the fly.
 from dsg_env.envs.dynamic_scene import ACTIONS, CATEGORIES, DynamicSceneEnv, EnvConfig
 from dsg_env.envs.graph_sources import DSG_SOURCES, GRAPH_SOURCES, DSGSourceConfig, ground_truth_graph
 from dsg_env.envs.navigation import NavGrid, box_distance_xy
+from dsg_env.envs.noisy_graph import NoiseModel
 
 __all__ = [
     "ACTIONS",
@@ -19,6 +20,7 @@ __all__ = [
     "DynamicSceneEnv",
     "EnvConfig",
     "NavGrid",
+    "NoiseModel",
     "box_distance_xy",
     "ground_truth_graph",
 ]

@@ -85,7 +85,7 @@ class EnvConfig:
             ``dynamicgsg`` | ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
         graph_noise: the ``noisy-oracle``'s :class:`~dsg_env.envs.noisy_graph.NoiseModel`, its dict, a
             ``dsg bench`` ``results.json`` path, or ``{"results": PATH, "method": M, "scale": K}``;
-            None: the model's defaults (calibrated on DSG). Ignored by the other sources.
+            None: the model's defaults (measured on the live ``dsg`` graphs). Ignored by other sources.
         graph_every: update the graph from every k-th agent frame.
         width, height, fov: observation size and vertical field of view (degrees).
         max_steps: truncation.
