@@ -428,11 +428,13 @@ class NoisyOracleSource(GraphSource):
         self._seen_old: set[str] = set()
         self._labels = sorted({t for t, _ in self._prior.values()} | {o.object_type for o in sim.objects()
                                                                         if not o.structural})
+        self._instance = {o.object_id: o.instance_id for o in sim.objects() if not o.structural}
         self._add_moved(moved_ids)
         self._sim = sim
         self._rebuild()
 
     def set_moved(self, sim, moved_ids) -> None:
+        self._instance = {o.object_id: o.instance_id for o in sim.objects() if not o.structural}
         self._add_moved(moved_ids)
         self._rebuild()
 
@@ -460,11 +462,10 @@ class NoisyOracleSource(GraphSource):
     def _look(self, sim, frame: Frame) -> bool:
         """Mark the moved objects' new / old places this frame shows; True when anything changed."""
         changed = False
-        if frame.instance is not None:
+        if frame.instance is not None and any(m not in self._seen_new for m in self._moved):
             counts = np.bincount(np.asarray(frame.instance).ravel())
-            by_id = {o.object_id: o.instance_id for o in sim.objects() if not o.structural}
             for m in self._moved:
-                i = by_id.get(m)
+                i = self._instance.get(m)
                 if m not in self._seen_new and i is not None and i < len(counts) \
                         and counts[i] >= self.noise.seen_pixels:
                     self._seen_new.add(m)
@@ -549,18 +550,17 @@ def place_seen(box: AABB, frame: Frame, min_pixels: int, tol: float = 0.15) -> b
     depth (what the old place of a moved object needs for change detection to look at it)."""
     pts = np.concatenate([box.center[None], 0.8 * box.corners() + 0.2 * box.center], axis=0)
     uv, zc = project(pts, frame.K, frame.T_wc)
-    if not np.any(zc > 0.05):
+    front = zc > 0.05
+    if not front.any():
         return False
     H, W = frame.depth.shape[:2]
-    front = zc > 0.05
     u, v = uv[front, 0], uv[front, 1]
     area = (np.clip(u.max(), 0, W) - np.clip(u.min(), 0, W)) * (np.clip(v.max(), 0, H) - np.clip(v.min(), 0, H))
     if area < min_pixels:
         return False
-    for (x, y), d in zip(uv, zc):
-        if d <= 0.05 or not (0 <= x < W and 0 <= y < H):
-            continue
-        seen = float(frame.depth[int(y), int(x)])
-        if seen <= 0 or seen >= d - tol:
-            return True
-    return False
+    inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    if not inside.any():
+        return False
+    px = uv[inside].astype(np.int64)
+    seen = np.asarray(frame.depth)[px[:, 1], px[:, 0]]
+    return bool(np.any((seen <= 0) | (seen >= zc[inside] - tol)))
