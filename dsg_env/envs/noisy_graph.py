@@ -428,13 +428,13 @@ class NoisyOracleSource(GraphSource):
         self._seen_old: set[str] = set()
         self._labels = sorted({t for t, _ in self._prior.values()} | {o.object_type for o in sim.objects()
                                                                         if not o.structural})
-        self._instance = {o.object_id: o.instance_id for o in sim.objects() if not o.structural}
-        self._add_moved(moved_ids)
         self._sim = sim
+        self._objects_now(sim)
+        self._add_moved(moved_ids)
         self._rebuild()
 
     def set_moved(self, sim, moved_ids) -> None:
-        self._instance = {o.object_id: o.instance_id for o in sim.objects() if not o.structural}
+        self._objects_now(sim)
         self._add_moved(moved_ids)
         self._rebuild()
 
@@ -443,13 +443,19 @@ class NoisyOracleSource(GraphSource):
             self._rebuild()
 
     # -- internals ---------------------------------------------------------------------------------
+    def _objects_now(self, sim) -> None:
+        self._sim_objects = [o for o in sim.objects() if not o.structural]
+        self._instance = {o.object_id: o.instance_id for o in self._sim_objects}
+
     def _add_moved(self, moved_ids) -> None:
+        now = {o.object_id: o.aabb for o in self._sim_objects}
         for m in moved_ids:
             old = self._cur_boxes.get(m)  # its box before this relocation
-            if m not in self._moved and m in self._prior and old is not None:
+            if m in self._moved:  # moved again: its new place must be seen again; the old place stays
+                if old is not None and m in now and not np.allclose(now[m].min, old.min):
+                    self._seen_new.discard(m)
+            elif m in self._prior and old is not None:
                 self._moved[m] = old
-                self._seen_new.discard(m)
-                self._seen_old.discard(m)
 
     def _stale_version(self, sim) -> bool:
         v = getattr(getattr(sim, "scene", None), "version", None)

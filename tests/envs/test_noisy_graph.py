@@ -213,3 +213,21 @@ def test_from_episodes_and_save_load(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps({"miss_rate": 3.0}))
     with pytest.raises(ValueError, match="bad.json"):
         NoiseModel.load(tmp_path / "bad.json")
+
+
+def test_a_second_move_must_be_seen_again():
+    nm = NoiseModel().scaled(0)
+    g, sim, src = _graph(nm, n=20, moved=["Apple|0"])
+    new = next(o for o in sim.objects() if o.object_id == "Apple|0")
+    K = intrinsics_from_fov(64, 64, 90.0)
+    inst = np.zeros((64, 64), np.int32)
+    inst[:6, :6] = new.instance_id
+    frame = Frame(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), np.float32), K,
+                  yaw_pitch_pose([50.0, 50.0, 1.0], 0.0), instance=inst)
+    src.observe(sim, frame)
+    assert "Apple|0" in src.graph()
+    sim.move(["Apple|0"], dxy=(5.0, 0.0))  # a relocation event during the episode
+    src.set_moved(sim, ["Apple|0"])
+    assert "Apple|0" not in src.graph() and "Apple|0#old" in src.graph()
+    src.observe(sim, frame)
+    assert np.allclose(src.graph().node("Apple|0").box.min, new.aabb.min)
