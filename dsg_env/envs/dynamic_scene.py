@@ -67,6 +67,7 @@ from gymnasium.utils import seeding
 from dsg_env.envs.graph_sources import DSGSourceConfig, GraphSource, make_graph_source
 from dsg_env.envs.map_cache import Walkthrough, default_cache_dir
 from dsg_env.envs.navigation import NavGrid
+from dsg_env.envs.noisy_graph import NoiseModel, episode_rng
 from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import FRAMES, EncoderConfig, GraphEncoder, NodeTable
 from dsg_env.graph.scene_graph import SceneGraph
@@ -91,8 +92,11 @@ class EnvConfig:
         scene: a FloorPlan name (``"FloorPlan1"``), a room kind (``"kitchen"``, ``"living_room"``,
             ``"bedroom"``, ``"bathroom"``: a FloorPlan of that kind is drawn per episode) or ``"any"``.
         random_layout: False: the FloorPlan's canonical layout; True: a seeded layout per episode.
-        graph_source: ``oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` | ``dynamicgsg`` |
-            ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
+        graph_source: ``oracle`` | ``noisy-oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` |
+            ``dynamicgsg`` | ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
+        graph_noise: the ``noisy-oracle``'s :class:`~dsg_env.envs.noisy_graph.NoiseModel`, its dict, a
+            ``dsg bench`` ``results.json`` path, or ``{"results": PATH, "method": M, "scale": K}``;
+            None: the model's defaults (measured on the live ``dsg`` graphs). Ignored by other sources.
         graph_every: update the graph from every k-th agent frame.
         width, height, fov: observation size and vertical field of view (degrees).
         max_steps: truncation.
@@ -133,6 +137,7 @@ class EnvConfig:
     node_frame: str = "egocentric"
     max_depth: float = 10.0
     dsg: DSGSourceConfig = field(default_factory=DSGSourceConfig)
+    graph_noise: NoiseModel | dict | str | None = None
     info_graph: bool = True
     # a cold "dsg" reset maps the walkthrough (4-70 s on 2 cores); a warm one loads it (benchmarks/env_throughput.py)
     cache_dir: str | None = field(default_factory=default_cache_dir)
@@ -153,6 +158,8 @@ class EnvConfig:
             raise ValueError(f"node_frame must be one of {list(FRAMES)}, got {self.node_frame!r}")
         if self.walkthrough_spacing <= 0:
             raise ValueError(f"walkthrough_spacing must be positive, got {self.walkthrough_spacing}")
+        if self.graph_source == "noisy-oracle" or self.graph_noise is not None:
+            self.graph_noise = NoiseModel.coerce(self.graph_noise)
         return self
 
 
@@ -197,7 +204,7 @@ class DynamicSceneEnv(gym.Env):
         #: the name of every ``node_feats`` column (:attr:`GraphEncoder.feature_names`).
         self.node_feature_names: tuple[str, ...] = self.encoder.feature_names
         self._table: NodeTable | None = None  # the encoder's table of self._graph; None: stale
-        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg, c.cache_dir or None)
+        self.source: GraphSource = make_graph_source(c.graph_source, c.dsg, c.cache_dir or None, c.graph_noise)
         H, W = int(c.height), int(c.width)
         #: action index -> name; tasks may append their own actions (handled by :meth:`_task_action`).
         self.action_names: tuple[str, ...] = ACTIONS
@@ -266,6 +273,7 @@ class DynamicSceneEnv(gym.Env):
         if self._closed:
             raise error.ClosedEnvironmentError("reset() on a closed environment; make a new one")
         super().reset(seed=seed)
+        self.source.rng = episode_rng(self.np_random)  # the noisy-oracle's draws; np_random is not advanced
         self._needs_reset = True  # until this reset has finished
         c = self.config
         self._load_layout(*self._draw_layout())
