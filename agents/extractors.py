@@ -10,8 +10,12 @@
 2. ``rounds`` of masked message passing: a message per edge ``W [h_src ; e_type]`` summed into its
    object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
 3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
-4. a small CNN on depth (metres / ``max_depth``), and the pose and goal as they are;
-5. all concatenated and projected to ``features_dim``.
+4. the goal summary (``goal_summary=True``): the egocentric columns of the nearest node with the
+   goal flag, ``(distance / max_range, bearing_cos, bearing_sin, height, present)``, zeros when no
+   node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
+5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose and
+   goal as they are;
+6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
 Every layer is sized from the observation space.
@@ -29,6 +33,12 @@ from dsg_env.graph import vocab
 __all__ = ["SceneGraphExtractor"]
 
 _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask")
+#: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
+GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
+#: the egocentric layout ends with these columns (see ``dsg_env.graph.encode``): where the summary's
+#: columns are when the extractor is not given ``feature_names``.
+_EGO_TAIL = ("goal", "distance", "bearing_cos", "bearing_sin", "height", "extent_forward", "extent_left",
+             "extent_up", "state=stable", "state=appeared", "state=missing", "log_count")
 
 
 class SceneGraphExtractor(BaseFeaturesExtractor):
@@ -41,10 +51,18 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         hidden: node embedding size.
         rounds: message-passing rounds.
         cnn_channels: channels of the three depth convolutions.
+        goal_summary: add the goal summary (item 4 of the module docstring). Measured reason: see
+            ``agents.ppo.POLICY_DEFAULTS``.
+        use_depth: read ``depth`` through the CNN when the space has it. Measured reason: see
+            ``agents.ppo.POLICY_DEFAULTS``.
+        feature_names: the names of the ``node_feats`` columns (``env.unwrapped.node_feature_names``)
+            where the goal summary finds its columns; None: the egocentric layout's last 12 columns.
+        max_range: the encoder's distance clip (m), to scale the summary's distance to [0, 1].
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
-                 cnn_channels: tuple[int, int, int] = (16, 32, 32)):
+                 cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
+                 use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
@@ -62,10 +80,20 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU()) for _ in range(self.rounds)])
         self.query = nn.Linear(self.n_goal, hidden)
         out = 3 * hidden + self.n_goal
+        self.goal_summary = bool(goal_summary)
+        if self.goal_summary:
+            names = list(feature_names) if feature_names is not None else [None] * (feat_dim - len(_EGO_TAIL)) + list(
+                _EGO_TAIL)
+            if len(names) != feat_dim or any(c not in names for c in GOAL_SUMMARY_COLUMNS):
+                raise ValueError(f"goal_summary needs node_feats columns {GOAL_SUMMARY_COLUMNS} (egocentric frame); "
+                                 f"feature_names has {len(names)} names for {feat_dim} columns")
+            self.summary_cols = [names.index(c) for c in GOAL_SUMMARY_COLUMNS]
+            self.max_range = float(max_range)
+            out += len(GOAL_SUMMARY_COLUMNS)
         self.has_pose = "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
-        self.has_depth = "depth" in sp
+        self.has_depth = bool(use_depth) and "depth" in sp
         if self.has_depth:
             d = sp["depth"]
             self.max_depth = float(d.high.max()) if d.high.size and float(d.high.max()) < 1e6 else 10.0
@@ -110,9 +138,22 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         pooled = (att[..., None] * h).sum(1)
         return torch.cat([mean, mx, pooled], -1)
 
+    def goal_features(self, obs: dict) -> torch.Tensor:
+        """``[B, 5]``: (distance / max_range, bearing_cos, bearing_sin, height, 1) of the nearest
+        filled node with the goal flag; zeros when there is none."""
+        x = obs["node_feats"].float()
+        g, dist, cos, sin, height = (x[..., c] for c in self.summary_cols)
+        is_goal = (obs["node_mask"].float() > 0) & (g > 0.5)
+        idx = torch.where(is_goal, dist, torch.full_like(dist, float("inf"))).argmin(1, keepdim=True)
+        present = is_goal.any(1, keepdim=True).float()
+        pick = [t.gather(1, idx) for t in (dist / self.max_range, cos, sin, height)]
+        return torch.cat(pick + [torch.ones_like(present)], -1) * present
+
     def forward(self, obs: dict) -> torch.Tensor:
         B = obs["node_feats"].shape[0]
         parts = [self.graph_features(obs), obs["goal"].float().reshape(B, -1)]
+        if self.goal_summary:
+            parts.append(self.goal_features(obs))
         if self.has_pose:
             parts.append(obs["pose"].float())
         if self.has_depth:

@@ -55,6 +55,14 @@ __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "lo
 PPO_DEFAULTS: dict = {"n_steps": 256, "batch_size": 64, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
                       "gae_lambda": 0.95, "ent_coef": 0.01, "clip_range": 0.2}
 
+#: SceneGraphExtractor settings of the recipe (``make_ppo`` passes them; ``policy_kwargs`` overrides).
+POLICY_DEFAULTS: dict = {"goal_summary": True, "use_depth": True}
+
+#: truncation of training episodes (evaluation keeps the task's 500). Measured reason: shortest paths
+#: in the kitchens are 0-4 m (<= 20 steps); a 500-step episode of a policy that has not learnt to
+#: stop yields one start per 500 steps, 150 steps give 3x the starts in the same budget.
+TRAIN_MAX_STEPS = 150
+
 #: evaluation episodes use seeds from here on, training envs ``seed + rank`` (a different stream).
 EVAL_SEED = 10_000
 
@@ -91,9 +99,11 @@ def make_ppo(env, seed: int = 0, features_dim: int = 256, log_dir: str | None = 
     """
     if torch_threads is not None:
         torch.set_num_threads(int(torch_threads))
-    policy_kwargs = {"features_extractor_class": SceneGraphExtractor,
-                     "features_extractor_kwargs": {"features_dim": int(features_dim)},
-                     **ppo_kwargs.pop("policy_kwargs", {})}
+    extra = dict(ppo_kwargs.pop("policy_kwargs", {}))
+    fx = {"features_dim": int(features_dim), **POLICY_DEFAULTS, **extra.pop("features_extractor_kwargs", {})}
+    if fx.get("goal_summary") and "feature_names" not in fx:
+        fx["feature_names"] = list(env.get_attr("node_feature_names", [0])[0])
+    policy_kwargs = {"features_extractor_class": SceneGraphExtractor, "features_extractor_kwargs": fx, **extra}
     model = PPO("MultiInputPolicy", env, seed=seed, policy_kwargs=policy_kwargs, verbose=0,
                 device=device, **{**PPO_DEFAULTS, **ppo_kwargs})
     if log_dir is not None:
@@ -141,7 +151,8 @@ class TaskEvalCallback(EvalCallback):
 def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs: int = 2, seed: int = 0,
           log_dir: str | None = None, vec: str = "subproc", progress: bool = True, ppo_kwargs: dict | None = None,
           eval_every: int = 0, eval_episodes: int = 10, checkpoint_every: int = 0, device: str = "cpu",
-          torch_threads: int | None = 1, callbacks=(), **env_kwargs) -> PPO:
+          torch_threads: int | None = 1, callbacks=(), train_max_steps: int | None = TRAIN_MAX_STEPS,
+          **env_kwargs) -> PPO:
     """Train PPO on ``task`` with the env's default reward (the recipe, see ``tasks.object_search``);
     object-search training envs get ``failed_stop_ends=False`` unless ``env_kwargs`` says otherwise,
     the evaluation env keeps the task's rule.
@@ -151,12 +162,16 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
             held-out episodes from seed :data:`EVAL_SEED`, best model to ``log_dir/best``); 0: none.
         checkpoint_every: env steps between ``CheckpointCallback`` saves to ``log_dir/checkpoints``; 0: none.
         callbacks: further SB3 callbacks.
+        train_max_steps: truncation of the training envs (evaluation keeps the task's); None: the
+            task's; ignored when ``env_kwargs`` sets ``max_steps``.
 
     Saves ``model.zip`` (and the weights-only copy, :func:`save_model`) into ``log_dir`` when given.
     """
     train_kwargs = dict(env_kwargs)
     if "ObjectSearch" in task:  # a failed Stop goes on in training only (see ObjectSearchEnv.failed_stop_ends)
         train_kwargs.setdefault("failed_stop_ends", False)
+    if train_max_steps is not None and "max_steps" not in env_kwargs:
+        train_kwargs.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
     venv = make_vec_env(task, n_envs, seed, vec, graph_source=graph_source, **train_kwargs)
     model = make_ppo(venv, seed=seed, log_dir=log_dir, device=device, torch_threads=torch_threads,
                      **(ppo_kwargs or {}))

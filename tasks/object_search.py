@@ -20,7 +20,8 @@ The defaults are the training recipe (``dsg agents train`` uses them as they are
 ``shaping_scale * (d_prev - d_now) - step_penalty`` (``reward_shaping=True``), where ``d`` is the
 geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid node to the nearest
 node within ``success_distance`` of a target instance: a potential-based term, so the optimal policy
-does not change. ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
+does not change; ``-failed_action_penalty`` (0.05) when an action changes nothing (the simulator
+reports it failed: a blocked ``MoveAhead``, ``LookUp``/``LookDown`` at the pitch limit). ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
 RoboTHOR reward. Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
 of scripted policies under the old and the new reward, and ``ObjectSearchEnv`` says what each
 value did in training (they stop the collapse to "Stop at step 1", not yet a policy that succeeds).
@@ -87,6 +88,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
             on the same loaded machine, an episode runs until success or ``max_steps``.
         reward_shaping: add the geodesic-progress term and the step penalty (on by default: the
             sparse reward alone taught PPO nothing in 8k steps).
+        failed_action_penalty: subtracted when a non-Stop action fails (``info["last_action_success"]``
+            False: the pose did not change). Measured reason: the 25k-step PPO policy without it spent
+            half its actions on ``LookDown`` at the pitch limit (a no-op the reward did not tell
+            apart from a turn); the run with it and the goal summary: see README "Train an agent".
         shaping_scale: weight of the progress term (per metre).
         step_penalty: subtracted each step when shaping.
     """
@@ -96,7 +101,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
                  success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
                  failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
-                 step_penalty: float = 0.01, **overrides):
+                 step_penalty: float = 0.01, failed_action_penalty: float = 0.05, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if success_distance <= 0:
             raise ValueError(f"success_distance must be positive, got {success_distance}")
@@ -109,6 +114,9 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.reward_shaping = bool(reward_shaping)
         self.shaping_scale = float(shaping_scale)
         self.step_penalty = float(step_penalty)
+        if failed_action_penalty < 0:
+            raise ValueError(f"failed_action_penalty must be >= 0, got {failed_action_penalty}")
+        self.failed_action_penalty = float(failed_action_penalty)
 
     # -- goal --------------------------------------------------------------------------------
     def _candidate_categories(self) -> list[str]:
@@ -195,6 +203,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
             prev = self._d_prev if np.isfinite(self._d_prev) else d
             reward += self.shaping_scale * ((prev - d) if np.isfinite(d) else 0.0) - self.step_penalty
         self._d_prev = d
+        if action_name != "Stop" and not self.last_action_success:
+            reward -= self.failed_action_penalty
         terminated = False
         if action_name == "Stop":
             self.success = self.is_success()

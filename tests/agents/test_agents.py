@@ -98,6 +98,30 @@ def test_extractor_ignores_padding_and_sees_the_goal():
     assert not torch.allclose(base, feats(cut))  # edges carry messages
 
 
+def test_goal_summary_is_the_nearest_goal_node_in_the_egocentric_frame():
+    from agents.extractors import SceneGraphExtractor
+
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", **CHEAP)
+    obs, _ = env.reset(seed=0)
+    names = list(env.unwrapped.node_feature_names)
+    ex = SceneGraphExtractor(env.observation_space, features_dim=32, feature_names=names)
+    assert ex.summary_cols == SceneGraphExtractor(env.observation_space, features_dim=32).summary_cols
+    col = {c: names.index(c) for c in ("goal", "distance", "bearing_cos", "bearing_sin", "height")}
+    x, m = obs["node_feats"], obs["node_mask"]
+    goal_rows = np.flatnonzero((m > 0) & (x[:, col["goal"]] > 0.5))
+    assert len(goal_rows)
+    near = goal_rows[np.argmin(x[goal_rows, col["distance"]])]
+    t = {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in ("node_feats", "node_mask")}
+    want = [x[near, col["distance"]] / 20.0, x[near, col["bearing_cos"]], x[near, col["bearing_sin"]],
+            x[near, col["height"]], 1.0]
+    assert np.allclose(ex.goal_features(t)[0].numpy(), want, atol=1e-6)
+    t["node_feats"][0, goal_rows, col["goal"]] = 0.0  # no goal node: all zeros
+    assert not ex.goal_features(t).any()
+    assert not hasattr(SceneGraphExtractor(env.observation_space, use_depth=False), "cnn")
+    with pytest.raises(ValueError, match="goal_summary"):
+        SceneGraphExtractor(env.observation_space, feature_names=names[:-1])
+
+
 def test_ppo_learns_saves_and_loads(tmp_path):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
@@ -208,7 +232,7 @@ def test_sb3_model_loads_weights_only(tmp_path, capsys):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from agents.evaluate import make_agent
-    from agents.ppo import PPOAgent, load_policy, make_ppo, save_model
+    from agents.ppo import POLICY_DEFAULTS, PPOAgent, load_policy, make_ppo, save_model
     from dsg_env.envs.wrappers import DropKeys
 
     def make():
@@ -218,8 +242,8 @@ def test_sb3_model_loads_weights_only(tmp_path, capsys):
     model = make_ppo(DummyVecEnv([make]), seed=3, features_dim=32)
     path = save_model(model, tmp_path / "run" / "model.zip")
     assert path.exists() and (tmp_path / "run" / "model.policy.pt").exists()
-    assert json.loads((tmp_path / "run" / "model.policy.json").read_text())["features_extractor_kwargs"] == {
-        "features_dim": 32}
+    fx = json.loads((tmp_path / "run" / "model.policy.json").read_text())["features_extractor_kwargs"]
+    assert fx == {"features_dim": 32, **POLICY_DEFAULTS, "feature_names": list(make().unwrapped.node_feature_names)}
     env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", scene="FloorPlan1", max_steps=40, **CHEAP)
     obs, _ = env.reset(seed=0)
     keys = list(model.observation_space.spaces)

@@ -160,8 +160,8 @@ def test_success_rule_and_spl(env_id):
 def test_default_reward_is_the_training_recipe():
     env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
     base = env.unwrapped
-    assert (base.reward_shaping, base.success_reward, base.failed_stop_penalty, base.step_penalty) == \
-        (True, 2.5, 1.0, 0.01)
+    assert (base.reward_shaping, base.success_reward, base.failed_stop_penalty, base.step_penalty,
+            base.failed_action_penalty) == (True, 2.5, 1.0, 0.01, 0.05)
     env.reset(seed=2)
     d0 = base.distance_to_goal()
     far = int(np.argmax(base._dist))
@@ -185,6 +185,19 @@ def test_failed_stop_goes_on_when_asked_and_success_still_ends():
     _to_goal(env)
     _, r, term, _, info = env.step(STOP)
     assert term and info["success"] and r == 2.5
+
+
+def test_failed_action_penalty_for_an_action_that_changes_nothing():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", reward_shaping=False, **CHEAP)
+    env.reset(seed=2)
+    base = env.unwrapped
+    base.sim.step("Teleport", horizon=float(base.sim.config.max_horizon))  # at the pitch limit
+    _, r, _, _, info = env.step(ACTIONS.index("LookDown"))
+    assert not info["last_action_success"] and r == pytest.approx(-0.05)
+    _, r, _, _, info = env.step(ACTIONS.index("LookUp"))  # a pitch change is free
+    assert info["last_action_success"] and r == 0.0
+    with pytest.raises(ValueError, match="failed_action_penalty"):
+        gym.make("DSG/ObjectSearch-Kitchen-v0", failed_action_penalty=-1.0, **CHEAP)
 
 
 def test_spl_formula():
