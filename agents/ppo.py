@@ -63,6 +63,12 @@ POLICY_DEFAULTS: dict = {"goal_summary": True, "use_depth": True}
 #: stop yields one start per 500 steps, 150 steps give 3x the starts in the same budget.
 TRAIN_MAX_STEPS = 150
 
+#: failed-Stop penalty of the training envs (the task's 1.0 stays for evaluation; the episode goes on
+#: after a failed Stop in training). Measured reason: with 1.0 and the goal summary, the 10k-step
+#: checkpoint had P(Stop) 0.0007 at a success position and elsewhere alike (4 episodes): Stop died
+#: out before it succeeded often enough to be learnt; 0.1 keeps trying it cheap.
+TRAIN_FAILED_STOP_PENALTY = 0.1
+
 #: evaluation episodes use seeds from here on, training envs ``seed + rank`` (a different stream).
 EVAL_SEED = 10_000
 
@@ -170,6 +176,7 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
     train_kwargs = dict(env_kwargs)
     if "ObjectSearch" in task:  # a failed Stop goes on in training only (see ObjectSearchEnv.failed_stop_ends)
         train_kwargs.setdefault("failed_stop_ends", False)
+        train_kwargs.setdefault("failed_stop_penalty", TRAIN_FAILED_STOP_PENALTY)
     if train_max_steps is not None and "max_steps" not in env_kwargs:
         train_kwargs.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
     venv = make_vec_env(task, n_envs, seed, vec, graph_source=graph_source, **train_kwargs)
