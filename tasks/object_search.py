@@ -79,7 +79,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
             than the uniform policy PPO starts from (-0.08). With 1.0 (and ``failed_stop_ends=False``
             in training) PPO no longer stops at once, but by 25k steps it had learnt never to stop
             (Stop probability 0.000, LookDown 0.50: a no-op at the pitch limit); a 100k run did not
-            fit the session (13 env steps/s at load 13). Not yet a recipe that learns: see issue 17.
+            fit the session (13 env steps/s at load 13). Training envs use 0.1
+            (``agents.ppo.TRAIN_FAILED_STOP_PENALTY``, measured there).
         failed_stop_ends: a failed ``Stop`` terminates (the RoboTHOR rule, the default: evaluate with
             it). ``agents.ppo.train`` sets False. Measured reason: PPO starts uniform, so it stops
             after ~6 steps (1/6 of the actions); an episode is then ~5 steps and a reset (~1.5 s:
