@@ -15,7 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from dsg_env.cli.args import input_file, non_negative_int, output_dir, positive_int
+from dsg_env.cli.args import (
+    input_file,
+    key_values,
+    non_negative_float,
+    non_negative_int,
+    output_dir,
+    positive_float,
+    positive_int,
+)
 
 __all__ = ["add_parser"]
 
@@ -39,39 +47,6 @@ def _graph_source(value: str) -> str:
     return value
 
 
-def _positive_float(value: str) -> float:
-    try:
-        v = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {value!r}")
-    return v
-
-
-def _non_negative_float(value: str) -> float:
-    try:
-        v = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}") from None
-    if not v >= 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {value!r}")
-    return v
-
-
-def _kv(items) -> dict:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise SystemExit(f"--env option must be KEY=VALUE, got {it!r}")
-        k, v = it.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    return out
-
-
 def _env_options(task: str, items) -> dict:
     """``--env KEY=VALUE`` items as keyword arguments of ``task``'s env, unknown keys refused up front."""
     import inspect
@@ -82,7 +57,7 @@ def _env_options(task: str, items) -> dict:
 
     from dsg_env.envs import EnvConfig
 
-    kw = _kv(items)
+    kw = key_values(items)
     creator = load_env_creator(gym.spec(task).entry_point)
     named = {n for n, p in inspect.signature(creator.__init__).parameters.items()
              if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self", "config", "render_mode"}
@@ -232,12 +207,12 @@ def add_parser(subparsers) -> None:
     t.add_argument("--device", default="cpu", help="torch device of the policy (cpu, cuda, auto)")
     t.add_argument("--torch-threads", type=positive_int, default=1,
                    help="torch intra-op threads (1: more only contend with the envs on few cores)")
-    t.add_argument("--lr", type=_positive_float, default=None, help="learning rate (default 3e-4)")
+    t.add_argument("--lr", type=positive_float, default=None, help="learning rate (default 3e-4)")
     t.add_argument("--n-steps", type=positive_int, default=None, help="rollout steps per env (default 256)")
     t.add_argument("--batch-size", type=positive_int, default=None, help="minibatch size (default 64)")
     t.add_argument("--n-epochs", type=positive_int, default=None, help="epochs per rollout (default 4)")
-    t.add_argument("--gamma", type=_positive_float, default=None, help="discount (default 0.99)")
-    t.add_argument("--ent-coef", type=_non_negative_float, default=None, help="entropy bonus (default 0.01)")
+    t.add_argument("--gamma", type=positive_float, default=None, help="discount (default 0.99)")
+    t.add_argument("--ent-coef", type=non_negative_float, default=None, help="entropy bonus (default 0.01)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
     t.set_defaults(func=_train)

@@ -88,3 +88,17 @@ def test_bad_config_overrides_are_one_line_before_any_work(argv, tmp_path, capsy
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and says in err[0] and "Traceback" not in err[0], err
     assert not out.exists()
+
+
+def test_shared_value_parsers_name_the_bad_item():
+    import argparse
+
+    from dsg_env.cli.args import key_values, non_negative_float, positive_float
+
+    assert key_values(["a=1", "b=x", "c={\"k\": [1, 2]}"]) == {"a": 1, "b": "x", "c": {"k": [1, 2]}}
+    with pytest.raises(ValueError, match="--env: expected KEY=VALUE, got 'oops'"):
+        key_values(["oops"])
+    assert positive_float("0.5") == 0.5 and non_negative_float("0") == 0.0
+    for parse, bad in ((positive_float, "0"), (positive_float, "x"), (non_negative_float, "-1")):
+        with pytest.raises(argparse.ArgumentTypeError, match=repr(bad)):
+            parse(bad)

@@ -25,9 +25,12 @@ __all__ = [
     "input_dir",
     "input_file",
     "int_at_least",
+    "key_values",
+    "non_negative_float",
     "non_negative_int",
     "output_dir",
     "output_file",
+    "positive_float",
     "positive_int",
     "say_error",
 ]
@@ -98,6 +101,46 @@ def int_at_least(lo: int):
 
 non_negative_int = int_at_least(0)
 positive_int = int_at_least(1)
+
+
+def _float_where(ok, what: str):
+    """A ``type=`` that accepts numbers for which ``ok(v)`` holds (``what`` names them in the error)."""
+
+    def parse(value: str) -> float:
+        try:
+            v = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value!r}")
+        return v
+
+    parse.__name__ = what
+    return parse
+
+
+positive_float = _float_where(lambda v: v > 0, "a positive number")
+non_negative_float = _float_where(lambda v: v >= 0, "a number >= 0")
+
+
+def key_values(items, option: str = "--env") -> dict:
+    """``KEY=VALUE`` items (e.g. repeated ``--env``) as a dict; a VALUE is JSON when it parses, else text.
+
+    Raises:
+        ValueError: an item without ``=`` or without a key (one line naming ``option``).
+    """
+    import json
+
+    out = {}
+    for it in items or []:
+        key, sep, val = str(it).partition("=")
+        if not sep or not key:
+            raise ValueError(f"{option}: expected KEY=VALUE, got {it!r}")
+        try:
+            out[key] = json.loads(val)
+        except ValueError:
+            out[key] = val
+    return out
 
 
 def image_side(value: str) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from dsg_env.cli.args import output_dir, positive_int
+from dsg_env.cli.args import key_values, output_dir, positive_int
 
 __all__ = ["add_parser"]
 
@@ -49,22 +49,6 @@ def _task_id(value: str) -> str:
     return env_id
 
 
-def _env_items(items) -> dict:
-    """``--env KEY=VALUE`` items (values as JSON when they parse, else strings)."""
-    import json
-
-    out = {}
-    for it in items or []:
-        key, sep, val = it.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--env: expected KEY=VALUE, got {it!r}")
-        try:
-            out[key] = json.loads(val)
-        except ValueError:
-            out[key] = val
-    return out
-
-
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("env", help="the embodied environment: prepare its walkthrough map cache")
     es = p.add_subparsers(dest="env_command", metavar="ENV_COMMAND")
@@ -89,7 +73,7 @@ def _prepare(args) -> int:
         if importlib.util.find_spec("ray") is None:
             raise ImportError("--executor ray needs Ray: pip install 'dsg-env[distributed]'")
     try:
-        kwargs = _env_items(args.env)
+        kwargs = key_values(args.env)
         import gymnasium as gym
 
         gym.make(args.task, **kwargs).close()  # an unknown option or bad value fails here, before any work
