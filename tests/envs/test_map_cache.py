@@ -71,7 +71,9 @@ def test_the_key_follows_the_config_and_the_layout(tmp_path):
     assert layout.source.cache_status == "miss" and len(_entries(tmp_path)) == 3
 
 
-@pytest.mark.parametrize("damage", ["graph", "archive", "missing"])
+# one kind of damage in the default suite (13 s each on 2 cores); the other two behind -m slow
+@pytest.mark.parametrize("damage", [pytest.param("graph", marks=pytest.mark.slow),
+                                    pytest.param("archive", marks=pytest.mark.slow), "missing"])
 def test_a_broken_entry_is_rebuilt(tmp_path, caplog, damage):
     env = DynamicSceneEnv(cache_dir=str(tmp_path), **SMALL)
     cold = _episode(env, 5, ACTIONS[:2])  # one graph update after the reset
