@@ -35,6 +35,7 @@ __all__ = [
     "voxel_keys",
     "world_to_camera",
     "world_to_unity",
+    "yaw_pitch_of",
     "yaw_pitch_pose",
 ]
 
@@ -128,6 +129,21 @@ def yaw_pitch_pose(position, yaw_deg: float, pitch_deg: float = 0.0) -> np.ndarr
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, fwd, np.asarray(position, dtype=np.float64)
     return T
+
+
+def yaw_pitch_of(T_wc: np.ndarray, atol: float = 1e-4) -> tuple[np.ndarray, float, float]:
+    """Inverse of :func:`yaw_pitch_pose`: ``(position [3], yaw_deg, pitch_deg)`` of a camera pose.
+
+    Raises:
+        ValueError: the pose is rolled (its x axis is not horizontal) or looks straight up or down.
+    """
+    T = np.asarray(T_wc, dtype=np.float64)
+    fwd, right = T[:3, 2], T[:3, 0]
+    if abs(right[2]) > atol or np.hypot(fwd[0], fwd[1]) < atol:
+        raise ValueError("pose is not a yaw-pitch camera (rolled, or looking straight up/down)")
+    yaw = float(np.rad2deg(np.arctan2(fwd[1], fwd[0]))) % 360.0
+    pitch = float(np.rad2deg(-np.arcsin(np.clip(fwd[2], -1.0, 1.0))))
+    return T[:3, 3].copy(), yaw, pitch
 
 
 def world_to_camera(points_w: np.ndarray, T_wc: np.ndarray) -> np.ndarray:

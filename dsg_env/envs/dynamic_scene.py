@@ -71,9 +71,9 @@ from dsg_env.envs.noisy_graph import NoiseModel, episode_rng
 from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import FRAMES, EncoderConfig, GraphEncoder, NodeTable
 from dsg_env.graph.scene_graph import SceneGraph
-from dsg_env.sim.base import scene_kind
+from dsg_env.sim.backends import SIMULATORS, make_simulator
+from dsg_env.sim.base import EmbodiedSimulator, scene_kind
 from dsg_env.sim.builtin import catalogue as cat
-from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
 
 __all__ = ["ACTIONS", "CATEGORIES", "DynamicSceneEnv", "EnvConfig"]
 
@@ -92,6 +92,9 @@ class EnvConfig:
         scene: a FloorPlan name (``"FloorPlan1"``), a room kind (``"kitchen"``, ``"living_room"``,
             ``"bedroom"``, ``"bathroom"``: a FloorPlan of that kind is drawn per episode) or ``"any"``.
         random_layout: False: the FloorPlan's canonical layout; True: a seeded layout per episode.
+        simulator: the :class:`~dsg_env.sim.base.EmbodiedSimulator` backend: ``"builtin"`` (offline,
+            procedural rooms) or ``"ai2thor"`` (the real AI2-THOR build; needs ``pip install
+            'dsg-env[thor]'`` and its Unity build; a seeded layout is ``InitialRandomSpawn``).
         graph_source: ``oracle`` | ``noisy-oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` |
             ``dynamicgsg`` | ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
         graph_noise: the ``noisy-oracle``'s :class:`~dsg_env.envs.noisy_graph.NoiseModel`, its dict, a
@@ -120,6 +123,7 @@ class EnvConfig:
 
     scene: str = "kitchen"
     random_layout: bool = False
+    simulator: str = "builtin"
     graph_source: str = "dsg"
     graph_every: int = 5
     width: int = 96
@@ -146,6 +150,8 @@ class EnvConfig:
         s = str(self.scene)
         if s not in _KIND_BASE and s != "any":
             scene_kind(s)  # raises naming the bad scene
+        if self.simulator not in SIMULATORS:
+            raise ValueError(f"simulator must be one of {list(SIMULATORS)}, got {self.simulator!r}")
         if int(self.graph_every) < 1:
             raise ValueError(f"graph_every must be >= 1, got {self.graph_every}")
         if int(self.max_steps) < 1:
@@ -196,8 +202,8 @@ class DynamicSceneEnv(gym.Env):
         self.render_mode = render_mode
         c = self.config
         self.categories = CATEGORIES
-        self.sim = BuiltinSimulator(BuiltinConfig(width=int(c.width), height=int(c.height), fov=float(c.fov),
-                                                  rotate_step=30.0, horizon_step=30.0))
+        self.sim: EmbodiedSimulator = make_simulator(c.simulator, width=int(c.width), height=int(c.height),
+                                                     fov=float(c.fov), rotate_step=30.0, horizon_step=30.0)
         self.grid_size = self.sim.config.grid_size
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges,
                                     config=EncoderConfig(frame=str(c.node_frame)))
@@ -262,7 +268,7 @@ class DynamicSceneEnv(gym.Env):
             k = min(rest, key=lambda i: (float(np.linalg.norm(xy[i] - last)), i))
             tour.append(k)
             rest.remove(k)
-        z = self.sim.config.agent_height + self.sim.config.camera_height
+        z = self.sim.config.camera_z
         poses = []
         for k in tour[::-1]:
             for yaw in (0.0, 90.0, 180.0, 270.0):
@@ -279,7 +285,7 @@ class DynamicSceneEnv(gym.Env):
         self._load_layout(*self._draw_layout())
         if c.random_start:
             k = self._rand_int(0, len(self.nav))
-            r = self.sim.step("Teleport", position=self.nav.xy[k], yaw_deg=90.0 * self._rand_int(0, 4), horizon=0.0)
+            r = self.sim.teleport(self.nav.xy[k], yaw_deg=90.0 * self._rand_int(0, 4), horizon=0.0)
             if not r.success:
                 raise RuntimeError(f"{self.scene_name}: teleport to a reachable start failed: {r.error_message}")
         # walkthrough: prior graph

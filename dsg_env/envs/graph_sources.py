@@ -81,7 +81,7 @@ class OracleSource(GraphSource):
 
     def begin_episode(self, sim, moved_ids=()) -> None:
         self._moved = tuple(moved_ids)
-        self._version = _scene_version(sim)
+        self._version = sim.scene_version
         self._graph = ground_truth_graph(sim, self._moved, self.name)
 
     def set_moved(self, sim, moved_ids) -> None:
@@ -90,16 +90,10 @@ class OracleSource(GraphSource):
         self._version = None
 
     def observe(self, sim, frame: Frame) -> None:
-        v = _scene_version(sim)
+        v = sim.scene_version
         if v is None or v != self._version:  # objects only change with relocation events
             self._version = v
             self._graph = ground_truth_graph(sim, self._moved, self.name)
-
-
-def _scene_version(sim):
-    """The built-in simulator's scene version (bumped by every object change), None elsewhere."""
-    sc = getattr(sim, "scene", None)
-    return getattr(sc, "version", None)
 
 
 class StaleSource(GraphSource):

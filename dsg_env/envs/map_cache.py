@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsg_env.geometry import TELEPORTED, Frame
+from dsg_env.geometry import TELEPORTED, Frame, intrinsics_from_fov
 from dsg_env.io import fsync_dir, jsonable, write_json_atomic
 
 __all__ = ["CACHE_ENV_VAR", "CACHE_VERSION", "MapCache", "Walkthrough", "cache_inputs", "cache_key",
@@ -95,8 +95,9 @@ class Walkthrough(Sequence):
     def digest(self) -> str:
         """SHA-256 of the cameras: poses, intrinsics and image size."""
         h = hashlib.sha256()
-        h.update(np.asarray(self.sim.renderer.K, np.float64).tobytes())
-        h.update(np.array([self.sim.config.width, self.sim.config.height], np.int64).tobytes())
+        c = self.sim.config
+        h.update(np.asarray(intrinsics_from_fov(c.width, c.height, c.fov), np.float64).tobytes())
+        h.update(np.array([c.width, c.height], np.int64).tobytes())
         for T in self.poses:
             h.update(T.tobytes())
         return h.hexdigest()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -59,7 +60,7 @@ class SimObject:
 
 @dataclass
 class StepResult:
-    """Outcome of :meth:`Simulator.step`.
+    """Outcome of :meth:`EmbodiedSimulator.step`.
 
     Attributes:
         success: AI2-THOR's ``lastActionSuccess``.
@@ -99,8 +100,114 @@ class RoomInfo:
     occupancy_resolution: float
 
 
-class Simulator(abc.ABC):
-    """A posed RGB-D simulator with ground-truth objects (built-in or AI2-THOR)."""
+@dataclass
+class RelocationConfig:
+    """Settings of random relocation (both backends).
+
+    Attributes:
+        max_objects: upper bound on relocated objects per event (the paper's Dyn-THOR: up to ten).
+        min_objects: lower bound (when enough movable objects exist).
+        reach_distance: a target point must lie within this horizontal distance (m) of a reachable
+            agent position (None disables the check).
+        tries_per_object: receptacle draws per object before giving up on it.
+    """
+
+    max_objects: int = 10
+    min_objects: int = 1
+    reach_distance: float | None = 1.5
+    tries_per_object: int = 12
+
+
+@dataclass
+class Relocation:
+    """One moved object (world frame)."""
+
+    object_id: str
+    object_type: str
+    from_receptacle: str | None
+    to_receptacle: str
+    old_position: np.ndarray
+    new_position: np.ndarray
+    old_yaw: float
+    new_yaw: float
+    inside: bool
+
+    def to_dict(self) -> dict:
+        return {"objectId": self.object_id, "objectType": self.object_type, "fromReceptacle": self.from_receptacle,
+                "toReceptacle": self.to_receptacle, "oldPosition": self.old_position.tolist(),
+                "newPosition": self.new_position.tolist(), "oldYaw": self.old_yaw, "newYaw": self.new_yaw,
+                "inside": self.inside}
+
+
+@dataclass
+class SimConfig:
+    """The camera and agent settings every backend has (AI2-THOR's defaults).
+
+    Attributes:
+        width, height, fov: image size and vertical field of view (degrees).
+        grid_size: move step (m).
+        rotate_step: RotateLeft/Right default degrees.
+        horizon_step: LookUp/LookDown default degrees.
+        min_horizon, max_horizon: camera pitch limits (positive looks down).
+        agent_height: agent position height above the floor (m; AI2-THOR's agent y 0.901 on a floor at 0).
+        camera_height: camera above the agent position (m; AI2-THOR's default agent: 0.675).
+        visibility_distance: AI2-THOR's ``visible`` distance (m).
+    """
+
+    width: int = 300
+    height: int = 300
+    fov: float = 90.0
+    grid_size: float = 0.25
+    rotate_step: float = 90.0
+    horizon_step: float = 30.0
+    min_horizon: float = -30.0
+    max_horizon: float = 60.0
+    agent_height: float = 0.9
+    camera_height: float = 0.675
+    visibility_distance: float = 1.5
+
+    def validate(self):
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise ValueError(f"image size must be positive, got width={self.width}, height={self.height}")
+        if not (0.0 < float(self.fov) < 180.0):
+            raise ValueError(f"fieldOfView must be in (0, 180) degrees, got {self.fov}")
+        if self.grid_size <= 0:
+            raise ValueError(f"gridSize must be positive, got {self.grid_size}")
+        if self.rotate_step <= 0 or self.horizon_step <= 0:
+            raise ValueError("rotateStepDegrees and the horizon step must be positive")
+        if not self.min_horizon <= 0.0 <= self.max_horizon:
+            raise ValueError(f"horizon limits must enclose 0, got [{self.min_horizon}, {self.max_horizon}]")
+        return self
+
+    @property
+    def camera_z(self) -> float:
+        """Camera height above the floor (m)."""
+        return float(self.agent_height + self.camera_height)
+
+
+@runtime_checkable
+class EmbodiedSimulator(Protocol):
+    """A posed RGB-D simulator with an agent and ground-truth objects: everything ``envs/`` and the
+    tasks call, implemented by the built-in simulator and the AI2-THOR backend (``sim/thor.py``).
+
+    Subclass it to have the methods checked at instantiation (both backends do); any other object
+    with these members passes ``isinstance(obj, EmbodiedSimulator)``.
+
+    Attributes:
+        config: the camera and agent settings (a :class:`SimConfig`).
+        scene_name: the scene of the last ``reset``; ``seed``: its layout seed (None: canonical).
+        agent_xy: ``[2]`` world position of the agent's base; ``agent_yaw``: heading (degrees,
+            counter-clockwise from world +x); ``horizon``: camera pitch (degrees, positive looks down).
+        scene_version: changes whenever an object moves, appears or disappears.
+    """
+
+    config: SimConfig
+    scene_name: str
+    seed: int | None
+    agent_xy: np.ndarray
+    agent_yaw: float
+    horizon: float
+    scene_version: int
 
     @abc.abstractmethod
     def reset(self, scene: str, seed: int | None = None) -> Frame:
@@ -108,11 +215,24 @@ class Simulator(abc.ABC):
 
     @abc.abstractmethod
     def step(self, action: str, **kwargs) -> StepResult:
-        """Run an AI2-THOR action (``MoveAhead``, ``RotateLeft``, ``Teleport`` ...)."""
+        """Run an AI2-THOR action (``MoveAhead``, ``RotateLeft``, ``LookDown``, ``Pass`` ...) with its
+        defaults from :attr:`config`; a failure is reported in the result, never raised."""
+
+    @abc.abstractmethod
+    def teleport(self, xy, yaw_deg: float | None = None, horizon: float | None = None) -> StepResult:
+        """Put the agent at world ``xy`` ``[2]`` (None values keep heading / pitch)."""
 
     @abc.abstractmethod
     def frame(self) -> Frame:
         """The current observation."""
+
+    @abc.abstractmethod
+    def camera_pose(self) -> np.ndarray:
+        """``T_wc`` of the agent's camera now."""
+
+    @abc.abstractmethod
+    def render_pose(self, T_wc: np.ndarray, want_rgb: bool = True) -> Frame:
+        """Render a yaw-pitch camera pose without moving the agent (same size and intrinsics)."""
 
     @abc.abstractmethod
     def objects(self) -> list[SimObject]:
@@ -121,11 +241,16 @@ class Simulator(abc.ABC):
     @abc.abstractmethod
     def set_object_poses(self, poses: list[dict]) -> StepResult:
         """Move objects: each dict has ``objectId``, ``position`` (world [3] or AI2-THOR Unity dict)
-        and optionally ``yaw_deg`` / ``rotation``; AI2-THOR semantics (objects not listed stay)."""
+        and optionally ``yaw_deg`` / ``rotation``; objects not listed stay where they are."""
+
+    @abc.abstractmethod
+    def relocate(self, n: int | None = None, seed: int = 0) -> list[Relocation]:
+        """A random relocation event: up to ``n`` movable objects (None: a random count in
+        ``RelocationConfig``'s range) to other receptacles; returns the moves."""
 
     @abc.abstractmethod
     def reachable_positions(self) -> np.ndarray:
-        """``[N, 3]`` world positions (agent base) the agent can stand at."""
+        """``[N, 3]`` world positions (agent base) the agent can stand at, on a ``grid_size`` lattice."""
 
     @abc.abstractmethod
     def object_points(self, object_id: str, n: int = 256, seed: int = 0) -> np.ndarray:
@@ -135,7 +260,7 @@ class Simulator(abc.ABC):
     def room_info(self) -> RoomInfo:
         """Kind, bounds, receptacles and the top-down occupancy grid of the current room."""
 
-    def close(self) -> None:  # noqa: B027 - optional hook, a no-op by default
+    def close(self) -> None:
         """Release resources (no-op by default)."""
 
     def __enter__(self):

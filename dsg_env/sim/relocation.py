@@ -9,51 +9,11 @@ can stand at. All randomness comes from the ``numpy.random.Generator`` passed in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from dsg_env.sim.base import Relocation, RelocationConfig
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.rooms import Scene, SceneObject, find_resting_pose, place_small, surface_candidates
-
-
-@dataclass
-class RelocationConfig:
-    """Settings of random relocation.
-
-    Attributes:
-        max_objects: upper bound on relocated objects per event (the paper's Dyn-THOR: up to ten).
-        min_objects: lower bound (when enough movable objects exist).
-        reach_distance: a target point must lie within this horizontal distance (m) of a reachable
-            agent position (None disables the check).
-        tries_per_object: receptacle draws per object before giving up on it.
-    """
-
-    max_objects: int = 10
-    min_objects: int = 1
-    reach_distance: float | None = 1.5
-    tries_per_object: int = 12
-
-
-@dataclass
-class Relocation:
-    """One moved object (world frame)."""
-
-    object_id: str
-    object_type: str
-    from_receptacle: str | None
-    to_receptacle: str
-    old_position: np.ndarray
-    new_position: np.ndarray
-    old_yaw: float
-    new_yaw: float
-    inside: bool
-
-    def to_dict(self) -> dict:
-        return {"objectId": self.object_id, "objectType": self.object_type, "fromReceptacle": self.from_receptacle,
-                "toReceptacle": self.to_receptacle, "oldPosition": self.old_position.tolist(),
-                "newPosition": self.new_position.tolist(), "oldYaw": self.old_yaw, "newYaw": self.new_yaw,
-                "inside": self.inside}
 
 
 def movable_objects(scene: Scene) -> list[SceneObject]:

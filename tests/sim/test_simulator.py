@@ -4,12 +4,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dsg_env.geometry import Frame, backproject
-from dsg_env.sim.base import Simulator, scene_kind
+from dsg_env.sim.base import EmbodiedSimulator, scene_kind
 from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
 
 
 def test_is_a_simulator_and_frames_validate(kitchen_sim):
-    assert isinstance(kitchen_sim, Simulator)
+    assert isinstance(kitchen_sim, EmbodiedSimulator)
     f = kitchen_sim.frame()
     assert isinstance(f, Frame)
     f.validate()

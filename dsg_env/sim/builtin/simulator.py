@@ -18,7 +18,7 @@ from scipy import ndimage
 
 from dsg_env.geometry import AABB, Frame, unity_to_world, yaw_pitch_pose
 from dsg_env.sim import relocation as reloc
-from dsg_env.sim.base import RoomInfo, SimObject, Simulator, StepResult, scene_kind
+from dsg_env.sim.base import EmbodiedSimulator, RoomInfo, SimConfig, SimObject, StepResult, scene_kind
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.renderer import CompiledScene, RenderConfig, Renderer
 from dsg_env.sim.builtin.rooms import Scene, generate, yaw_matrix
@@ -27,38 +27,20 @@ OCC_RES = 0.05
 
 
 @dataclass
-class BuiltinConfig:
-    """Settings of the built-in simulator (AI2-THOR defaults).
+class BuiltinConfig(SimConfig):
+    """Settings of the built-in simulator: the :class:`~dsg_env.sim.base.SimConfig` camera and agent
+    (AI2-THOR defaults) and its own.
 
     Attributes:
-        width, height, fov: image size and vertical field of view (degrees).
-        grid_size: move step (m).
-        rotate_step: RotateLeft/Right default degrees.
-        horizon_step: LookUp/LookDown default degrees.
-        min_horizon, max_horizon: camera pitch limits (positive looks down).
         agent_radius: collision disc radius (m).
-        agent_height: reported agent position height above the floor (m).
-        camera_height: camera above the agent position (m).
-        visibility_distance: AI2-THOR's ``visible`` distance (m).
-        render: RenderConfig overrides (shadows, noise, threads).
+        shadows, depth_noise_std, depth_dropout, nthreads: :class:`RenderConfig` settings.
         render_cache: how many recent renders to keep, keyed by the exact camera pose (and scene
             version); a step that returns to a cached pose (failed move, rotating back) copies the
             stored frame instead of ray casting. Outputs are identical; 0 turns it off. Not used with
             depth noise/dropout (each render draws fresh noise).
     """
 
-    width: int = 300
-    height: int = 300
-    fov: float = 90.0
-    grid_size: float = 0.25
-    rotate_step: float = 90.0
-    horizon_step: float = 30.0
-    min_horizon: float = -30.0
-    max_horizon: float = 60.0
     agent_radius: float = 0.2
-    agent_height: float = 0.9
-    camera_height: float = 0.675
-    visibility_distance: float = 1.5
     shadows: bool = False
     depth_noise_std: float = 0.0
     depth_dropout: float = 0.0
@@ -66,14 +48,7 @@ class BuiltinConfig:
     render_cache: int = 16
 
     def validate(self) -> BuiltinConfig:
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"image size must be positive, got width={self.width}, height={self.height}")
-        if not (0.0 < float(self.fov) < 180.0):
-            raise ValueError(f"fieldOfView must be in (0, 180) degrees, got {self.fov}")
-        if self.grid_size <= 0:
-            raise ValueError(f"gridSize must be positive, got {self.grid_size}")
-        if self.rotate_step <= 0 or self.horizon_step <= 0:
-            raise ValueError("rotateStepDegrees and the horizon step must be positive")
+        super().validate()
         if int(self.render_cache) < 0:
             raise ValueError(f"render_cache must be >= 0, got {self.render_cache}")
         return self
@@ -167,7 +142,7 @@ def instances_in(frame: Frame) -> set[int]:
     return {int(i) for i in np.flatnonzero(np.bincount(np.asarray(frame.instance).ravel())) if i > 0}
 
 
-class BuiltinSimulator(Simulator):
+class BuiltinSimulator(EmbodiedSimulator):
     """Offline simulator of procedural AI2-THOR-like rooms.
 
     Args:
@@ -185,6 +160,10 @@ class BuiltinSimulator(Simulator):
         self.renderer = Renderer(self.config.render_config())
         self.scene: Scene | None = None
         self.scene_name = ""
+        self.seed: int | None = None
+        self.agent_xy = np.zeros(2)
+        self.agent_yaw = 0.0
+        self.horizon = 0.0
         self._compiled: CompiledScene | None = None
         self._compiled_version = -1
         self._frame: Frame | None = None
@@ -235,6 +214,11 @@ class BuiltinSimulator(Simulator):
         self.horizon = 0.0
         self._render()
         return self._frame
+
+    @property
+    def scene_version(self) -> int:
+        """Bumped by every object change of the loaded scene (-1 before the first reset)."""
+        return -1 if self.scene is None else int(self.scene.version)
 
     def _require(self) -> Scene:
         if self.scene is None:
@@ -706,6 +690,9 @@ class BuiltinSimulator(Simulator):
 
     def set_object_poses(self, poses: list[dict]) -> StepResult:
         return self.step("SetObjectPoses", objectPoses=poses)
+
+    def teleport(self, xy, yaw_deg: float | None = None, horizon: float | None = None) -> StepResult:
+        return self.step("Teleport", position=np.asarray(xy, np.float64)[:2], yaw_deg=yaw_deg, horizon=horizon)
 
     def relocate(self, n: int | None = None, seed: int = 0) -> list[reloc.Relocation]:
         """Random relocation event (InitialRandomSpawn-like) of up to ``n`` objects; returns the moves."""
