@@ -162,9 +162,11 @@ class ObjectSearchEnv(DynamicSceneEnv):
 
     def _task_reset(self) -> None:
         # draw categories in a random order until one can be seen from a success position
-        order = self._candidate_categories()
+        # (only categories the goal space has: an AI2-THOR scene may hold types the catalogue lacks)
+        order = [c for c in self._candidate_categories() if c in self.categories]
         order = [order[i] for i in self.np_random.permutation(len(order))]
-        rest = sorted({o.object_type for o in self.sim.objects() if not o.structural} - set(order))
+        rest = sorted({o.object_type for o in self.sim.objects() if not o.structural and o.object_type
+                       in self.categories} - set(order))
         order += [rest[i] for i in self.np_random.permutation(len(rest))]  # fallback: any category
         for cat_name in order:
             goals = self._goal_nodes(cat_name)

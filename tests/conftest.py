@@ -37,3 +37,20 @@ def ai2thor_fixture_dir(shared_dir) -> Path:
     if not d.exists():
         pytest.skip(f"AI2-THOR fixtures not found at {d} (set DSG_SHARED_DIR)")
     return d
+
+
+@pytest.fixture
+def fake_thor(ai2thor_fixture_dir, tmp_path, monkeypatch):
+    """``ai2thor.controller.Controller`` replaced by :class:`tests.fake_thor.FakeController` (real
+    ``ai2thor.server.Event`` objects from the recorded fixture) and a stand-in local build in a temporary
+    ``~/.ai2thor/releases``, so the backend's offline preflight passes; yields the fake class."""
+    pytest.importorskip("ai2thor.server")
+    import ai2thor.controller
+
+    from tests.fake_thor import FakeController, fixture_path
+
+    monkeypatch.setattr(FakeController, "metadata_path", fixture_path(ai2thor_fixture_dir.parents[1]))
+    monkeypatch.setattr(ai2thor.controller, "Controller", FakeController)
+    (tmp_path / ".ai2thor" / "releases" / "thor-fake").mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    return FakeController

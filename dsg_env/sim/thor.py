@@ -78,10 +78,12 @@ class ThorConfig(SimConfig):
     controller_kwargs: dict = field(default_factory=dict)
 
     def controller_params(self) -> dict:
-        return dict(width=int(self.width), height=int(self.height), fieldOfView=float(self.fov),
-                    gridSize=float(self.grid_size), rotateStepDegrees=float(self.rotate_step),
-                    visibilityDistance=float(self.visibility_distance), renderDepthImage=True,
-                    renderInstanceSegmentation=True, **self.controller_kwargs)
+        """The ``Controller`` parameters; ``snapToGrid`` is off for turns that are no multiple of 90
+        degrees (Unity refuses ``snapToGrid=True`` with them at Initialize)."""
+        return {"width": int(self.width), "height": int(self.height), "fieldOfView": float(self.fov),
+                "gridSize": float(self.grid_size), "rotateStepDegrees": float(self.rotate_step),
+                "visibilityDistance": float(self.visibility_distance), "snapToGrid": self.rotate_step % 90 == 0,
+                "renderDepthImage": True, "renderInstanceSegmentation": True, **self.controller_kwargs}
 
 
 def _is_structural(name: str) -> bool:
@@ -227,6 +229,11 @@ class ThorSimulator(EmbodiedSimulator):
         self.scene_name = ""
         self.seed: int | None = None
         self.scene_version = -1
+
+    @property
+    def controller(self):
+        """The AI2-THOR controller (None before the first ``reset``)."""
+        return self._controller
 
     # -- lifecycle --------------------------------------------------------------------------
     def _start(self, scene: str):
@@ -433,7 +440,8 @@ class ThorSimulator(EmbodiedSimulator):
         cfg = RelocationConfig()
         rng = np.random.default_rng(int(seed))
         objs = sorted((o for o in self.objects() if o.pickupable and not o.structural), key=lambda o: o.object_id)
-        recs = sorted((o for o in self.objects() if o.receptacle and not o.pickupable), key=lambda o: o.object_id)
+        recs = sorted((o for o in self.objects() if o.receptacle and not o.pickupable and not o.structural),
+                      key=lambda o: o.object_id)
         k = int(rng.integers(cfg.min_objects, cfg.max_objects + 1)) if n is None else int(n)
         k = min(max(k, 0), len(objs))
         reach = self.reachable_positions()[:, :2]
