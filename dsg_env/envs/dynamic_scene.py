@@ -2,7 +2,8 @@
 
 ## Description
 
-Each episode: (1) a room is loaded (a FloorPlan name, or one drawn from a room kind); (2) a
+Each episode: (1) a room is loaded (a FloorPlan name, or one drawn from a room kind) in the
+``simulator`` backend (any :class:`~dsg_env.sim.base.EmbodiedSimulator`: built-in or AI2-THOR); (2) a
 *walkthrough*: a fixed coverage tour teleports a camera through viewpoints spread over the
 reachable grid (four headings each, looking ``walkthrough_horizon`` degrees down) and the graph
 source builds its prior scene graph from it (DSG-family sources map the rendered frames, then
