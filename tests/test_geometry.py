@@ -36,6 +36,16 @@ def test_yaw_pitch_pose_axes():
     assert T[2, 2] < 0  # looking down
 
 
+@pytest.mark.parametrize("yaw, pitch", [(0.0, 0.0), (90.0, 30.0), (215.0, -30.0), (359.0, 60.0)])
+def test_yaw_pitch_of_inverts_yaw_pitch_pose(yaw, pitch):
+    pos, y, p = g.yaw_pitch_of(g.yaw_pitch_pose([1.0, -2.0, 1.5], yaw, pitch))
+    np.testing.assert_allclose(pos, [1.0, -2.0, 1.5])
+    assert y == pytest.approx(yaw) and p == pytest.approx(pitch)
+    rolled = g.look_at([0, 0, 1], [1, 0, 1], up=(0.0, 1.0, 1.0))  # roll about the view axis
+    with pytest.raises(ValueError, match="yaw-pitch"):
+        g.yaw_pitch_of(rolled)
+
+
 def test_look_at_matches_yaw_pitch():
     T1 = g.yaw_pitch_pose([0, 0, 1], 30.0, 20.0)
     fwd = T1[:3, 2]

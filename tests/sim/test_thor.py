@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dsg_env.geometry import unity_to_world, yaw_pitch_pose
+from dsg_env.geometry import look_at, unity_to_world, yaw_pitch_pose
 from dsg_env.sim.backends import make_simulator
 from dsg_env.sim.base import EmbodiedSimulator
 from dsg_env.sim.thor import ThorConfig, ThorSimulator, ThorUnavailableError
@@ -93,10 +93,8 @@ def test_render_pose_uses_a_third_party_camera_and_keeps_the_agent(sim):
     sim.render_pose(yaw_pitch_pose(eye, 0.0, 0.0), want_rgb=False)
     assert [c for c, _ in sim.controller.calls][-1] == "UpdateThirdPartyCamera"
     assert np.allclose(sim.agent_xy, before[0]) and (sim.agent_yaw, sim.horizon) == before[1:]
-    with pytest.raises(ValueError, match="yaw-pitch"):
-        T_rolled = T.copy()
-        T_rolled[:3, :2] = T[:3, 1::-1] * [[1, -1]]
-        sim.render_pose(T_rolled)
+    with pytest.raises(ValueError, match="yaw-pitch"):  # an AI2-THOR camera cannot roll
+        sim.render_pose(look_at(eye, bread.aabb.center, up=(0.0, 1.0, 1.0)))
 
 
 def test_relocate_moves_objects_to_other_receptacles(sim):
