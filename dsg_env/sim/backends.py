@@ -15,8 +15,8 @@ def make_simulator(name: str, **settings) -> EmbodiedSimulator:
 
     Raises:
         ValueError: an unknown ``name``.
-        ThorUnavailableError: ``"ai2thor"`` without the ``ai2thor`` package (one line; a missing
-            Unity build is reported on the first ``reset``).
+        ImportError: ``"ai2thor"`` without the ``ai2thor`` package (one line; a missing Unity build
+            is reported on the first ``reset``).
     """
     if name == "builtin":
         from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
@@ -25,9 +25,9 @@ def make_simulator(name: str, **settings) -> EmbodiedSimulator:
     if name == "ai2thor":
         import importlib.util
 
-        from dsg_env.sim.thor import INSTALL_HINT, ThorConfig, ThorSimulator, ThorUnavailableError
+        from dsg_env.sim.thor import INSTALL_HINT, ThorConfig, ThorSimulator
 
         if importlib.util.find_spec("ai2thor") is None:
-            raise ThorUnavailableError(f"simulator='ai2thor' needs the 'ai2thor' package ({INSTALL_HINT})")
+            raise ImportError(f"simulator='ai2thor' needs the 'ai2thor' package ({INSTALL_HINT})")
         return ThorSimulator(ThorConfig(**settings))
     raise ValueError(f"unknown simulator {name!r}; known: {list(SIMULATORS)}")

@@ -16,7 +16,8 @@ horizon, standing); ``render_pose`` -> one third-party camera (``AddThirdPartyCa
 movable objects a call leaves out); ``reset(scene, seed)`` -> ``reset`` then ``InitialRandomSpawn``.
 
 The Unity build is downloaded by ``ai2thor`` on first use; where it cannot be reached, or the
-package is missing, :class:`ThorSimulator` raises :class:`ThorUnavailableError` with one clear line.
+package is missing, :class:`ThorSimulator` raises :class:`ThorUnavailableError` (an ``OSError``) or
+``ImportError`` with one clear line (the ``dsg`` CLI prints it and exits 2).
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ _OBJECT_ACTIONS = frozenset({"SetObjectPoses", "PlaceObjectAtPoint", "InitialRan
                              "PickupObject", "DropHandObject", "ThrowObject", "PushObject", "PullObject"})
 
 
-class ThorUnavailableError(RuntimeError):
-    """The AI2-THOR Unity build (or the ``ai2thor`` package) cannot be used here."""
+class ThorUnavailableError(OSError):
+    """The AI2-THOR Unity build cannot be started here (no local build, no download host, a failed start)."""
 
 
 @dataclass
@@ -190,13 +191,14 @@ def thor_controller(**params):
     """``ai2thor.controller.Controller(**params)`` after the offline preflight.
 
     Raises:
-        ThorUnavailableError: one line, when ``ai2thor`` is not installed or no build is reachable.
+        ImportError: one line, when ``ai2thor`` is not installed.
+        ThorUnavailableError: one line, when no build is reachable.
     """
     try:
         from ai2thor.controller import Controller
     except ImportError as e:
-        raise ThorUnavailableError(f"AI2-THOR backend unavailable: the 'ai2thor' package is not installed "
-                                   f"({INSTALL_HINT})") from e
+        raise ImportError(f"AI2-THOR backend unavailable: the 'ai2thor' package is not installed ({INSTALL_HINT})") \
+            from e
     _preflight(params)
     return Controller(**params)
 
@@ -211,8 +213,8 @@ class ThorSimulator(EmbodiedSimulator):
             default :func:`thor_controller`.
 
     Raises:
-        ThorUnavailableError: on the first ``reset``, one line, when ai2thor is not installed or its
-            build cannot start.
+        ImportError, ThorUnavailableError: on the first ``reset``, one line, when ai2thor is not
+            installed or its build cannot start.
     """
 
     def __init__(self, config: ThorConfig | None = None, controller_factory=None):
@@ -239,7 +241,7 @@ class ThorSimulator(EmbodiedSimulator):
     def _start(self, scene: str):
         try:
             return self._factory(scene=scene, **self.config.controller_params())
-        except ThorUnavailableError:
+        except (ImportError, ThorUnavailableError):
             raise
         except Exception as e:  # the build download/start fails in many ways; say it in one line
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

@@ -37,6 +37,15 @@ def test_simulator_is_validated_and_builtin_by_default():
         DynamicSceneEnv(simulator="unity")
 
 
+def test_ai2thor_without_the_package_is_one_line(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ai2thor", None)
+    with pytest.raises(ImportError, match=r"pip install 'dsg-env\[thor\]'") as e:
+        DynamicSceneEnv(**THOR)
+    assert "\n" not in str(e.value)
+
+
 def test_env_and_tasks_call_only_protocol_members():
     """Every simulator member a reset, steps, a relocation event and rendering read is declared by
     EmbodiedSimulator (a builtin-only call would make the AI2-THOR backend fail)."""

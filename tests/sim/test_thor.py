@@ -136,7 +136,7 @@ def test_missing_package_is_one_clear_line(monkeypatch):
     import sys
 
     monkeypatch.setitem(sys.modules, "ai2thor", None)
-    with pytest.raises(ThorUnavailableError, match=r"needs the 'ai2thor' package \(pip install"):
+    with pytest.raises(ImportError, match=r"needs the 'ai2thor' package \(pip install"):
         make_simulator("ai2thor")
     with pytest.raises(ValueError, match="unknown simulator"):
         make_simulator("unity")
