@@ -31,7 +31,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -198,11 +198,19 @@ def worker_threads() -> None:
         pass
 
 
-def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = False) -> dict:
-    """Run one method on one sequence (both stages) and evaluate it; returns the task record."""
+def run_task(seq_root: str, method: str, cfg: BenchConfig,
+             on_keyframe: Callable[[], None] | None = None) -> dict:
+    """Run one method on one sequence (both stages) and evaluate it; returns the task record.
+
+    ``on_keyframe`` is called after every keyframe (the runner's progress bar).
+    """
     worker_threads()
     if method in CEILING_METHODS:
-        return run_ceiling(seq_root, method, cfg)
+        rec = run_ceiling(seq_root, method, cfg)
+        if on_keyframe is not None:
+            for _ in range(rec["timing"].get("keyframes") or 0):
+                on_keyframe()
+        return rec
     seq = DynThorSequence(seq_root)
     dsg = DSG(cfg.dsg_config(method))
     t0 = time.perf_counter()
@@ -210,17 +218,13 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     for k, stage in enumerate(seq.stages):
         if k:
             dsg.begin_stage()
-        frames = seq.frames(stage, stride=cfg.stride)
-        if progress:
-            from tqdm.auto import tqdm
-
-            frames = tqdm(frames, total=-(-seq.num_keyframes(stage) // cfg.stride), leave=False,
-                          desc=f"{seq.name} {method} {stage}", unit="kf", disable=None)
         ts = time.perf_counter()
         n = 0
-        for f in frames:
+        for f in seq.frames(stage, stride=cfg.stride):
             dsg.update(f)
             n += 1
+            if on_keyframe is not None:
+                on_keyframe()
         per_stage.append({"stage": stage, "keyframes": n, "seconds": time.perf_counter() - ts})
     t_map = time.perf_counter() - t0
     graph = dsg.scene_graph(relations=True)
@@ -347,9 +351,13 @@ def json_safe(x):
     return x
 
 
+_TICKS = None  # a worker process's queue for keyframe ticks (set by the pool initializer)
+
+
 def _worker(args):
     seq_root, method, cfg = args
-    return run_task(seq_root, method, cfg)
+    q = _TICKS
+    return run_task(seq_root, method, cfg, on_keyframe=None if q is None else (lambda: q.put(1)))
 
 
 def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
@@ -362,11 +370,79 @@ def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
-def _process_pool(workers: int) -> ProcessPoolExecutor:
-    """Local worker processes that exit with this one."""
+def _init_worker(parent_pid: int, ticks=None) -> None:
+    global _TICKS
+    _TICKS = ticks
+    _exit_with_parent(parent_pid)
+
+
+def _process_pool(workers: int, ticks=None) -> ProcessPoolExecutor:
+    """Local worker processes that exit with this one; ``ticks``: a queue they put one item in per keyframe."""
     # spawn, not fork: forking a process whose OpenMP / torch thread pools are running can crash the child
     return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_exit_with_parent, initargs=(os.getpid(),))
+                               initializer=_init_worker, initargs=(os.getpid(), ticks))
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, which containers and ``taskset`` narrow)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS / Windows
+        return os.cpu_count() or 1
+
+
+#: Memory budget of one benchmark worker: the peak resident set of a ``dsg`` task at 160x120 was 0.95 GB
+#: (FloorPlan318, ``/usr/bin/time -v``), doubled for larger scenes and resolutions.
+WORKER_MEMORY_GB = 2.0
+
+
+def default_workers(n_tasks: int) -> int:
+    """Workers for ``n_tasks``: one single-threaded process per usable core, bounded by the tasks and the memory.
+
+    Tasks are independent and a keyframe's kernels are small at 160x120, so processes scale better than
+    one process's thread pools (which stall against any other load on the cores).
+    """
+    try:
+        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - no sysconf
+        mem_gb = float("inf")
+    return max(1, min(usable_cores(), n_tasks, int(mem_gb // WORKER_MEMORY_GB) or 1))
+
+
+#: Seconds per keyframe at 160x120 on one core of a quiet 2-core machine (the runner's timing table, stride
+#: 2, issue notes of 2026-12-15: dsg 0.67, conceptgraphs 0.47): the estimate printed before a run scales them
+#: by the pixels, and prefers the times measured by tasks cached in the same output folder.
+REFERENCE_S_PER_KEYFRAME: dict[str, float] = {
+    "dsg": 0.70, "dsg-single": 0.55, "dsg-noremove": 0.70, "dynamicgsg": 0.50, "conceptgraphs": 0.50,
+    ORACLE_MAP: 0.05,
+}
+
+
+def task_keyframes(seq: DynThorSequence, cfg: BenchConfig) -> int:
+    """Keyframes one task maps (every stage, with the stride)."""
+    return sum(-(-seq.num_keyframes(st) // cfg.stride) for st in seq.stages)
+
+
+def estimate_seconds(tasks: Sequence[tuple[DynThorSequence, str]], cfg: BenchConfig, workers: int,
+                     measured: dict[str, float] | None = None) -> float:
+    """Wall-time estimate of ``tasks`` on ``workers`` processes: keyframes x seconds per keyframe / workers.
+
+    ``measured``: seconds per keyframe by method (e.g. from cached tasks), used before the reference table.
+    """
+    scale = cfg.width * cfg.height / (160 * 120)
+    total = 0.0
+    for seq, m in tasks:
+        ref = REFERENCE_S_PER_KEYFRAME.get(m, max(REFERENCE_S_PER_KEYFRAME.values())) * scale
+        total += task_keyframes(seq, cfg) * (measured or {}).get(m, ref)
+    return total / max(1, min(workers, len(tasks)))
+
+
+def load_average() -> float | None:
+    """The 1-minute load average (None where the OS has none)."""
+    try:
+        return os.getloadavg()[0]
+    except (OSError, AttributeError):  # pragma: no cover - Windows
+        return None
 
 
 def task_summary(rec: dict) -> str:
@@ -386,7 +462,7 @@ def run_benchmark(
     data: str | os.PathLike,
     out: str | os.PathLike,
     config: BenchConfig | None = None,
-    workers: int = 1,
+    workers: int | None = None,
     executor: str = "local",
     progress: bool = True,
     log: Callable[[str], None] | None = None,
@@ -397,8 +473,11 @@ def run_benchmark(
         data: a Dyn-THOR dataset folder (``manifest.json`` + sequences).
         out: results folder (the cache lives in ``out/cache``).
         config: what to run; :class:`BenchConfig` defaults when None.
-        workers: processes on this machine (``executor="local"``) or concurrent Ray tasks.
+        workers: processes on this machine (``executor="local"``) or concurrent Ray tasks; None:
+            :func:`default_workers` (one single-threaded process per usable core).
         executor: ``"local"`` or ``"ray"``.
+        progress: a progress bar over keyframes, with its ETA.
+        log: receives the estimate before the run and one line per finished task.
     """
     cfg = (config or BenchConfig()).validate()
     out = Path(out)
@@ -413,18 +492,31 @@ def run_benchmark(
         seqs = [s for s in seqs if s.name in names]
     if not seqs:
         raise ValueError(f"no sequences to run in {data} (split={cfg.split!r})")
-    tasks, records = [], []
+    tasks, records, todo = [], [], []
     for s in seqs:
         for m in cfg.methods:
             rec = load_cached(out, s, m, cfg)
             if rec is None:
                 tasks.append((str(s.root), m, cfg))
+                todo.append((s, m))
             else:
                 records.append(rec)
+    if workers is None:
+        workers = default_workers(len(tasks)) if executor == "local" else usable_cores()
     say = log or (lambda s: None)
-    say(f"{len(records)} cached, {len(tasks)} to run ({len(seqs)} sequences x {len(cfg.methods)} methods)")
+    n_kf = sum(task_keyframes(s, cfg) for s, _ in todo)
+    measured: dict[str, list[float]] = {}
+    for r in records:
+        t = (r.get("timing") or {}).get("per_keyframe_s")
+        if t:
+            measured.setdefault(r["method"], []).append(float(t))
+    eta = estimate_seconds(todo, cfg, workers, {m: sum(v) / len(v) for m, v in measured.items()})
+    say(f"{len(records)} cached, {len(tasks)} to run ({len(seqs)} sequences x {len(cfg.methods)} methods): "
+        f"{n_kf} keyframes on {min(workers, max(1, len(tasks)))} worker(s), estimated {eta / 60:.0f} min "
+        f"(load average {load_average() or 0:.1f})")
 
     digests = {s.name: s.digest for s in seqs}
+    loads = [x for x in (load_average(),) if x is not None]
 
     def done(rec):
         rec = json_safe(rec)
@@ -432,39 +524,53 @@ def run_benchmark(
         rec["data_digest"] = digests[rec["sequence"]]
         write_json_atomic(_cache_path(out, rec["sequence"], rec["method"]), rec)
         records.append(rec)
+        loads.extend(x for x in (load_average(),) if x is not None)
         say(task_summary(rec))
 
     bar = None
     if progress and tasks:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(tasks), desc="benchmark", unit="task", disable=None)  # no bar in a log file
+        # one bar over every keyframe of the run, so its ETA is the run's; no bar in a log file
+        bar = tqdm(total=n_kf, desc="benchmark", unit="kf", disable=None)
+
+    def tick(n: int = 1) -> None:
+        if bar is not None:
+            bar.update(n)
+
     t0 = time.perf_counter()
     if executor == "ray":
         for rec in _run_ray(tasks, workers):
             done(rec)
-            bar and bar.update(1)
+            tick((rec.get("timing") or {}).get("keyframes") or 0)
     elif executor != "local":
         raise ValueError(f"unknown executor {executor!r} (local | ray)")
-    elif workers <= 1:
+    elif workers <= 1 or len(tasks) <= 1:
         for t in tasks:
             if bar is not None:
                 bar.set_postfix_str(f"{Path(t[0]).name} {t[1]}")
-            done(run_task(*t, progress=progress))
-            bar and bar.update(1)
+            done(run_task(*t, on_keyframe=tick))
     else:
-        env = {"DSG_BENCH_THREADS": str(max(1, (os.cpu_count() or 1) // workers))}
-        os.environ.update(env)
-        with _process_pool(workers) as pool:
-            futs = [pool.submit(_worker, t) for t in tasks]
-            for fu in as_completed(futs):
-                done(fu.result())
-                bar and bar.update(1)
+        # one thread per worker: processes x threads never exceed the cores (no oversubscription)
+        os.environ["DSG_BENCH_THREADS"] = str(max(1, usable_cores() // workers))
+        with multiprocessing.get_context("spawn").Manager() as manager:
+            ticks = manager.Queue() if bar is not None else None
+            with _process_pool(workers, ticks) as pool:
+                pending = {pool.submit(_worker, t) for t in tasks}
+                while pending:
+                    finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    while ticks is not None and not ticks.empty():
+                        ticks.get_nowait()
+                        tick()
+                    for fu in finished:
+                        done(fu.result())
     if bar is not None:
         bar.close()
     order = {(s.name, m): i for i, (s, m) in enumerate((s, m) for s in seqs for m in cfg.methods)}
     records.sort(key=lambda r: order.get((r["sequence"], r["method"]), 1 << 30))
     return {"config": cfg.to_dict(), "records": records, "wall_s": time.perf_counter() - t0,
+            "workers": workers, "executor": executor,
+            "load_average": {"start": loads[0], "max": max(loads), "end": loads[-1]} if loads else None,
             "dataset": {"root": str(Path(data).resolve()), "manifest": ds.manifest if hasattr(ds, "manifest") else None},
             "package_version": __version__}
 

@@ -27,7 +27,8 @@ def _dynthor_arguments(d: argparse.ArgumentParser) -> None:
     d.add_argument("--methods", default=",".join(ALL_METHODS), help="comma-separated method names")
     d.add_argument("--perception", default="oracle", choices=["oracle", "oracle-noisy", "foundation"])
     d.add_argument("--out", default="bench_out", type=output_dir, help="results folder (cache, results.json, report.md)")
-    d.add_argument("--workers", type=positive_int, default=1, help="parallel tasks (processes, or Ray tasks)")
+    d.add_argument("--workers", type=positive_int, default=None,
+                   help="parallel tasks (processes, or Ray tasks); None: one single-threaded process per usable core")
     d.add_argument("--executor", default="local", choices=["local", "ray"])
     d.add_argument("--stride", type=positive_int, default=1, help="use every k-th keyframe")
     d.add_argument("--split", default=None, choices=["train", "test"], help="only this split's sequences")

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from dsg_env.bench import BenchConfig, run_benchmark, write_report
-from dsg_env.bench.runner import load_cached
+from dsg_env.bench.runner import default_workers, estimate_seconds, load_cached, run_task, task_keyframes
 from dsg_env.cli import main
 from dsg_env.data.dynthor import DynThorDataset, generate_dataset, preset_config
 
@@ -17,7 +17,7 @@ def _cfg(**kw):
 def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
     out = tmp_path / "res"
     logs = []
-    res = run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    res = run_benchmark(tiny_data, out, _cfg(), workers=1, progress=False, log=logs.append)
     assert "0 cached, 2 to run" in logs[0]
     assert [ln.split(":")[0] for ln in logs[1:]] == ["0000_FloorPlan1 dsg", "0000_FloorPlan1 conceptgraphs"]
     assert [(r["sequence"], r["method"]) for r in res["records"]] == [("0000_FloorPlan1", "dsg"),
@@ -43,14 +43,14 @@ def test_runner_end_to_end_then_resumes_from_cache(tiny_data, tmp_path):
 
     # rerun: everything comes from the cache, identical numbers
     logs.clear()
-    again = run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    again = run_benchmark(tiny_data, out, _cfg(), workers=1, progress=False, log=logs.append)
     assert "2 cached, 0 to run" in logs[0]
     assert [r["nodes"] for r in again["records"]] == [json.loads(json.dumps(r["nodes"])) for r in res["records"]]
 
     # a corrupt cache entry is recomputed; a changed configuration invalidates the cache
     (out / "cache" / "0000_FloorPlan1" / "conceptgraphs.json").write_text("{broken")
     logs.clear()
-    run_benchmark(tiny_data, out, _cfg(), progress=False, log=logs.append)
+    run_benchmark(tiny_data, out, _cfg(), workers=1, progress=False, log=logs.append)
     assert "1 cached, 1 to run" in logs[0]
     seq = DynThorDataset(tiny_data)["0000_FloorPlan1"]
     assert load_cached(out, seq, "dsg", _cfg()) is not None
@@ -61,7 +61,7 @@ def test_bench_cache_keyed_by_dataset_identity(tiny_data, tmp_path):
     """A regenerated dataset with the same sequence names misses the cache; a junk cache entry is recomputed."""
     cfg = BenchConfig(methods=["conceptgraphs"], width=64, height=48, map_iterations=1, novisual=False, stride=2)
     out, logs = tmp_path / "res", []
-    a = run_benchmark(tiny_data, out, cfg, progress=False, log=logs.append)
+    a = run_benchmark(tiny_data, out, cfg, workers=1, progress=False, log=logs.append)
     # dataset B: another config (4 keyframes per stage, not 6), the same sequence name
     b_root = tmp_path / "B"
     generate_dataset(b_root, preset_config("small", min_relocated=1, max_relocated=2, trajectory={"keyframes": 4},
@@ -69,13 +69,13 @@ def test_bench_cache_keyed_by_dataset_identity(tiny_data, tmp_path):
     seq_a, seq_b = DynThorDataset(tiny_data)["0000_FloorPlan1"], DynThorDataset(b_root)["0000_FloorPlan1"]
     assert seq_a.name == seq_b.name and seq_a.digest != seq_b.digest
     logs.clear()
-    b = run_benchmark(b_root, out, cfg, progress=False, log=logs.append)
+    b = run_benchmark(b_root, out, cfg, workers=1, progress=False, log=logs.append)
     assert "0 cached, 1 to run" in logs[0]  # it said "1 cached" and printed A's numbers under B's manifest
     (ra,), (rb,) = a["records"], b["records"]
     assert ra["timing"]["keyframes"] == 6 and rb["timing"]["keyframes"] == 4  # every 2nd of both stages
     assert (ra["data_digest"], rb["data_digest"]) == (seq_a.digest, seq_b.digest)
     logs.clear()
-    assert run_benchmark(b_root, out, cfg, progress=False, log=logs.append)["records"][0]["timing"]["keyframes"] == 4
+    assert run_benchmark(b_root, out, cfg, workers=1, progress=False, log=logs.append)["records"][0]["timing"]["keyframes"] == 4
     assert "1 cached, 0 to run" in logs[0]
     assert load_cached(out, seq_a, "conceptgraphs", cfg) is None and load_cached(out, seq_b, "conceptgraphs", cfg)
     # entries that are not records, or lack the metrics: a miss (recomputed), not a crash
@@ -120,9 +120,11 @@ def test_cli_help_lists_the_options(capsys):
 
 @pytest.mark.slow
 def test_process_workers_give_the_same_tables(tiny_data, tmp_path):
-    a = run_benchmark(tiny_data, tmp_path / "a", _cfg(), progress=False)
-    b = run_benchmark(tiny_data, tmp_path / "b", _cfg(), workers=2, progress=False)
+    a = run_benchmark(tiny_data, tmp_path / "a", _cfg(), workers=1, progress=False)
+    # the default workers (one per core) with the keyframe progress queue
+    b = run_benchmark(tiny_data, tmp_path / "b", _cfg(), progress=True)
     assert [r["nodes"]["tp"] for r in a["records"]] == [r["nodes"]["tp"] for r in b["records"]]
+    assert b["workers"] == default_workers(2) and b["load_average"]["max"] >= 0
 
 
 @pytest.mark.slow
@@ -180,3 +182,32 @@ def test_quiet_benchmark_one_summary_line_per_finished_task():
     assert "\n" not in line
     assert line.startswith("0000_FloorPlan1 dsg: 12 keyframes in 30 s (2.52 s/kf), nodes P 50.0 R 25.0 F1 33.3")
     assert "MRR n/a (Missing Residual Rate, lower is better)" in line
+
+
+def test_workers_default_to_one_process_per_core_bounded_by_tasks_and_memory(monkeypatch):
+    import dsg_env.bench.runner as runner
+
+    monkeypatch.setattr(runner, "usable_cores", lambda: 4)
+    assert default_workers(10) == 4 and default_workers(3) == 3 and default_workers(0) == 1
+    monkeypatch.setattr(runner.os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096,
+                                                            "SC_PHYS_PAGES": 5 * 2**30 // 4096}[name])
+    assert default_workers(10) == 2  # 5 GB: two workers of WORKER_MEMORY_GB
+
+
+def test_estimate_counts_keyframes_and_prefers_measured_times(tiny_data):
+    seq = DynThorDataset(tiny_data)[0]
+    cfg = _cfg(stride=2)
+    n = task_keyframes(seq, cfg)
+    assert n == sum(-(-seq.num_keyframes(st) // 2) for st in seq.stages) and n > 0
+    scale = 96 * 72 / (160 * 120)
+    tasks = [(seq, "dsg"), (seq, "conceptgraphs")]
+    assert estimate_seconds(tasks, cfg, 1) == pytest.approx(n * (0.70 + 0.50) * scale)
+    assert estimate_seconds(tasks, cfg, 2) == pytest.approx(n * (0.70 + 0.50) * scale / 2)
+    assert estimate_seconds(tasks, cfg, 1, measured={"dsg": 2.0}) == pytest.approx(n * (2.0 + 0.50 * scale))
+
+
+def test_run_task_reports_every_keyframe(tiny_data):
+    seq = DynThorDataset(tiny_data)[0]
+    ticks = []
+    rec = run_task(str(seq.root), "conceptgraphs", _cfg(novisual=False), on_keyframe=lambda: ticks.append(1))
+    assert len(ticks) == rec["timing"]["keyframes"] == task_keyframes(seq, _cfg())
