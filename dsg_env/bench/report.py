@@ -141,8 +141,13 @@ def _md_header(result: dict) -> str:
     return (f"- dataset: `{result['dataset']['root']}`\n- methods: {', '.join(c['methods'])}\n"
             f"- perception: {c['perception']}; resolution {c['width']}x{c['height']}; stride {c['stride']}\n"
             f"- backends (rasterizer, perception, reasoner, describer): {backends}\n"
-            f"- wall time of this run: {result['wall_s']:.1f} s; package {result['package_version']}; "
+            f"- wall time of this run: {result['wall_s']:.1f} s on {result.get('workers', '?')} worker(s)"
+            f"{_load_text(result.get('load_average'))}; package {result['package_version']}; "
             f"python {platform.python_version()}")
+
+
+def _load_text(load: dict | None) -> str:
+    return f", load average {load['start']:.1f} / max {load['max']:.1f}" if load else ""
 
 
 def write_report(result: dict, out: str | Path) -> dict:

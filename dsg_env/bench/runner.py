@@ -512,7 +512,8 @@ def run_benchmark(
             measured.setdefault(r["method"], []).append(float(t))
     eta = estimate_seconds(todo, cfg, workers, {m: sum(v) / len(v) for m, v in measured.items()})
     say(f"{len(records)} cached, {len(tasks)} to run ({len(seqs)} sequences x {len(cfg.methods)} methods): "
-        f"{n_kf} keyframes on {min(workers, max(1, len(tasks)))} worker(s), estimated {eta / 60:.0f} min "
+        f"{n_kf} keyframes on {min(workers, max(1, len(tasks)))} worker(s), estimated "
+        f"{f'{eta / 60:.0f} min' if eta >= 120 else f'{eta:.0f} s'} "
         f"(load average {load_average() or 0:.1f})")
 
     digests = {s.name: s.digest for s in seqs}
