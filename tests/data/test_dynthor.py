@@ -460,7 +460,7 @@ def test_trajectory_covers_the_receptacles(dataset):
 
 
 def test_interrupted_generation_resumes_to_the_same_bytes(tiny, tmp_path, monkeypatch):
-    import dsg_env.data.dynthor as dyn
+    import dsg_env.data.dynthor.generate as dyn
 
     out = tmp_path / "interrupted"
     real = dyn.write_bytes_atomic

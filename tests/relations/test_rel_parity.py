@@ -25,7 +25,7 @@ from itertools import combinations
 
 import pytest
 
-from dsg_env.data.dynthor import _relations
+from dsg_env.data.dynthor.generate import _relations
 from dsg_env.graph.relation_rules import RelationRules
 from dsg_env.graph.vocab import IN, ON
 from dsg_env.relations.objects import objects_from_simulator
