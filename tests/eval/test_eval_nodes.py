@@ -285,7 +285,7 @@ def test_grid_dbscan_equals_open3d(seed):
     differ only when it lies within eps of two clusters (open3d: first come, grid: nearest core)."""
     import open3d as o3d
 
-    from dsg_env.eval.nodes import _dbscan_grid
+    from dsg_env.eval.cleaning import dbscan_grid
 
     rng = np.random.default_rng(seed)
     parts = [rng.normal(rng.uniform(-2, 2, 3), rng.uniform(0.02, 0.3), (int(rng.integers(5, 300)), 3))
@@ -293,7 +293,7 @@ def test_grid_dbscan_equals_open3d(seed):
     pts = np.concatenate(parts + [rng.uniform(-3, 3, (int(rng.integers(0, 40)), 3))])
     eps, mp = float(rng.choice([0.05, 0.1, 0.2])), int(rng.integers(2, 15))
     ref = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).cluster_dbscan(eps, mp))
-    got = _dbscan_grid(pts, eps, mp)
+    got = dbscan_grid(pts, eps, mp)
     d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
     core = (d < eps).sum(axis=1) >= mp
     assert np.array_equal(ref[core], got[core])
