@@ -21,6 +21,9 @@ a root without it gets ``/v1`` added.
   refused (never followed with the ``Authorization`` header), a key sent over plain ``http`` to a
   host that is not the loopback warns once per host, and a base URL carrying ``user:password@`` is
   rejected without echoing it.
+
+The transport (deadline, redirects, the plaintext-key warning) and the errors are in
+:mod:`dsg_env.relations.transport`.
 """
 
 from __future__ import annotations
@@ -29,16 +32,12 @@ import base64
 import hashlib
 import http.client
 import io
-import ipaddress
 import json
 import os
-import socket
-import threading
 import time
 import urllib.error
 import urllib.parse
 import urllib.request
-import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,18 @@ from typing import Any
 import numpy as np
 
 from dsg_env.io import write_json_atomic
+from dsg_env.relations.transport import (
+    Deadline,
+    DeadlineExceeded,
+    DeadlineHTTPHandler,
+    DeadlineHTTPSHandler,
+    InsecureKeyWarning,
+    LLMError,
+    LLMUnavailable,
+    SameOriginRedirects,
+    redact,
+    warn_plaintext_key,
+)
 
 __all__ = ["ChatClient", "ChatResult", "InsecureKeyWarning", "LLMConfig", "LLMError", "LLMUnavailable",
            "image_data_url", "image_part", "text_part"]
@@ -54,168 +65,6 @@ ENV_BASE_URL = "DSG_LLM_BASE_URL"
 ENV_MODEL = "DSG_LLM_MODEL"
 ENV_API_KEY = "DSG_LLM_API_KEY"
 ENV_CACHE_DIR = "DSG_LLM_CACHE_DIR"
-
-
-class LLMError(RuntimeError):
-    """A chat request failed for good (after the retries, or with a non-retryable status)."""
-
-    def __init__(self, message: str, status: int | None = None):
-        super().__init__(message)
-        self.status = status
-
-
-class LLMUnavailable(LLMError):
-    """The circuit breaker is open: the endpoint failed repeatedly and is not called for a while."""
-
-
-class _DeadlineExceeded(TimeoutError):
-    pass
-
-
-class _Deadline:
-    """A wall-clock limit on one HTTP exchange: at ``seconds`` its sockets are shut down.
-
-    Per-operation socket timeouts do not bound a server that sends one byte per read; shutting the
-    socket down from a timer does: the blocked read returns and the exchange fails.
-    """
-
-    def __init__(self, seconds: float):
-        self.seconds = float(seconds)
-        self.end = time.monotonic() + self.seconds
-        self.expired = False
-        self._socks: list[socket.socket] = []
-        self._lock = threading.Lock()
-        self._timer = threading.Timer(self.seconds, self._expire)
-        self._timer.daemon = True
-        self._timer.start()
-
-    def remaining(self) -> float:
-        return max(self.end - time.monotonic(), 1e-3)
-
-    def watch(self, sock: socket.socket) -> None:
-        with self._lock:
-            self._socks.append(sock)
-            if not self.expired:
-                return
-        self._expire()
-
-    def _expire(self) -> None:
-        with self._lock:
-            self.expired = True
-            socks = list(self._socks)
-        for s in socks:
-            try:
-                s.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
-
-    def cancel(self) -> None:
-        self._timer.cancel()
-
-
-def _deadline_connection(base: type[http.client.HTTPConnection], deadline: _Deadline):
-    class Conn(base):  # type: ignore[valid-type, misc]
-        def __init__(self, *args, **kwargs):
-            t = kwargs.get("timeout")
-            t = float(t) if isinstance(t, (int, float)) else deadline.seconds
-            kwargs["timeout"] = min(t, deadline.remaining())
-            super().__init__(*args, **kwargs)
-
-            def create(*a, **k):
-                sock = socket.create_connection(*a, **k)
-                deadline.watch(sock)
-                return sock
-
-            self._create_connection = create
-
-        def connect(self):
-            super().connect()
-            deadline.watch(self.sock)  # the TLS socket, where there is one
-
-    return Conn
-
-
-class _DeadlineHTTPHandler(urllib.request.HTTPHandler):
-    def http_open(self, req):
-        return self.do_open(_deadline_connection(http.client.HTTPConnection, req.dsg_deadline), req)
-
-
-class _DeadlineHTTPSHandler(urllib.request.HTTPSHandler):
-    def https_open(self, req):
-        return self.do_open(_deadline_connection(http.client.HTTPSConnection, req.dsg_deadline), req,
-                            context=self._context)
-
-
-class InsecureKeyWarning(UserWarning):
-    """An API key is sent unencrypted (plain ``http``) to a host that is not the loopback."""
-
-
-def _origin(url: str) -> tuple[str, str, int | None]:
-    """``(scheme, host, port)`` of a URL, the port defaulted by the scheme."""
-    u = urllib.parse.urlsplit(url)
-    try:
-        port = u.port
-    except ValueError:
-        port = None
-    scheme = u.scheme.lower()
-    return scheme, (u.hostname or "").lower(), port or {"http": 80, "https": 443}.get(scheme)
-
-
-def _redact(url: str) -> str:
-    """The URL with any ``user:password@`` replaced by ``***@`` (for error messages)."""
-    u = urllib.parse.urlsplit(url)
-    if "@" not in u.netloc:
-        return url
-    return urllib.parse.urlunsplit(u._replace(netloc="***@" + u.netloc.rsplit("@", 1)[1]))
-
-
-def _is_loopback(host: str) -> bool:
-    if host.lower() in ("localhost", "localhost."):
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-_WARNED_PLAINTEXT: set[str] = set()
-
-
-def _warn_plaintext_key(base_url: str) -> None:
-    """Warn (once per host and process) when a key would travel over plain http off the machine."""
-    scheme, host, port = _origin(base_url)
-    if scheme != "http" or _is_loopback(host) or host in _WARNED_PLAINTEXT:
-        return
-    _WARNED_PLAINTEXT.add(host)
-    warnings.warn(f"the LLM API key is sent unencrypted over plain http to {host}:{port}; use https:// "
-                  "for a server that is not on this machine", InsecureKeyWarning, stacklevel=3)
-
-
-class _SameOriginRedirects(urllib.request.HTTPRedirectHandler):
-    """Follow redirects within the request's origin only; 307/308 keep the method and body.
-
-    A redirect to another origin is refused with :class:`LLMError`: following it would hand the
-    request and its ``Authorization`` header to a host the user did not configure.
-    """
-
-    def redirect_request(self, req, fp, code, msg, headers, newurl):
-        newurl = urllib.parse.urljoin(req.full_url, newurl)
-        if _origin(newurl) != _origin(req.full_url) or urllib.parse.urlsplit(newurl).username is not None:
-            fp.close()
-            s, h, p = _origin(newurl)
-            raise LLMError(f"refusing to follow HTTP {code} redirect from {_redact(req.full_url)} to another "
-                           f"origin ({s}://{h}:{p}): the request and its API key stay with the configured "
-                           "server; set base_url to the new address if you trust it", status=code)
-        if code in (307, 308):
-            fp.close()
-            new = urllib.request.Request(newurl, data=req.data, headers=dict(req.header_items()),
-                                         origin_req_host=req.origin_req_host, unverifiable=True,
-                                         method=req.get_method())
-        else:
-            new = super().redirect_request(req, fp, code, msg, headers, newurl)
-        if new is not None:
-            new.dsg_deadline = req.dsg_deadline
-        return new
 
 
 @dataclass
@@ -269,9 +118,9 @@ class LLMConfig:
         if not model:
             raise ValueError(f"no LLM model: set LLMConfig.model or ${ENV_MODEL}")
         if not base.startswith(("http://", "https://")):
-            raise ValueError(f"LLM base URL must start with http:// or https://, got {_redact(base)!r}")
+            raise ValueError(f"LLM base URL must start with http:// or https://, got {redact(base)!r}")
         if "@" in urllib.parse.urlsplit(base).netloc:
-            raise ValueError(f"LLM base URL must not carry credentials (user:password@), got {_redact(base)!r}; "
+            raise ValueError(f"LLM base URL must not carry credentials (user:password@), got {redact(base)!r}; "
                              f"pass the key as LLMConfig.api_key or ${ENV_API_KEY}")
         base = base.rstrip("/")
         if not base.endswith("/v1") and "/v1/" not in base + "/":
@@ -361,10 +210,10 @@ class ChatClient:
         self._sleep = sleep
         self.consecutive_failures = 0
         self._open_until = 0.0
-        self._opener = urllib.request.build_opener(_SameOriginRedirects, _DeadlineHTTPHandler,
-                                                   _DeadlineHTTPSHandler)
+        self._opener = urllib.request.build_opener(SameOriginRedirects, DeadlineHTTPHandler,
+                                                   DeadlineHTTPSHandler)
         if self.config.api_key:
-            _warn_plaintext_key(self.config.base_url)
+            warn_plaintext_key(self.config.base_url)
         self.requests_sent = 0
         self.cache_hits = 0
         self.retries = 0
@@ -417,7 +266,7 @@ class ChatClient:
             headers["Authorization"] = f"Bearer {self.config.api_key}"
         req = urllib.request.Request(self.endpoint, data=body, headers=headers, method="POST")
         cap = int(self.config.max_response_bytes)
-        deadline = _Deadline(self.config.timeout_s)
+        deadline = Deadline(self.config.timeout_s)
         req.dsg_deadline = deadline
         try:
             with self._opener.open(req, timeout=self.config.timeout_s) as resp:
@@ -443,16 +292,16 @@ class ChatClient:
             except (OSError, http.client.HTTPException):
                 e.dsg_detail = ""
             if deadline.expired:
-                raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
+                raise DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
             raise
         except Exception as e:
             if deadline.expired:
-                raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
+                raise DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline") from e
             raise
         finally:
             deadline.cancel()
         if deadline.expired:  # the shutdown looked like the end of a body without a length
-            raise _DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline")
+            raise DeadlineExceeded(f"no complete answer within the {self.config.timeout_s}s deadline")
         try:
             return json.loads(raw.decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError) as e:

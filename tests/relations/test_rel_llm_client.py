@@ -245,9 +245,9 @@ def test_llm_same_origin_307_redirect_keeps_the_post():
 
 
 def test_llm_plain_http_key_to_remote_host_warns_once(recwarn):
-    from dsg_env.relations import llm_client
+    from dsg_env.relations import transport
 
-    llm_client._WARNED_PLAINTEXT.discard("10.255.255.1")
+    transport._WARNED_PLAINTEXT.discard("10.255.255.1")
     # No request is sent: the warning comes when the client is made.
     ChatClient(LLMConfig(base_url="http://127.0.0.1:9/v1", model="m", api_key="sk", cache_dir=""))
     ChatClient(LLMConfig(base_url="http://localhost:9/v1", model="m", api_key="sk", cache_dir=""))
