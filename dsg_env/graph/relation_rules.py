@@ -2,10 +2,10 @@
 
 One place for the box predicates of :mod:`dsg_env.graph.vocab`, read by both sides of Table III:
 the Dyn-THOR ground truth (:mod:`dsg_env.data.gt_relations`) applies them to the simulator's exact
-boxes, the geometric reasoner (:mod:`dsg_env.relations.reason`) to the map's boxes, so on perfect
+boxes, the geometric reasoner (:mod:`dsg_env.relations.geometric`) to the map's boxes, so on perfect
 boxes the reasoner reproduces every box-defined ground-truth edge. ``on`` and ``in`` are support:
 the ground truth reads them from the simulator's parent receptacle, which a box does not show; the
-reasoner infers them from the object's points (:class:`dsg_env.relations.reason.GeometricReasoner`),
+reasoner infers them from the object's points (:class:`dsg_env.relations.geometric.GeometricReasoner`),
 using this book's contact tolerance ``support_gap``.
 
 Rules for an ordered pair ``(s, o)`` with ``s`` the subject (the **smaller** box by volume, ties by
