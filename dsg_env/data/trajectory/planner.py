@@ -1,187 +1,17 @@
-"""Camera trajectories for Dyn-THOR: a tour of the room that looks at every target, then keyframes.
-
-The planner sees the room through its reachable agent positions (a grid, AI2-THOR's
-``GetReachablePositions``) and one open3d ``RaycastingScene`` per scene state (stage 1 = original
-layout, stage 2 = after relocation). Targets are point sets sampled on object surfaces:
-
-- ``place``: a relocated object's old place (its points in stage 1) or new place (stage 2). Its
-  points must be unoccluded in **both** states, so the same view sees the object in the stage
-  where it is there and the empty spot in the other one; it needs ``need`` keyframes.
-- ``receptacle``: a furniture receptacle (stage 1), needs one keyframe.
-- ``object``: any other small object (stage 1), covered when the budget allows.
-
-Steps:
-
-1. **Visibility from the grid**: for every reachable position whose horizontal distance to a
-   target's centre is within ``view_distance``, one ray per target point tells whether the point
-   is unoccluded from the camera (ray-cast hit distance >= point distance - tolerance).
-2. **Candidate visits**: per target, the ``candidates_per_target`` positions with the best score
-   (unoccluded fraction times a preference for ``ideal_distance``); a visit looks at the target's
-   centre (yaw, and the pitch that centres it: look-down views of table tops and shelves) and
-   sweeps ``frames_per_visit`` keyframes over ``[-sweep_deg, +sweep_deg]`` of yaw.
-3. **Greedy cover**: a frame covers a target when at least ``min_point_fraction`` of the target's
-   points are unoccluded and inside the image and they span at least ``min_extent_px`` pixels.
-   Visits are picked greedily by the weighted number of still-needed target keyframes they cover,
-   until every target is covered or the visit budget (``keyframes`` minus ``min_transit_fraction``
-   of them) is spent; while budget is left, further rounds (``cover_rounds``) ask for every
-   target again, so the budget buys more, closer and more varied views.
-4. **Tour**: nearest-neighbour order of the visits from the agent's start by grid path length
-   (8-connected grid, no corner cutting) improved by 2-opt, connected by the shortest grid paths.
-5. **Dense path and keyframes**: the agent walks each path heading along the motion (pitch
-   ``transit_horizon``), turns in place in steps of at most ``rotate_step_deg`` towards each visit
-   and back. Every visit frame is a keyframe; the remaining keyframes are spread evenly over the
-   rest of the path by accumulated motion (metres + ``rotation_weight`` x radians), as a keyframe
-   selector on a continuous recording would.
-6. **Check**: the keyframes are ray-cast against every target; a place seen in fewer than
-   ``need`` keyframes gets another visit (step 3 with a higher need) before the planner gives up
-   and reports it in :attr:`Trajectory.unmet`.
-
-Everything is deterministic (no randomness is needed; ties break by index).
-"""
+"""The trajectory planner of Dyn-THOR (:class:`TrajectoryPlanner`): visibility from the grid,
+candidate visits, greedy cover, tour, dense path and keyframes, check (steps 1-6 of
+:mod:`dsg_env.data.trajectory`)."""
 
 from __future__ import annotations
-
-from dataclasses import asdict, dataclass, field
 
 import networkx as nx
 import numpy as np
 import open3d as o3d
 
+from dsg_env.data.trajectory.records import KeyPose, Trajectory, TrajectoryConfig, ViewTarget
 from dsg_env.geometry import project, yaw_pitch_pose
 
-__all__ = ["KeyPose", "Trajectory", "TrajectoryConfig", "TrajectoryPlanner", "ViewTarget"]
-
-
-@dataclass(frozen=True)
-class TrajectoryConfig:
-    """Settings of the trajectory planner (see the module docstring for the steps).
-
-    Attributes:
-        keyframes: keyframes per stage.
-        frames_per_visit: keyframes of one visit (a yaw sweep centred on the target).
-        sweep_deg: half-width of the sweep.
-        min_transit_fraction: share of the keyframes kept for the walk between visits.
-        view_distance: horizontal camera-to-target distance range of a visit (m).
-        ideal_distance: preferred viewing distance (m).
-        points_per_target: surface points per target.
-        min_point_fraction: covered: unoccluded, in-image fraction of the target's points.
-        min_extent_px: covered: pixel span of those points.
-        candidates_per_target: candidate visit positions per target.
-        transit_horizon: camera pitch while walking (degrees, positive down).
-        rotate_step_deg, horizon_step_deg: largest turn / pitch change between path poses.
-        horizon_limits: allowed pitch range (AI2-THOR: [-30, 60]).
-        rotation_weight: metres per radian in the motion measure of keyframe spacing.
-        occlusion_tol: metres (plus 1 % of the distance) a ray may stop short of a point.
-        weights: greedy weight of a needed keyframe per target kind.
-        max_rounds: extra planning rounds for places seen too rarely.
-        cover_rounds: once every target is covered, the greedy starts another round (all needs
-            again) while the visit budget lasts, up to this many rounds in all.
-    """
-
-    keyframes: int = 80
-    frames_per_visit: int = 3
-    sweep_deg: float = 20.0
-    min_transit_fraction: float = 0.2
-    view_distance: tuple[float, float] = (0.5, 2.5)
-    ideal_distance: float = 1.2
-    points_per_target: int = 48
-    min_point_fraction: float = 0.15
-    min_extent_px: float = 4.0
-    candidates_per_target: int = 8
-    transit_horizon: float = 15.0
-    rotate_step_deg: float = 30.0
-    horizon_step_deg: float = 30.0
-    horizon_limits: tuple[float, float] = (-30.0, 60.0)
-    rotation_weight: float = 0.3
-    occlusion_tol: float = 0.03
-    weights: dict = field(default_factory=lambda: {"place": 100.0, "receptacle": 5.0, "object": 1.0})
-    max_rounds: int = 3
-    cover_rounds: int = 3
-
-    def validate(self) -> TrajectoryConfig:
-        if int(self.keyframes) < 2:
-            raise ValueError(f"keyframes must be >= 2, got {self.keyframes}")
-        if int(self.frames_per_visit) < 1:
-            raise ValueError(f"frames_per_visit must be >= 1, got {self.frames_per_visit}")
-        if not (0.0 <= self.min_transit_fraction < 1.0):
-            raise ValueError(f"min_transit_fraction must be in [0, 1), got {self.min_transit_fraction}")
-        lo, hi = self.view_distance
-        if not (0.0 < lo < hi):
-            raise ValueError(f"view_distance must be (lo, hi) with 0 < lo < hi, got {self.view_distance}")
-        if self.rotate_step_deg <= 0 or self.horizon_step_deg <= 0:
-            raise ValueError("rotate_step_deg and horizon_step_deg must be positive")
-        return self
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["view_distance"] = list(self.view_distance)
-        d["horizon_limits"] = list(self.horizon_limits)
-        return d
-
-
-@dataclass
-class ViewTarget:
-    """Something the trajectory must look at.
-
-    Attributes:
-        name: unique name (``"old:<objectId>"``, ``"receptacle:<objectId>"`` ...).
-        kind: ``"place"``, ``"receptacle"`` or ``"object"``.
-        points: ``[n, 3]`` world points on it.
-        states: indices of the scene states in which the points must be unoccluded.
-        need: keyframes that must cover it.
-    """
-
-    name: str
-    kind: str
-    points: np.ndarray
-    states: tuple[int, ...] = (0,)
-    need: int = 1
-
-    @property
-    def center(self) -> np.ndarray:
-        return (self.points.min(0) + self.points.max(0)) / 2
-
-
-@dataclass(frozen=True)
-class KeyPose:
-    """One keyframe pose: agent base ``position`` [3], ``yaw_deg`` (world, about +z, 0 = +x),
-    ``horizon_deg`` (pitch, positive down), ``kind`` (``view`` / ``transit`` / ``turn``) and the
-    visit ``target`` name for view frames."""
-
-    position: tuple[float, float, float]
-    yaw_deg: float
-    horizon_deg: float
-    kind: str
-    target: str | None = None
-
-    def T_wc(self, camera_height: float) -> np.ndarray:
-        cam = np.asarray(self.position, np.float64) + np.array([0.0, 0.0, camera_height])
-        return yaw_pitch_pose(cam, self.yaw_deg, self.horizon_deg)
-
-    def to_dict(self) -> dict:
-        return {"position": list(self.position), "yaw_deg": self.yaw_deg, "horizon_deg": self.horizon_deg,
-                "kind": self.kind, "target": self.target}
-
-
-@dataclass
-class Trajectory:
-    """A planned trajectory.
-
-    Attributes:
-        keyframes: the keyframe poses, in path order.
-        visits: ``(position index, target name)`` of each visit, in tour order.
-        predicted: target name -> number of keyframes predicted to cover it (ray casting).
-        unmet: target names (places) covered by fewer than their ``need`` keyframes.
-        path_length: metres walked.
-        dense_poses: number of poses on the dense path the keyframes were taken from.
-    """
-
-    keyframes: list[KeyPose]
-    visits: list[tuple[int, str]]
-    predicted: dict[str, int]
-    unmet: list[str]
-    path_length: float
-    dense_poses: int
+__all__ = ["TrajectoryPlanner"]
 
 
 def _wrap(a: float) -> float:
@@ -189,7 +19,7 @@ def _wrap(a: float) -> float:
 
 
 class TrajectoryPlanner:
-    """Plans a covering trajectory over reachable positions (see the module docstring).
+    """Plans a covering trajectory over reachable positions (see :mod:`dsg_env.data.trajectory`).
 
     Args:
         reachable: ``[N, 3]`` agent base positions (a regular grid of spacing ``grid``).
