@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from dsg_env.envs.noisy_graph import NoiseModel, NoisyOracleSource, _jitter_iou_table
+from dsg_env.envs.noise_model import _jitter_iou_table
+from dsg_env.envs.noisy_graph import NoiseModel, NoisyOracleSource
 from dsg_env.geometry import AABB, Frame, intrinsics_from_fov, yaw_pitch_pose
 from dsg_env.sim.base import SimObject
 
