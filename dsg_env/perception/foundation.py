@@ -29,7 +29,7 @@ Pre/post-processing, per frame:
    set to ``background`` (the CLIP mean colour by default); L2-normalised.
 
 Steps 1-3, 5 and 6 are the model-free functions of :mod:`dsg_env.perception.postprocess`
-(re-exported here).
+(used as ``postprocess.*``).
 """
 
 from __future__ import annotations
@@ -39,34 +39,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dsg_env.perception import postprocess
 from dsg_env.perception.detection import Detection, mask_to_box
-from dsg_env.perception.postprocess import (
-    CLIP_MEAN_RGB,
-    PromptChunk,
-    batched_nms,
-    build_prompts,
-    crop_with_mask,
-    grounded_postprocess,
-    nms,
-    refine_mask,
-)
 from dsg_env.perception.text import quiet_model_loading
 
 if TYPE_CHECKING:
     from dsg_env.geometry import Frame
 
-__all__ = [
-    "DEFAULT_CLASSES",
-    "FoundationConfig",
-    "FoundationDetector",
-    "PromptChunk",
-    "batched_nms",
-    "build_prompts",
-    "crop_with_mask",
-    "grounded_postprocess",
-    "nms",
-    "refine_mask",
-]
+__all__ = ["DEFAULT_CLASSES", "FoundationConfig", "FoundationDetector"]
 
 #: AI2-THOR object types prompted by default (receptacles and small objects of the four
 #: Dyn-THOR room categories; structure such as floor and walls is background).
@@ -130,7 +110,7 @@ class FoundationConfig:
     keep_largest_component: bool = False
     crop_padding: float = 0.1
     crop_padding_px: int = 4
-    background: tuple[int, int, int] = CLIP_MEAN_RGB
+    background: tuple[int, int, int] = postprocess.CLIP_MEAN_RGB
     device: str = "auto"
     local_files_only: bool = True
     sam_batch: int = 16
@@ -233,7 +213,7 @@ class FoundationDetector:
         for m in (self.det_model, self.sam_model, self.clip_model):
             m.to(self.device).eval()
         max_len = int(getattr(self.det_model.config, "max_text_len", 256))
-        self.prompts = build_prompts(cfg.classes, self.det_processor.tokenizer, max_len)
+        self.prompts = postprocess.build_prompts(cfg.classes, self.det_processor.tokenizer, max_len)
         self._loaded = True
         return self
 
@@ -269,7 +249,7 @@ class FoundationDetector:
             inputs = {k: v.to(self.device) for k, v in inputs.items()}
             with torch.inference_mode():
                 out = self.det_model(**inputs)
-            b, s, c = grounded_postprocess(
+            b, s, c = postprocess.grounded_postprocess(
                 out.logits[0],
                 out.pred_boxes[0],
                 token_class,
@@ -282,9 +262,9 @@ class FoundationDetector:
             all_c.append(c)
         boxes, scores, classes = torch.cat(all_b), torch.cat(all_s), torch.cat(all_c)
         if cfg.class_agnostic_nms:
-            keep = nms(boxes, scores, cfg.nms_iou)
+            keep = postprocess.nms(boxes, scores, cfg.nms_iou)
         else:
-            keep = batched_nms(boxes, scores, classes, cfg.nms_iou)
+            keep = postprocess.batched_nms(boxes, scores, classes, cfg.nms_iou)
         keep = keep[: cfg.max_detections]
         return boxes[keep], scores[keep], classes[keep]
 
@@ -349,7 +329,9 @@ class FoundationDetector:
         self.load()
         cfg = self.config
         crops = [
-            Image.fromarray(crop_with_mask(rgb, m, b, cfg.crop_padding, cfg.crop_padding_px, cfg.background))
+            Image.fromarray(
+                postprocess.crop_with_mask(rgb, m, b, cfg.crop_padding, cfg.crop_padding_px, cfg.background)
+            )
             for m, b in zip(masks, boxes)
         ]
         feats = []
@@ -391,7 +373,7 @@ class FoundationDetector:
         t2 = time.perf_counter()
         kept = []
         for i in range(len(boxes)):
-            m = refine_mask(
+            m = postprocess.refine_mask(
                 masks[i], boxes[i].tolist(), cfg.min_mask_area, cfg.mask_box_margin, cfg.min_mask_box_iou,
                 cfg.keep_largest_component,
             )  # fmt: skip

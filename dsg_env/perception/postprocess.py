@@ -16,16 +16,8 @@ from dsg_env.perception.text import humanize_label
 if TYPE_CHECKING:
     import torch
 
-__all__ = [
-    "CLIP_MEAN_RGB",
-    "PromptChunk",
-    "batched_nms",
-    "build_prompts",
-    "crop_with_mask",
-    "grounded_postprocess",
-    "nms",
-    "refine_mask",
-]
+__all__ = ["CLIP_MEAN_RGB", "PromptChunk", "batched_nms", "build_prompts", "crop_with_mask", "grounded_postprocess",
+           "nms", "refine_mask"]
 
 CLIP_MEAN_RGB = (122, 116, 104)  # OpenAI CLIP normalisation mean x 255
 

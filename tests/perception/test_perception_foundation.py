@@ -15,9 +15,8 @@ import torch  # noqa: E402
 
 from dsg_env.perception import make_detector  # noqa: E402
 from dsg_env.perception.detection import box_iou, mask_to_box, validate_detections  # noqa: E402
-from dsg_env.perception.foundation import (  # noqa: E402
-    FoundationConfig,
-    FoundationDetector,
+from dsg_env.perception.foundation import FoundationConfig, FoundationDetector  # noqa: E402
+from dsg_env.perception.postprocess import (  # noqa: E402
     batched_nms,
     build_prompts,
     crop_with_mask,

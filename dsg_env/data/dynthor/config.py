@@ -12,22 +12,8 @@ from dsg_env.data.nuisance import NuisanceConfig
 from dsg_env.data.trajectory import TrajectoryConfig
 from dsg_env.graph.relation_rules import RelationRules
 
-__all__ = [
-    "FORMAT",
-    "FORMAT_VERSION",
-    "KINDS",
-    "OLD_SUFFIX",
-    "PRESETS",
-    "SPLITS",
-    "STAGES",
-    "DynThorConfig",
-    "GenerationError",
-    "preset_config",
-    "scene_for_seed",
-    "sequence_name",
-    "split_of",
-    "split_seeds",
-]
+__all__ = ["FORMAT", "FORMAT_VERSION", "KINDS", "OLD_SUFFIX", "PRESETS", "SPLITS", "STAGES", "DynThorConfig",
+           "GenerationError", "preset_config", "scene_for_seed", "sequence_name", "split_of", "split_seeds"]
 
 FORMAT = "dsg-env/dynthor"
 FORMAT_VERSION = 1
