@@ -11,6 +11,8 @@ from dsg_env.data.io import write_json_atomic, write_text_atomic
 from dsg_env.eval.attribution import FP_CAUSES, LOST_CAUSES, aggregate_attributions
 from dsg_env.eval.tables import MRR_NOTE, breakdown_table, summarize, table1, table3
 
+__all__ = ["AUDIT_KEYS", "attribution_table", "audit_table", "build_report", "timing_table", "write_report"]
+
 
 def _per_scene(records: list[dict]) -> tuple[dict, dict]:
     nodes: dict[str, dict] = defaultdict(dict)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 from dsg_env.cli.args import add_config_overrides, image_side, non_negative_int, output_dir, positive_int
 
+__all__ = ["add_parser"]
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: the paper's Tables I and III on Dyn-THOR")

@@ -6,6 +6,8 @@ import json
 
 from dsg_env.cli.args import image_size, input_dir, non_negative_int, output_dir, positive_int
 
+__all__ = ["add_parser", "cmd_dynthor", "cmd_stats"]
+
 
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("data", help="datasets: generate Dyn-THOR, dataset statistics")

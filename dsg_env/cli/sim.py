@@ -8,6 +8,9 @@ from pathlib import Path
 
 from dsg_env.cli.args import image_side, non_negative_int, output_file
 
+__all__ = ["FIGURE_SUFFIXES", "add_parser", "best_view", "cmd_relocate", "cmd_render", "field_of_view",
+           "figure_out", "figure_path", "scene_name"]
+
 FIGURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 
 

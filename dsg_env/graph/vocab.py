@@ -13,6 +13,9 @@ A relation is a triple ``(subject, predicate, object)``, read "subject <predicat
 
 from __future__ import annotations
 
+__all__ = ["ABOVE", "BELOW", "IN", "INVERSE", "NEXT_TO", "NONE", "ON", "PREDICATES", "SYMMETRIC", "UNDER",
+           "VOCAB_VERSION", "as_dict", "check_predicate"]
+
 ON = "on"
 IN = "in"
 NEXT_TO = "next to"

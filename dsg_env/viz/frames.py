@@ -13,6 +13,9 @@ from matplotlib import patches  # noqa: E402
 
 from dsg_env.geometry import Frame  # noqa: E402
 
+__all__ = ["before_after_figure", "colorize_depth", "colorize_instances", "frame_panel", "frame_panel_figure",
+           "instance_colors"]
+
 
 def colorize_depth(depth: np.ndarray, vmax: float | None = None, cmap: str = "turbo") -> np.ndarray:
     """``[H, W]`` metres -> ``[H, W, 3]`` uint8 colour image (invalid pixels black).
