@@ -176,7 +176,7 @@ class NoisyOracleSource(GraphSource):
                 self._moved[m] = old
 
     def _stale_version(self, sim) -> bool:
-        v = getattr(getattr(sim, "scene", None), "version", None)
+        v = sim.scene_version
         return v is None or v != getattr(self, "_version", None)
 
     def _draws(self, key: str) -> tuple[np.ndarray, np.ndarray]:
@@ -224,7 +224,7 @@ class NoisyOracleSource(GraphSource):
 
     def _rebuild(self) -> None:
         sim, nm = self._sim, self.noise
-        self._version = getattr(getattr(sim, "scene", None), "version", None)
+        self._version = sim.scene_version
         gt = ground_truth_graph(sim, tuple(self._moved), self.name)
         self._cur_boxes = {n.id: n.box for n in gt.nodes()}
         g = SceneGraph(name=self.name, meta={"source": self.name})
