@@ -46,7 +46,7 @@ def _make_env(task, env_kwargs: dict):
 def _prepare_one(args) -> dict:
     """Worker: map one layout's walkthrough into the cache; a failure is returned, not raised."""
     task, env_kwargs, scene, layout = args
-    from dsg_env.bench.runner import worker_threads
+    from dsg_env.bench.workers import worker_threads
 
     worker_threads()
     t0 = time.perf_counter()
@@ -63,7 +63,7 @@ def _prepare_one(args) -> dict:
     return rec
 
 
-def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, executor: str = "local",
+def prepare_maps(task: str, layouts: int | None = None, workers: int | None = None, executor: str = "local",
                  env_kwargs: dict | None = None, cache_dir: str | None = None, progress: bool = True,
                  log=None) -> PrepareResult:
     """Fill the walkthrough map cache for the first ``layouts`` layouts of ``task``.
@@ -71,7 +71,8 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
     Args:
         task: a Gymnasium id (registered, or ``module:id``).
         layouts: how many layouts (None: every canonical one; required with ``random_layout``).
-        workers: parallel processes (``local``) or Ray tasks (``ray``).
+        workers: parallel processes (``local``) or Ray tasks (``ray``); None: one single-threaded process
+            per usable core (:func:`dsg_env.bench.workers.default_workers`).
         executor: ``"local"`` or ``"ray"``.
         env_kwargs: overrides of the task env's defaults (``graph_source``, ``dsg``, ...).
         cache_dir: the cache folder (default: the env's, ``$DSG_CACHE_DIR`` or the user cache).
@@ -81,7 +82,7 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
     Raises:
         ValueError: a source without a walkthrough map, no cache folder, or an executor not known.
     """
-    from dsg_env.bench.runner import _process_pool, _run_ray
+    from dsg_env.bench.workers import default_workers, process_pool, run_ray, usable_cores
     from dsg_env.envs.graph_sources import DSG_SOURCES
 
     if executor not in ("local", "ray"):
@@ -107,6 +108,8 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
     say = log or (lambda s: print(s, file=sys.stderr))
     res = PrepareResult(cache_dir=str(kwargs["cache_dir"]))
     work = [(spec, kwargs, scene, layout) for scene, layout in items]
+    if workers is None:
+        workers = default_workers(len(work)) if executor == "local" else usable_cores()
     bar = None
     if progress and work:
         from tqdm.auto import tqdm
@@ -127,7 +130,7 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
     t0 = time.perf_counter()
     try:
         if executor == "ray":
-            for rec in _run_ray(work, workers, fn=_prepare_one):
+            for rec in run_ray(work, workers, _prepare_one):
                 done(rec)
         elif workers <= 1 or len(work) <= 1:
             for w in work:
@@ -135,8 +138,8 @@ def prepare_maps(task: str, layouts: int | None = None, workers: int = 1, execut
         else:
             from concurrent.futures import as_completed
 
-            os.environ["DSG_BENCH_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
-            with _process_pool(workers) as pool:
+            os.environ["DSG_BENCH_THREADS"] = str(max(1, usable_cores() // workers))
+            with process_pool(workers) as pool:
                 for fu in as_completed([pool.submit(_prepare_one, w) for w in work]):
                     done(fu.result())
     finally:

@@ -28,16 +28,24 @@ import json
 import math
 import multiprocessing
 import os
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from dsg_env import __version__
 from dsg_env import config as _config
 from dsg_env.bench.ceiling import CEILING_METHODS, ORACLE_MAP, oracle_map
+from dsg_env.bench.workers import (
+    default_workers,
+    load_average,
+    process_pool,
+    run_ray,
+    ticks,
+    usable_cores,
+    worker_threads,
+)
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence
 from dsg_env.data.io import read_json, write_json_atomic
 from dsg_env.eval.attribution import attribute_nodes
@@ -173,29 +181,6 @@ def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
                          "perception": dcfg.perception, "rasterizer_backend": None, "reasoner": "geometric",
                          "describer": "rule"},
             "graph": graph.to_json()}
-
-
-def worker_threads() -> None:
-    """In a parallel worker (``DSG_BENCH_THREADS`` set): one thread-pool size for torch and numba.
-
-    The splat kernels' module is imported first: it sets numba's threading-layer priority (OpenMP
-    before TBB), and ``set_num_threads`` starts the pool, so without it every worker printed numba's
-    TBB version warning.
-    """
-    if not os.environ.get("DSG_BENCH_THREADS"):
-        return
-    import torch
-
-    n = int(os.environ["DSG_BENCH_THREADS"])
-    torch.set_num_threads(n)
-    try:
-        import numba
-
-        from dsg_env.splat import _cpu  # noqa: F401  (numba's threading-layer priority)
-
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-    except ImportError:  # pragma: no cover - numba is a core dependency
-        pass
 
 
 def run_task(seq_root: str, method: str, cfg: BenchConfig,
@@ -351,62 +336,10 @@ def json_safe(x):
     return x
 
 
-_TICKS = None  # a worker process's queue for keyframe ticks (set by the pool initializer)
-
-
 def _worker(args):
     seq_root, method, cfg = args
-    q = _TICKS
+    q = ticks()
     return run_task(seq_root, method, cfg, on_keyframe=None if q is None else (lambda: q.put(1)))
-
-
-def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
-    """Worker initializer: a thread that ends the worker once its parent is gone (``kill -9`` included)."""
-    def watch():
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        os._exit(1)  # orphaned: nobody collects the result
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
-def _init_worker(parent_pid: int, ticks=None) -> None:
-    global _TICKS
-    _TICKS = ticks
-    _exit_with_parent(parent_pid)
-
-
-def _process_pool(workers: int, ticks=None) -> ProcessPoolExecutor:
-    """Local worker processes that exit with this one; ``ticks``: a queue they put one item in per keyframe."""
-    # spawn, not fork: forking a process whose OpenMP / torch thread pools are running can crash the child
-    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(os.getpid(), ticks))
-
-
-def usable_cores() -> int:
-    """CPU cores this process may run on (its affinity mask, which containers and ``taskset`` narrow)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - macOS / Windows
-        return os.cpu_count() or 1
-
-
-#: Memory budget of one benchmark worker: the peak resident set of a ``dsg`` task at 160x120 was 0.95 GB
-#: (FloorPlan318, ``/usr/bin/time -v``), doubled for larger scenes and resolutions.
-WORKER_MEMORY_GB = 2.0
-
-
-def default_workers(n_tasks: int) -> int:
-    """Workers for ``n_tasks``: one single-threaded process per usable core, bounded by the tasks and the memory.
-
-    Tasks are independent and a keyframe's kernels are small at 160x120, so processes scale better than
-    one process's thread pools (which stall against any other load on the cores).
-    """
-    try:
-        mem_gb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError, AttributeError):  # pragma: no cover - no sysconf
-        mem_gb = float("inf")
-    return max(1, min(usable_cores(), n_tasks, int(mem_gb // WORKER_MEMORY_GB) or 1))
 
 
 #: Seconds per keyframe at 160x120 on one core of a quiet 2-core machine (the runner's timing table, stride
@@ -435,14 +368,6 @@ def estimate_seconds(tasks: Sequence[tuple[DynThorSequence, str]], cfg: BenchCon
         ref = REFERENCE_S_PER_KEYFRAME.get(m, max(REFERENCE_S_PER_KEYFRAME.values())) * scale
         total += task_keyframes(seq, cfg) * (measured or {}).get(m, ref)
     return total / max(1, min(workers, len(tasks)))
-
-
-def load_average() -> float | None:
-    """The 1-minute load average (None where the OS has none)."""
-    try:
-        return os.getloadavg()[0]
-    except (OSError, AttributeError):  # pragma: no cover - Windows
-        return None
 
 
 def task_summary(rec: dict) -> str:
@@ -541,7 +466,7 @@ def run_benchmark(
 
     t0 = time.perf_counter()
     if executor == "ray":
-        for rec in _run_ray(tasks, workers):
+        for rec in run_ray(tasks, workers, _worker):
             done(rec)
             tick((rec.get("timing") or {}).get("keyframes") or 0)
     elif executor != "local":
@@ -555,13 +480,13 @@ def run_benchmark(
         # one thread per worker: processes x threads never exceed the cores (no oversubscription)
         os.environ["DSG_BENCH_THREADS"] = str(max(1, usable_cores() // workers))
         with multiprocessing.get_context("spawn").Manager() as manager:
-            ticks = manager.Queue() if bar is not None else None
-            with _process_pool(workers, ticks) as pool:
+            queue = manager.Queue() if bar is not None else None
+            with process_pool(workers, queue) as pool:
                 pending = {pool.submit(_worker, t) for t in tasks}
                 while pending:
                     finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                    while ticks is not None and not ticks.empty():
-                        ticks.get_nowait()
+                    while queue is not None and not queue.empty():
+                        queue.get_nowait()
                         tick()
                     for fu in finished:
                         done(fu.result())
@@ -574,26 +499,3 @@ def run_benchmark(
             "load_average": {"start": loads[0], "max": max(loads), "end": loads[-1]} if loads else None,
             "dataset": {"root": str(Path(data).resolve()), "manifest": ds.manifest if hasattr(ds, "manifest") else None},
             "package_version": __version__}
-
-
-def _run_ray(tasks: Sequence[tuple], workers: int, fn=None):
-    """Spread tasks over Ray (a running cluster from ``RAY_ADDRESS``, else a local instance); each
-    task is ``fn(task)`` (default: a benchmark task)."""
-    try:
-        import ray
-    except ImportError as e:  # pragma: no cover - depends on the optional extra
-        raise RuntimeError("executor='ray' needs Ray: pip install 'dsg-env[distributed]'") from e
-    started = False
-    if not ray.is_initialized():
-        ray.init(address=os.environ.get("RAY_ADDRESS"), num_cpus=None if os.environ.get("RAY_ADDRESS") else workers,
-                 include_dashboard=False, log_to_driver=False)
-        started = True
-    try:
-        remote = ray.remote(num_cpus=1)(fn or _worker)
-        pending = [remote.remote(t) for t in tasks]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
-    finally:
-        if started:
-            ray.shutdown()

@@ -57,7 +57,8 @@ def add_parser(subparsers) -> None:
     q.add_argument("--task", required=True, type=_task_id, help="Gymnasium id, e.g. DSG/ObjectSearch-Kitchen-v0")
     q.add_argument("--layouts", type=positive_int, default=None,
                    help="how many layouts (default: every canonical layout of the task's room kinds)")
-    q.add_argument("--workers", type=positive_int, default=1)
+    q.add_argument("--workers", type=positive_int, default=None,
+                   help="parallel layouts (processes, or Ray tasks); default: one single-threaded process per core")
     q.add_argument("--executor", default="local", choices=["local", "ray"])
     q.add_argument("--cache-dir", type=output_dir, default=None,
                    help="cache folder (default: $DSG_CACHE_DIR, else the user cache folder)")

@@ -162,7 +162,7 @@ def test_quiet_benchmark_workers_no_numba_tbb_warning():
     import sys
     from pathlib import Path
 
-    code = ("from dsg_env.bench.runner import worker_threads; worker_threads(); import numba; "
+    code = ("from dsg_env.bench.workers import worker_threads; worker_threads(); import numba; "
             "print(numba.threading_layer())")
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING_LAYER")}
     env.update(DSG_BENCH_THREADS="1", PYTHONPATH=str(Path(__file__).resolve().parents[2]), PYTHONWARNINGS="default")
@@ -185,11 +185,11 @@ def test_quiet_benchmark_one_summary_line_per_finished_task():
 
 
 def test_workers_default_to_one_process_per_core_bounded_by_tasks_and_memory(monkeypatch):
-    import dsg_env.bench.runner as runner
+    import dsg_env.bench.workers as workers
 
-    monkeypatch.setattr(runner, "usable_cores", lambda: 4)
+    monkeypatch.setattr(workers, "usable_cores", lambda: 4)
     assert default_workers(10) == 4 and default_workers(3) == 3 and default_workers(0) == 1
-    monkeypatch.setattr(runner.os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096,
+    monkeypatch.setattr(workers.os, "sysconf", lambda name: {"SC_PAGE_SIZE": 4096,
                                                             "SC_PHYS_PAGES": 5 * 2**30 // 4096}[name])
     assert default_workers(10) == 2  # 5 GB: two workers of WORKER_MEMORY_GB
 

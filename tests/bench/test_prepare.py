@@ -43,7 +43,8 @@ def test_a_failed_layout_is_one_line_and_the_rest_go_on(tmp_path, monkeypatch):
 
     monkeypatch.setattr(DynamicSceneEnv, "prepare_layout", flaky)
     lines = []
-    res = prepare_maps(TASK, 3, env_kwargs=kw, cache_dir=str(tmp_path), progress=False, log=lines.append)
+    res = prepare_maps(TASK, 3, workers=1, env_kwargs=kw, cache_dir=str(tmp_path), progress=False,
+                       log=lines.append)
     assert [(r["scene"], r["layout"]) for r in res.done] == [drawn[0], drawn[2]]
     assert len(res.errors) == 1 and lines == [f"dsg env prepare: error: {res.errors[0]}"]
     assert "simulated failure" in lines[0]

@@ -58,8 +58,8 @@ def test_unbounded_work_workers_exit_with_a_killed_parent(tmp_path):
     started = tmp_path / "started"
     parent = textwrap.dedent(f"""
         import os, time
-        from dsg_env.bench.runner import _process_pool
-        pool = _process_pool(1)
+        from dsg_env.bench.workers import process_pool
+        pool = process_pool(1)
         pool.submit(os.mkdir, {str(started)!r})
         pool.submit(time.sleep, 300)  # the worker is busy when its parent dies
         time.sleep(300)
