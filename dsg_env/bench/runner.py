@@ -54,6 +54,10 @@ from dsg_env.eval.edges import evaluate_edges
 from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
 from dsg_env.pipeline import DSG, METHODS, DSGConfig, config_detector
 
+__all__ = ["ALL_METHODS", "BenchConfig", "edge_triples", "estimate_seconds", "evaluate_graph", "json_safe",
+           "load_cached", "NOVISUAL", "REFERENCE_S_PER_KEYFRAME", "relocation_audit", "run_benchmark",
+           "run_ceiling", "run_task", "task_keyframes", "task_summary"]
+
 #: The paper's five rows, then the ``oracle-map`` ceiling (an upper bound printed beside them).
 ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg", ORACLE_MAP)
 NOVISUAL = "dsg-novisual"

@@ -8,6 +8,8 @@ import numpy as np
 
 from dsg_env.mapping.config import AssociationConfig
 
+__all__ = ["associate", "AssociationResult", "mask_iou_matrix", "point_overlap_matrix", "semantic_similarity"]
+
 
 @dataclass
 class AssociationResult:

@@ -6,6 +6,9 @@ from dataclasses import dataclass, field
 
 from dsg_env import config as _config
 
+__all__ = ["ASSOCIATION_MODES", "AssociationConfig", "MapConfig", "MergeConfig", "OptimConfig", "PruneConfig",
+           "SeedingConfig"]
+
 ASSOCIATION_MODES = ("mask", "points")
 
 

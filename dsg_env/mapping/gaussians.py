@@ -13,6 +13,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+__all__ = ["BACKGROUND_ID", "GaussianStore", "PARAM_NAMES"]
+
 BACKGROUND_ID = 0
 PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "color_logits")
 

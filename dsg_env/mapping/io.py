@@ -38,6 +38,9 @@ from dsg_env.mapping.objects import BestView, MapObject
 from dsg_env.mapping.semantic_map import Keyframe, SemanticGaussianMap
 from dsg_env.mapping.support import Support
 
+__all__ = ["export_ply", "load_map", "MAP_FILES", "MAP_FORMAT_VERSION", "MapFileError", "read_ply", "save_map",
+           "SH_C0"]
+
 MAP_FORMAT_VERSION = 1
 SH_C0 = 0.28209479177387814  # zeroth spherical-harmonic constant: rgb = 0.5 + C0 * f_dc (3DGS)
 MAP_FILES = ("gaussians.npz", "keyframes.npz", "map.json")

@@ -9,6 +9,8 @@ import numpy as np
 
 from dsg_env.mapping.support import Support
 
+__all__ = ["BestView", "MapObject"]
+
 
 @dataclass
 class BestView:

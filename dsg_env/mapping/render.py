@@ -11,6 +11,8 @@ from torch import Tensor
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.splat import rasterization
 
+__all__ = ["MapRender", "render_gaussians", "viewmat_from_pose"]
+
 
 @dataclass
 class MapRender:

@@ -20,6 +20,9 @@ import numpy as np
 
 from dsg_env.geometry import AABB, Frame
 
+__all__ = ["EmbodiedSimulator", "Relocation", "RelocationConfig", "RoomInfo", "scene_kind", "SimConfig",
+           "SimObject", "StepResult", "STRUCTURAL_TYPES"]
+
 STRUCTURAL_TYPES = ("Floor", "Wall", "Ceiling")
 
 

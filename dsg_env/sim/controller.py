@@ -40,6 +40,8 @@ from dsg_env.sim.base import SimObject
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator, instances_in
 
+__all__ = ["Controller", "Event", "object_color", "RAISING_ERROR_CODES"]
+
 # Constructor parameters of ai2thor.controller.Controller that the built-in simulator accepts and ignores.
 _IGNORED_INIT = {"agentMode", "visibilityScheme", "snapToGrid", "platform", "local_executable_path", "quality",
                  "headless", "commit_id", "branch", "server_class", "x_display", "gpu_device", "makeAgentsVisible",

@@ -15,6 +15,9 @@ from dsg_env.sim.base import Relocation, RelocationConfig
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.rooms import Scene, SceneObject, find_resting_pose, place_small, surface_candidates
 
+__all__ = ["add_object", "movable_objects", "relocate_object", "relocate_random", "remove_object",
+           "support_below"]
+
 
 def movable_objects(scene: Scene) -> list[SceneObject]:
     """Enabled pickupable small objects (the candidates for relocation)."""

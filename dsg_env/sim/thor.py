@@ -50,6 +50,9 @@ from dsg_env.sim.base import (
     StepResult,
 )
 
+__all__ = ["DOWNLOAD_HOST", "event_objects", "event_pose", "event_to_frame", "INSTALL_HINT", "instance_image",
+           "thor_controller", "ThorConfig", "ThorSimulator", "ThorUnavailableError"]
+
 DOWNLOAD_HOST = "s3-us-west-2.amazonaws.com"
 INSTALL_HINT = "pip install 'dsg-env[thor]'"
 _STRUCTURAL_PREFIXES = ("Floor", "Wall", "Ceiling", "StandardWall", "StandardCeiling", "StandardDoor", "Door")

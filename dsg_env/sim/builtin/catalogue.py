@@ -11,6 +11,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+__all__ = ["can_place", "CATALOGUE", "FURNITURE", "ObjectSpec", "PICKUPABLE_TYPES", "RECEPTACLE_TYPES",
+           "ROOM_KINDS", "SMALL", "spec", "STRUCTURAL_TYPES"]
+
 ROOM_KINDS = ("kitchen", "living_room", "bedroom", "bathroom")
 
 

@@ -15,6 +15,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+__all__ = ["box", "build", "build_alarm_clock", "build_apple", "build_armchair", "build_bathtub", "build_bed",
+           "build_book", "build_bottle", "build_bowl", "build_box", "build_bread", "build_cabinet",
+           "build_candle", "build_cd", "build_cellphone", "build_chair", "build_coffee_table",
+           "build_countertop", "build_cup", "build_desk", "build_dining_table", "build_dresser", "build_flat",
+           "build_floor_lamp", "build_fridge", "build_garbage_can", "build_kettle", "build_keychain",
+           "build_knife", "build_laptop", "build_mug", "build_pan", "build_pen", "build_pillow", "build_plate",
+           "build_pot", "build_potted_plant", "build_remote", "build_shelf", "build_side_table", "build_sink",
+           "build_soap_bar", "build_soap_bottle", "build_sofa", "build_spray_bottle", "build_statue",
+           "build_stove_burner", "build_table", "build_teddy", "build_television", "build_toilet",
+           "build_toilet_paper", "build_tomato", "build_towel", "build_tvstand", "build_vase", "build_watch",
+           "BUILDERS", "cylinder", "frustum", "Mesh", "sphere", "Surface", "TEX_FABRIC", "TEX_METAL",
+           "TEX_NOISE", "TEX_PAPER", "TEX_PLAIN", "TEX_PLASTER", "TEX_SCALE", "TEX_SCREEN", "TEX_TILES",
+           "TEX_WOOD", "TEXTURE_NAMES", "torus_arc"]
+
 # Texture kinds understood by the renderer (index into its texture tables).
 TEX_PLAIN, TEX_WOOD, TEX_FABRIC, TEX_TILES, TEX_NOISE, TEX_METAL, TEX_PAPER, TEX_SCREEN, TEX_PLASTER = range(9)
 TEXTURE_NAMES = ("plain", "wood", "fabric", "tiles", "noise", "metal", "paper", "screen", "plaster")

@@ -33,6 +33,8 @@ from dsg_env.sim.builtin.meshes import (
 )
 from dsg_env.sim.builtin.rooms import Scene, yaw_matrix
 
+__all__ = ["CompiledScene", "make_textures", "RenderConfig", "Renderer", "TEX_RES", "textures"]
+
 TEX_RES = 256
 
 

@@ -26,6 +26,9 @@ from dsg_env.sim.builtin.meshes import (
     build,
 )
 
+__all__ = ["DOOR_H", "DOOR_W", "find_resting_pose", "format_object_id", "generate", "place_small",
+           "sample_small_size", "Scene", "SceneObject", "surface_candidates", "WALL_T", "yaw_matrix"]
+
 WALL_T = 0.1
 DOOR_W = 1.0
 DOOR_H = 2.1

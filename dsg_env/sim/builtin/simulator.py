@@ -23,6 +23,8 @@ from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.renderer import CompiledScene, RenderConfig, Renderer
 from dsg_env.sim.builtin.rooms import Scene, generate, yaw_matrix
 
+__all__ = ["ActionError", "BuiltinConfig", "BuiltinSimulator", "instances_in", "OCC_RES"]
+
 OCC_RES = 0.05
 
 
