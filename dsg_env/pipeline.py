@@ -41,6 +41,7 @@ from dsg_env.mapping import MapConfig, SemanticGaussianMap
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.perception import DETECTOR_PRESETS, OracleConfig, OracleNoiseConfig, make_detector
 from dsg_env.relations.describe import RuleDescriber
+from dsg_env.relations.memo import RelationMemo
 from dsg_env.relations.objects import RelationObject, View
 from dsg_env.relations.reason import GeometricReasoner, RelationConfig, reason_relations
 
@@ -138,6 +139,7 @@ class DSG:
         self.timings: Counter = Counter()
         self.n_frames: Counter = Counter()
         self.last_relation_report = None
+        self.relation_memo = RelationMemo()  # relations of unchanged objects are not reasoned again
 
     @property
     def stage(self) -> int:
@@ -232,7 +234,7 @@ class DSG:
         if relations:
             objs = [o for o in self.relation_objects() if o.object_id in g]
             describer = self.describer if self.config.visual_context else None
-            rels, report = reason_relations(objs, self.reasoner, describer, self.config.relations)
+            rels, report = reason_relations(objs, self.reasoner, describer, self.config.relations, self.relation_memo)
             self.last_relation_report = report
             g.meta["relations"] = report.graph_meta()
             for r in rels:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsg_env.geometry import box_iou_matrix
+from dsg_env.relations.memo import RelationMemo
 from dsg_env.relations.objects import RelationObject
 
 __all__ = ["CandidateConfig", "CandidatePair", "candidate_pairs", "overlap_ratio"]
@@ -140,13 +141,16 @@ def _subsample(points: np.ndarray, max_points: int | None, rng: np.random.Genera
 
 
 def candidate_pairs(
-    objects: Sequence[RelationObject], config: CandidateConfig | None = None
+    objects: Sequence[RelationObject], config: CandidateConfig | None = None, memo: RelationMemo | None = None
 ) -> list[CandidatePair]:
     """Candidate pairs: nonzero IoU of the enlarged boxes, then the FAISS overlap ratio.
 
     Args:
         objects: the scene's objects.
         config: thresholds (defaults in :class:`CandidateConfig`).
+        memo: overlap tests of pairs whose objects did not change since its last call are reused
+            (:mod:`dsg_env.relations.memo`; the key holds both objects and their indices, which seed
+            the query subset).
 
     Returns:
         Pairs sorted by ``(i, j)`` that pass both tests.
@@ -200,8 +204,13 @@ def candidate_pairs(
     if cfg.faiss_threads is not None:
         faiss.omp_set_num_threads(int(cfg.faiss_threads))
     try:
+        tag = repr(cfg)
         for i, j in zip(ii.tolist(), jj.tolist()):
-            pair = verify(i, j)
+            if memo is None:
+                pair = verify(i, j)
+            else:
+                key = ("candidate", tag, i, j, memo.key_of(objects[i]), memo.key_of(objects[j]))
+                pair = memo.get(key, lambda i=i, j=j: verify(i, j))
             if pair is not None:
                 out.append(pair)
     finally:

@@ -263,6 +263,7 @@ class RuleDescriber:
     """
 
     name = "rule"
+    deterministic = True  # a RelationMemo may keep its descriptions
 
     def __init__(self, config: DescribeConfig | None = None):
         self.config = config or DescribeConfig()

@@ -102,6 +102,7 @@ class GeometricReasoner:
 
     name = "geometric"
     wants_descriptions = True
+    deterministic = True  # the same inputs give the same relation: a RelationMemo may keep it
 
     def __init__(self, config: GeometricConfig | None = None):
         self.config = config or GeometricConfig()

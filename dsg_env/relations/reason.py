@@ -24,6 +24,7 @@ from dsg_env.relations.describe import ObjectDescription
 from dsg_env.relations.geometric import GeometricConfig, GeometricReasoner
 from dsg_env.relations.llm_client import ChatClient
 from dsg_env.relations.llm_reasoner import DEFINITIONS, SYSTEM_PROMPT, LLMReasoner, LLMReasonerConfig
+from dsg_env.relations.memo import RelationMemo
 from dsg_env.relations.objects import RelationObject
 from dsg_env.relations.reasoner import Reasoner
 from dsg_env.relations.relation import Failure, Relation
@@ -110,6 +111,7 @@ def reason_relations(
     reasoner: Reasoner | None = None,
     describer=None,
     config: RelationConfig | None = None,
+    memo: RelationMemo | None = None,
 ) -> tuple[list[Relation], RelationReport]:
     """Candidate pairs, visual descriptions and one relation per pair.
 
@@ -119,6 +121,8 @@ def reason_relations(
         describer: ``RuleDescriber`` / ``VLMDescriber`` or ``None``; only objects of candidate pairs
             are described, and only when the reasoner wants descriptions.
         config: thresholds.
+        memo: reuse the candidate tests, descriptions and relations of objects that did not change
+            since the memo's last call (:mod:`dsg_env.relations.memo`); the result is the same.
 
     Returns:
         ``(relations, report)``: relations in candidate order, at most one per pair.
@@ -134,20 +138,36 @@ def reason_relations(
     n_fail_d = len(getattr(describer, "failures", []))
     n_fallback0 = int(getattr(reasoner, "fallback_count", 0))
     t0 = time.perf_counter()
-    pairs = candidate_pairs(objects, cfg.candidates)
+    if memo is not None:
+        memo.begin(objects)
+    pairs = candidate_pairs(objects, cfg.candidates, memo)
     t1 = time.perf_counter()
     descs: dict[str, ObjectDescription] = {}
     use_desc = describer is not None and getattr(reasoner, "wants_descriptions", False)
     if use_desc:
-        involved = sorted({k for p in pairs for k in (p.i, p.j)})
-        descs = describer.describe_all([objects[k] for k in involved])
+        involved = [objects[k] for k in sorted({k for p in pairs for k in (p.i, p.j)})]
+        if memo is not None and getattr(describer, "deterministic", False):
+            tag = (describer.name, repr(getattr(describer, "config", None)))
+            descs = {o.object_id: memo.get(("describe", tag, memo.key_of(o)), lambda o=o: describer.describe(o))
+                     for o in involved}
+        else:
+            descs = describer.describe_all(involved)
     t2 = time.perf_counter()
     rels: list[Relation] = []
+    keep = memo is not None and getattr(reasoner, "deterministic", False)
+    tag = (reasoner.name, repr(getattr(reasoner, "config", None)))
     for p in pairs:
         a, b = objects[p.i], objects[p.j]
-        r = reasoner.reason(p, a, b, descs.get(a.object_id), descs.get(b.object_id))
+        da, db = descs.get(a.object_id), descs.get(b.object_id)
+        if keep:
+            key = ("reason", tag, repr(p), memo.key_of(a), memo.key_of(b), repr(da), repr(db))
+            r = memo.get(key, lambda p=p, a=a, b=b, da=da, db=db: reasoner.reason(p, a, b, da, db))
+        else:
+            r = reasoner.reason(p, a, b, da, db)
         if r is not None and r.confidence >= cfg.min_confidence:
             rels.append(r)
+    if memo is not None:
+        memo.end()
     refine = getattr(reasoner, "refine", None)
     if callable(refine):
         rels = refine(rels)
