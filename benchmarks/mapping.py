@@ -26,7 +26,7 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
 
 def run(seq, perception: str, width: int, height: int, iterations: int | None) -> dict:
     from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
-    from dsg_env.mapping.semantic_map import resize_frame
+    from dsg_env.mapping.keyframes import resize_frame
     from dsg_env.pipeline import DSG, DSGConfig
 
     cfg = DSGConfig(method="dsg", perception=perception)

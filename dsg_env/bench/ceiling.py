@@ -21,7 +21,7 @@ from dsg_env.data.dynthor import DynThorSequence
 from dsg_env.geometry import aabb_from_points
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.mapping.config import MapConfig
-from dsg_env.mapping.semantic_map import resize_frame, resize_mask
+from dsg_env.mapping.keyframes import resize_frame, resize_mask
 from dsg_env.mapping.support import Support, detection_points
 from dsg_env.perception import make_detector
 

@@ -21,36 +21,24 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 import torch
 
 from dsg_env.geometry import AABB, TELEPORTED, Frame, aabb_from_points, backproject, project
+from dsg_env.mapping import optimization
 from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
+from dsg_env.mapping.keyframes import Keyframe, resize_frame, resize_mask
 from dsg_env.mapping.merge import merge_pairs
 from dsg_env.mapping.objects import BestView, MapObject
-from dsg_env.mapping.render import MapRender, render_gaussians, viewmat_from_pose
+from dsg_env.mapping.render import MapRender, render_gaussians
 from dsg_env.mapping.support import Support, detection_points
 from dsg_env.perception.detection import Detection, validate_detections
-from dsg_env.splat import drawn
-from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
+
+__all__ = ["IntegrateReport", "ObjectInfo", "SemanticGaussianMap"]
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class Keyframe:
-    """A keyframe kept for window optimisation, at the map's resolution."""
-
-    index: int
-    rgb: np.ndarray  # [H, W, 3] uint8
-    depth: np.ndarray  # [H, W] float32
-    K: np.ndarray
-    T_wc: np.ndarray
-    labels: np.ndarray  # [H, W] int32 map-object id per pixel (0 = background / none)
-    stage: int = 0
 
 
 @dataclass
@@ -80,29 +68,6 @@ class ObjectInfo:
     first_seen: int
     last_seen: int
     state: str
-
-
-def resize_frame(frame: Frame, width: int, height: int) -> Frame:
-    """The frame at another resolution: RGB by area averaging, depth and ids by nearest, K scaled."""
-    H, W = frame.depth.shape
-    if (W, H) == (width, height):
-        return frame
-    sx, sy = width / W, height / H
-    K = np.asarray(frame.K, dtype=np.float64).copy()
-    K[0] *= sx
-    K[1] *= sy
-    rgb = cv2.resize(frame.rgb, (width, height), interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(frame.depth.astype(np.float32), (width, height), interpolation=cv2.INTER_NEAREST)
-    inst = None
-    if frame.instance is not None:
-        inst = cv2.resize(frame.instance.astype(np.int32), (width, height), interpolation=cv2.INTER_NEAREST)
-    return Frame(rgb, depth, K, frame.T_wc, frame.index, inst, dict(frame.instance_ids), dict(frame.meta))
-
-
-def resize_mask(mask: np.ndarray, width: int, height: int) -> np.ndarray:
-    if mask.shape == (height, width):
-        return mask
-    return cv2.resize(mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST).astype(bool)
 
 
 class SemanticGaussianMap:
@@ -378,122 +343,11 @@ class SemanticGaussianMap:
     # ------------------------------------------------------------------------------------------
     # optimisation and pruning
     # ------------------------------------------------------------------------------------------
-    def _window(self) -> list[Keyframe]:
-        n = self.config.optim.window
-        if not self.keyframes:
-            return []
-        cur = self.keyframes[-1]
-        earlier = self.keyframes[:-1]
-        if self.config.optim.window_current_stage:  # a revisit fits only its own frames: earlier ones may be stale
-            earlier = [k for k in earlier if k.stage == cur.stage]
-        if not earlier or n <= 1:
-            return [cur]
-        recent = earlier[-1:]
-        rest = earlier[:-1]
-        picks = []
-        if rest and n > 2:
-            idx = self._rng.choice(len(rest), size=min(n - 2, len(rest)), replace=False)
-            picks = [rest[i] for i in sorted(idx)]
-        return [cur, *recent, *picks]
-
     def optimize(self, iterations: int | None = None, keyframes: list[Keyframe] | None = None,
                  only: list[int] | None = None, lr_scale: dict[str, float] | None = None) -> list[float]:
-        """Optimise the Gaussians on the current window; returns the loss per iteration.
-
-        Args:
-            iterations: iterations (default: the config's).
-            keyframes: the keyframes to fit (default: the current window).
-            only: object ids whose Gaussians move; every other Gaussian stays fixed (default: all).
-            lr_scale: factors on the learning rates by parameter name (``opacity_logits``, ...).
-        """
-        t0 = time.perf_counter()
-        cfg = self.config.optim
-        iters = cfg.iterations if iterations is None else iterations
-        window = keyframes if keyframes is not None else self._window()
-        if iters <= 0 or not window or len(self.store) == 0:
-            return []
-        dev = self.store.device
-        targets = self._targets(window, dev)
-        full, sel = self.store, None
-        if cfg.cull_undrawn:
-            # Gaussians that no window keyframe draws get zero gradients, so a fresh Adam never moves them and
-            # they stay undrawn: fitting the drawn ones alone gives the same Gaussians (up to float32 rounding of
-            # vectorised kernels) for less work (the whole room's map against a few views: optimize was 76% of
-            # an env observe)
-            sel = self._drawn_in(window).any(dim=0)
-            if bool(sel.all()):
-                sel = None
-        work = full if sel is None else full.select(sel)
-        params = work.parameters()
-        f = lr_scale or {}
-        lrs = {"means": cfg.lr_means, "color_logits": cfg.lr_colors, "opacity_logits": cfg.lr_opacity,
-               "log_scales": cfg.lr_scales, "quats": cfg.lr_quats}
-        opt = torch.optim.Adam([{"params": [params[k]], "lr": lr * f.get(k, 1.0)} for k, lr in lrs.items()])
-        frozen = None
-        if only is not None:
-            frozen = ~torch.isin(work.obj_ids, torch.as_tensor(list(only), dtype=work.obj_ids.dtype, device=dev))
-        losses = []
-        for it in range(iters):
-            kf, ids, rgb, depth, onehot, vm = targets[it % len(targets)]
-            r = render_gaussians(work, kf.K, self.config.width, self.config.height, viewmat=vm,
-                                 object_ids=ids, backend=self.config.backend)
-            loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb)
-            loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
-            if ids:
-                loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if frozen is not None:  # zero gradients keep Adam's step at exactly zero for a fresh optimiser
-                for k in lrs:
-                    if params[k].grad is not None:
-                        params[k].grad[frozen] = 0.0
-            opt.step()
-            losses.append(float(loss.detach()))
-            self.backend_used = r.backend
-        work.freeze()
-        if sel is not None:
-            full.write_subset(sel, work)
-        self.timings["optimize"] += time.perf_counter() - t0
-        return losses
-
-    def _drawn_in(self, window: list[Keyframe]) -> torch.Tensor:
-        """``[len(window), N]`` bool: the Gaussians the rasterizer draws in each window keyframe."""
-        s, dev = self.store, self.store.device
-        vms = torch.stack([viewmat_from_pose(kf.T_wc, dev) for kf in window])
-        Ks = torch.stack([torch.as_tensor(np.asarray(kf.K), dtype=torch.float32, device=dev) for kf in window])
-        return drawn(s.means, s.quats, s.scales, s.opacities, vms, Ks, self.config.width, self.config.height,
-                     backend=self.config.backend)
-
-    def _targets(self, window: list[Keyframe], dev) -> list[tuple]:
-        """Per window keyframe: (keyframe, object ids, rgb, depth, object one-hots, viewmat) to fit."""
-        cfg = self.config.optim
-        targets = []
-        for kf in window:
-            ids = [int(i) for i in np.unique(kf.labels) if i != 0 and int(i) in self.objects_by_id]
-            absent: list[int] = []
-            if cfg.absent_objects and self.stage > 0:
-                # negative evidence on a revisit: an earlier-stage object the map renders in this view but the
-                # keyframe did not detect is supervised towards its category's detected pixels (none, when it
-                # moved away; its duplicate's mask, when the detection went to another fragment of it)
-                seen = set(ids)
-                absent = [o for o in self.visible_objects(kf.K, kf.T_wc, self.config.width, self.config.height,
-                                                          min_fraction=cfg.absent_min_in_frustum)
-                          if o not in seen and self.objects_by_id[o].stage_created < self.stage]
-            cap = self.config.optim.max_objects_per_render
-            ids, absent = ids[:cap], absent[: max(0, cap - len(ids))]
-            rgb = torch.as_tensor(kf.rgb, dtype=torch.float32, device=dev) / 255.0
-            depth = torch.as_tensor(kf.depth, dtype=torch.float32, device=dev)
-            lab = torch.as_tensor(kf.labels, device=dev)
-            onehot = (lab[..., None] == torch.tensor(ids, device=dev, dtype=lab.dtype)).to(torch.float32) \
-                if ids else torch.zeros(*lab.shape, 0, device=dev)
-            if absent:
-                same = [[i for i in ids if self.objects_by_id[i].label == self.objects_by_id[o].label] or [-1]
-                        for o in absent]
-                onehot = torch.cat([onehot] + [torch.isin(lab, torch.tensor(s_, device=dev, dtype=lab.dtype))
-                                               .to(torch.float32)[..., None] for s_ in same], dim=-1)
-                ids = ids + absent
-            targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev)))
-        return targets
+        """Optimise the Gaussians on the current window; returns the loss per iteration
+        (:func:`dsg_env.mapping.optimization.optimize`, which documents the arguments)."""
+        return optimization.optimize(self, iterations, keyframes, only, lr_scale)
 
     def prune(self) -> int:
         """Remove transparent or huge Gaussians; objects left without Gaussians are dropped."""

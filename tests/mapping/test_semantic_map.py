@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from dsg_env.geometry import Frame
-from dsg_env.mapping import MapConfig, SemanticGaussianMap
+from dsg_env.mapping import MapConfig, SemanticGaussianMap, optimization
 from dsg_env.mapping.io import export_ply, load_map, read_ply, save_map
 
 from .conftest import H, W, detections, feature, poses
@@ -119,20 +119,21 @@ def test_pose_jump_guard_spares_teleported_frames(box_scene):
         assert (reps[1].skipped is not None and "pose rejected" in reps[1].skipped) == skipped
 
 
-def test_fitting_only_drawn_gaussians_changes_nothing(box_scene):
+def test_fitting_only_drawn_gaussians_changes_nothing(box_scene, monkeypatch):
     """optimize() fits only the Gaussians a window keyframe draws: the map is the one fitting all gives."""
     from dsg_env.geometry import yaw_pitch_pose
 
     frames = [box_scene.render(yaw_pitch_pose([0.0, -0.3 + 0.15 * i, 1.0], yaw_deg=-45 + 18 * i, pitch_deg=25), i)
               for i in range(6)]
     maps, undrawn = [], []
+    real = optimization.drawn_in
     for cull in (False, True):
         cfg = _cfg()
         cfg.optim.cull_undrawn = cull
         m = SemanticGaussianMap(cfg)
         if cull:
-            real = m._drawn_in
-            m._drawn_in = lambda w, real=real: undrawn.append(int((~(d := real(w)).any(0)).sum())) or d
+            monkeypatch.setattr(optimization, "drawn_in",
+                                lambda m_, w: undrawn.append(int((~(d := real(m_, w)).any(0)).sum())) or d)
         for i, f in enumerate(frames):
             if i == 4:
                 m.begin_stage()  # a revisit: absent-object supervision and the stage's window
@@ -409,5 +410,5 @@ def test_window_of_a_revisit(box_scene, current_only):
         f = box_scene.render(T, 10 + i)
         m.update(f, detections(f))
         for _ in range(8):  # the earlier picks are random: draw a few windows
-            stages |= {k.stage for k in m._window()}
+            stages |= {k.stage for k in optimization.window(m)}
     assert stages == ({1} if current_only else {0, 1})
