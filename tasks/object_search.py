@@ -46,6 +46,9 @@ and the same for ``DSG/MovedObjectSearch``. The graph source is a ``make`` keywo
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
+
 import numpy as np
 
 from dsg_env.envs.dynamic_scene import DynamicSceneEnv, EnvConfig
@@ -62,6 +65,11 @@ def spl(success: bool, shortest: float, taken: float) -> float:
     if shortest <= 0:
         return 1.0
     return float(shortest / max(shortest, taken))
+
+
+#: Goal-node sets kept per env (rendering the candidate views is ~0.1 s of a reset; a training run resets the
+#: same layouts again and again).
+GOAL_CACHE_SIZE = 64
 
 
 class ObjectSearchEnv(DynamicSceneEnv):
@@ -118,6 +126,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         if failed_action_penalty < 0:
             raise ValueError(f"failed_action_penalty must be >= 0, got {failed_action_penalty}")
         self.failed_action_penalty = float(failed_action_penalty)
+        self._goal_cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
 
     # -- goal --------------------------------------------------------------------------------
     def _candidate_categories(self) -> list[str]:
@@ -137,6 +146,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
         basins or behind furniture are not seen from everywhere).
         """
         sim = self.sim
+        key = self._goal_key(category)
+        if key in self._goal_cache:  # the same room in the same state (a reset of a layout seen before)
+            self._goal_cache.move_to_end(key)
+            return self._goal_cache[key].copy()
         z = sim.config.agent_height + sim.config.camera_height
         vis = sim.config.visibility_distance
         ok = set()
@@ -158,7 +171,21 @@ class ObjectSearchEnv(DynamicSceneEnv):
                 f = sim.render_pose(yaw_pitch_pose([xy[0], xy[1], z], yaw, pitch), want_rgb=False)
                 if np.any(f.instance == o.instance_id):
                     ok.add(int(k))
-        return np.array(sorted(ok), dtype=np.int64)
+        out = np.array(sorted(ok), dtype=np.int64)
+        self._goal_cache[key] = out
+        while len(self._goal_cache) > GOAL_CACHE_SIZE:
+            self._goal_cache.popitem(last=False)
+        return out.copy()
+
+    def _goal_key(self, category: str) -> bytes:
+        """Everything the goal nodes depend on: the room, every object's box (occluders too), the grid, the rule."""
+        h = hashlib.blake2b(digest_size=16)
+        h.update(repr((self.scene_name, category, self.success_distance, repr(self.sim.config))).encode())
+        h.update(np.ascontiguousarray(self.nav.xy, dtype=np.float64).tobytes())
+        for o in sorted(self.sim.objects(), key=lambda o: o.object_id):
+            h.update(f"{o.object_id}\0{o.instance_id}\0".encode())
+            h.update(np.concatenate([o.aabb.min, o.aabb.max]).astype(np.float64).tobytes())
+        return h.digest()
 
     def _task_reset(self) -> None:
         # draw categories in a random order until one can be seen from a success position

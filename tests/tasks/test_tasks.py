@@ -314,3 +314,23 @@ def test_node_feature_names_and_goal_column_in_the_env():
         gym.make("DSG/ObjectSearch-Kitchen-v0", node_frame="polar", **CHEAP)
     env.close()
     world.close()
+
+
+def test_goal_nodes_of_a_room_seen_before_come_from_the_cache_and_equal_a_fresh_search(monkeypatch):
+    import tasks.object_search as object_search
+
+    env = gym.make("DSG/MovedObjectSearch-Kitchen-v0", **CHEAP).unwrapped
+    env.reset(seed=4)
+    first = (env.goal_category, env.goal_nodes.copy())
+    renders = []
+    real = type(env.sim).render_pose
+    monkeypatch.setattr(type(env.sim), "render_pose", lambda s, *a, **k: renders.append(1) or real(s, *a, **k))
+    env.reset(seed=4)
+    assert (env.goal_category, env.goal_nodes.tolist()) == (first[0], first[1].tolist())
+    hit = len(renders)
+    env._goal_cache.clear()  # the same search without the cache
+    env.reset(seed=4)
+    assert env.goal_nodes.tolist() == first[1].tolist() and len(renders) > hit
+    monkeypatch.setattr(object_search, "GOAL_CACHE_SIZE", 1)
+    env.reset(seed=5)
+    assert len(env._goal_cache) == 1  # bounded

@@ -93,8 +93,12 @@ class SceneObject:
         return self._cache["v"]
 
     def aabb(self) -> AABB:
-        v = self.world_vertices()
-        return AABB(v.min(axis=0), v.max(axis=0))
+        """The world box of the mesh, kept until the next ``set_pose`` (scene generation asks for every other
+        object's box per placement try: recomputing them was 0.2 s of a 1.5 s env reset)."""
+        if "aabb" not in self._cache:
+            v = self.world_vertices()
+            self._cache["aabb"] = AABB(v.min(axis=0), v.max(axis=0))
+        return self._cache["aabb"]
 
     def center(self) -> np.ndarray:
         """World position of the centre of the local bounding box (the reported ``position``)."""
