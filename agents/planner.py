@@ -29,6 +29,7 @@ import numpy as np
 
 from dsg_env.envs.dynamic_scene import ACTIONS
 from dsg_env.geometry import intrinsics_from_fov, project, yaw_pitch_pose
+from dsg_env.graph.state import NodeState
 
 __all__ = ["GraphPlannerAgent"]
 
@@ -146,7 +147,7 @@ class GraphPlannerAgent:
     def _candidates(self, graph, label: str):
         out = []
         for n in graph.nodes(label=label):
-            if n.state == "missing" or n.box is None or n.id in self.rejected_ids:
+            if n.state == NodeState.MISSING or n.box is None or n.id in self.rejected_ids:
                 continue
             c = n.box.center
             if any(np.linalg.norm(c - p) < 0.3 for p in self.rejected_pos):
@@ -192,7 +193,7 @@ class GraphPlannerAgent:
                 continue
             if n.id == self.target:
                 dist -= 1e-6  # keep the current target on ties
-            d = (self.prefer_appeared and n.state != "appeared", dist)
+            d = (self.prefer_appeared and n.state != NodeState.APPEARED, dist)
             if d < best_d:
                 best, best_goals, best_d = n, goals, d
         if best is None:

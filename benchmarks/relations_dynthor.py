@@ -48,6 +48,7 @@ from dsg_env.bench.runner import BenchConfig, edge_triples, json_safe  # noqa: E
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence  # noqa: E402
 from dsg_env.eval.edges import evaluate_edges  # noqa: E402
 from dsg_env.eval.nodes import PredObject, evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph  # noqa: E402
+from dsg_env.graph.state import NodeState  # noqa: E402
 from dsg_env.pipeline import DSG, METHODS  # noqa: E402
 from dsg_env.relations.candidates import CandidateConfig  # noqa: E402
 from dsg_env.relations.describe import RuleDescriber  # noqa: E402
@@ -79,7 +80,7 @@ def stage_simulator(seq: DynThorSequence, stage: int, width: int, height: int):
         sc.version += 1
     boxes = {o.object_id: o.aabb for o in sim.objects()}
     for g in seq.objects(stage):
-        if g.state == "missing":
+        if g.state == NodeState.MISSING:
             continue
         b = boxes.get(g.id)
         if b is None:
@@ -119,7 +120,7 @@ def _row(seq, stage, source, n_objects, report, em, n_matched, t_objects, extra=
 def run_gt(seq: DynThorSequence, stage: int, frames, gt, rcfg: RelationConfig, eval_cfg, width, height) -> dict:
     t0 = time.perf_counter()
     sim = stage_simulator(seq, stage, width, height)
-    keep = {n.id for n in gt.nodes() if n.state != "missing"}
+    keep = {n.id for n in gt.nodes() if n.state != NodeState.MISSING}
     objs = objects_from_simulator(_FilteredSim(sim, keep), frames, seed=0)
     t_obj = time.perf_counter() - t0
     rels, rep = reason_relations(objs, GeometricReasoner(), RuleDescriber(), rcfg)

@@ -37,6 +37,7 @@ from dsg_env.change.dual_view import ChangeReport, dual_view_update
 from dsg_env.change.dynamicgsg import DynamicGSGConfig, dynamicgsg_update
 from dsg_env.geometry import Frame
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 from dsg_env.mapping import MapConfig, SemanticGaussianMap
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.perception import DETECTOR_PRESETS, OracleConfig, OracleNoiseConfig, make_detector
@@ -161,7 +162,7 @@ class DSG:
             t = time.perf_counter()  # DynamicGSG judges the incoming frame on the map before integrating it
             checks = dynamicgsg_update(self.map, frame, self.config.dynamicgsg, remove=self.spec.remove)
             rep.change = ChangeReport(keyframe=frame.index, checks=checks,
-                                      missing=[o for o, c in checks.items() if c.state == "missing"])
+                                      missing=[o for o, c in checks.items() if c.state == NodeState.MISSING])
             rep.seconds["change"] = time.perf_counter() - t
         ir = self.map.integrate(frame, dets)
         rep.seconds["integrate"] = ir.seconds

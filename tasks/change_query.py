@@ -58,6 +58,7 @@ from gymnasium import spaces
 
 from dsg_env.envs.dynamic_scene import ACTIONS, DynamicSceneEnv, EnvConfig
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 
 __all__ = ["ChangeQueryEnv", "answer_scores", "graph_answer"]
 
@@ -66,7 +67,7 @@ def graph_answer(graph: SceneGraph, candidates: list[dict], match_radius: float 
     """Candidate ids the graph no longer shows at their walkthrough position (see the module docstring)."""
     live: dict[str, list[np.ndarray]] = {}
     for n in graph.nodes():
-        if n.state == "missing":
+        if n.state == NodeState.MISSING:
             continue
         c = n.box.center if n.box is not None else n.centroid
         if c is not None:

@@ -20,6 +20,7 @@ import numpy as np
 from dsg_env.data.dynthor import DynThorSequence
 from dsg_env.geometry import aabb_from_points
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.semantic_map import resize_frame, resize_mask
 from dsg_env.mapping.support import Support, detection_points
@@ -71,5 +72,5 @@ def oracle_map(seq: DynThorSequence, perception: str = "oracle", stride: int = 1
             sup.add(c)
         p = sup.node_points(mc.support_min_votes, mc.support_vote_after, len(chunks))
         points[oid] = p
-        g.add_node(oid, votes[oid].most_common(1)[0][0], state="stable", box=aabb_from_points(p))
+        g.add_node(oid, votes[oid].most_common(1)[0][0], state=NodeState.STABLE, box=aabb_from_points(p))
     return g, points, n

@@ -44,6 +44,7 @@ from dsg_env.eval.attribution import attribute_nodes
 from dsg_env.eval.config import EvalConfig
 from dsg_env.eval.edges import evaluate_edges
 from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
+from dsg_env.graph.state import NodeState
 from dsg_env.pipeline import DSG, METHODS, DSGConfig, config_detector
 
 #: The paper's five rows, then the ``oracle-map`` ceiling (an upper bound printed beside them).
@@ -282,7 +283,7 @@ def relocation_audit(dsg: DSG, seq: DynThorSequence) -> dict | None:
             continue
         kept_any.add(g)
         if o.stage_created == 0:
-            old.setdefault(g, []).append(o.state == "missing")
+            old.setdefault(g, []).append(o.state == NodeState.MISSING)
     for r in dsg.map.removed:
         g = owner(r.get("source_ids"))
         if g is not None and r.get("stage_created", 0) == 0:

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from dsg_env.change.config import CurrentViewConfig
-from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.mapping.render import MapRender
 from dsg_env.splat.ssim import ssim
 
@@ -19,17 +19,17 @@ class ViewCheck:
 
     obj_id: int
     score: float | None
-    state: str | None
+    state: NodeState | str | None  # a NodeState (stable / missing), UNCERTAIN, or None
     reason: str
     mask_pixels: int = 0
 
 
-def classify(lam: float, cfg: CurrentViewConfig) -> str:
+def classify(lam: float, cfg: CurrentViewConfig) -> NodeState | str:
     """Eq. 6: Stable if lambda >= tau_high, Missing if lambda <= tau_low, else Uncertain."""
     if lam >= cfg.tau_high:
-        return STABLE
+        return NodeState.STABLE
     if lam <= cfg.tau_low:
-        return MISSING
+        return NodeState.MISSING
     return UNCERTAIN
 
 
@@ -82,7 +82,7 @@ def current_view_check(
                 out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n)
             continue
         if cfg.trust_matched and oid in matched:
-            out[oid] = ViewCheck(oid, None, STABLE, "associated with a detection in this frame", n)
+            out[oid] = ViewCheck(oid, None, NodeState.STABLE, "associated with a detection in this frame", n)
             continue
         valid = m & (depth > 0)
         if valid.any():

@@ -9,7 +9,7 @@ import numpy as np
 
 from dsg_env.change.config import ChangeConfig
 from dsg_env.change.current_view import ViewCheck, current_view_check, masked_rgb_ssim
-from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.change.viewpoint_search import ViewpointResult, render_mask_of, search_viewpoint
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.mapping.semantic_map import SemanticGaussianMap
@@ -93,7 +93,7 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     t0 = time.perf_counter()
     rep.checks = current_view_stage(m, kfi, matched, cfg, skip, historical if use_optimal_view else None)
     rep.seconds["current_view"] = time.perf_counter() - t0
-    missing = [o for o, c in rep.checks.items() if c.state == MISSING]
+    missing = [o for o, c in rep.checks.items() if c.state == NodeState.MISSING]
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
     if uncertain and use_optimal_view and historical is not None:
         t1 = time.perf_counter()
@@ -104,16 +104,17 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
                 missing.append(o)
     for o in missing:
         if o in m.objects_by_id:
-            m.objects_by_id[o].state = MISSING
+            why = "missing (dual-view)" if o in rep.optimal else "missing (current view)"
+            m.set_state(o, NodeState.MISSING, why)
             if remove:
-                m.remove_object(o, reason="missing (dual-view)" if o in rep.optimal else "missing (current view)")
+                m.remove_object(o, reason=why)
     rep.missing = missing
     for o, c in rep.checks.items():
         ob = m.objects_by_id.get(o)
-        if ob is None or ob.state == "appeared" or o in missing or c.state not in (STABLE, UNCERTAIN):
+        if ob is None or ob.state == NodeState.APPEARED or o in missing or c.state not in (NodeState.STABLE, UNCERTAIN):
             continue
         # an object found Missing earlier (kept by the no-remove ablation) is Stable again only on positive
         # evidence: a detection associated with it, or a current-view score above tau_high
-        if ob.state != MISSING or c.state == STABLE:
-            ob.state = STABLE
+        if ob.state != NodeState.MISSING or c.state == NodeState.STABLE:
+            m.set_state(o, NodeState.STABLE, f"stable (current view: {c.reason})")
     return rep

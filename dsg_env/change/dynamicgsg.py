@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from dsg_env.change.current_view import ViewCheck, masked_rgb_ssim
-from dsg_env.change.states import MISSING, STABLE
+from dsg_env.change.states import NodeState
 from dsg_env.geometry import Frame
 from dsg_env.mapping.gaussians import BACKGROUND_ID
 from dsg_env.mapping.render import render_gaussians
@@ -62,10 +62,10 @@ def dynamicgsg_update(m: SemanticGaussianMap, frame: Frame, cfg: DynamicGSGConfi
             out[o] = ViewCheck(o, None, None, f"visible/full mask area {ratio:.2f}", n)
             continue
         lam = masked_rgb_ssim(r.rgb, obs, masks[k])
-        out[o] = ViewCheck(o, lam, MISSING if lam < cfg.ssim_threshold else STABLE, "dynamicgsg", n)
+        out[o] = ViewCheck(o, lam, NodeState.MISSING if lam < cfg.ssim_threshold else NodeState.STABLE, "dynamicgsg", n)
     for o, c in out.items():
-        if c.state == MISSING and o in m.objects_by_id:
-            m.objects_by_id[o].state = MISSING
+        if c.state == NodeState.MISSING and o in m.objects_by_id:
+            m.set_state(o, NodeState.MISSING, "missing (dynamicgsg)")
             if remove:
                 pts = m.object_points(o, 0.0)
                 extra = None

@@ -101,7 +101,9 @@ from dsg_env.data.trajectory import KeyPose, TrajectoryConfig, TrajectoryPlanner
 from dsg_env.geometry import AABB, Frame, check_rigid, project, world_to_unity
 from dsg_env.graph import vocab
 from dsg_env.graph.relation_rules import RelationRules
-from dsg_env.graph.scene_graph import APPEARED, MISSING, NODE_STATES, STABLE, SceneGraph
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NODE_STATES, NodeState
+from dsg_env.sim.scenes import FLOORPLANS_PER_KIND, ROOM_KINDS, floorplan_name
 
 __all__ = [
     "FORMAT",
@@ -129,8 +131,7 @@ __all__ = [
 FORMAT = "dsg-env/dynthor"
 FORMAT_VERSION = 1
 STAGES: tuple[str, str] = ("stage1", "stage2")
-KINDS: tuple[str, ...] = ("kitchen", "living_room", "bedroom", "bathroom")
-_KIND_BASE = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
+KINDS: tuple[str, ...] = ROOM_KINDS
 SPLITS = {"test": (0, 20), "train": (20, 120)}
 OLD_SUFFIX = "#old"
 _RUNTIME_FIELDS = ("threads", "fsync")  # settings that do not change the files (left out of the manifest)
@@ -287,9 +288,8 @@ def scene_for_seed(seed: int) -> tuple[str, str, int | None]:
     if seed < 0:
         raise ValueError(f"sequence seeds must be >= 0, got {seed}")
     kind = KINDS[seed % 4]
-    n = _KIND_BASE[kind] + 1 + (seed // 4) % 30
     layout = None if seed < 120 else seed // 120
-    return f"FloorPlan{n}", kind, layout
+    return floorplan_name(kind, 1 + (seed // 4) % FLOORPLANS_PER_KIND), kind, layout
 
 
 def sequence_name(seed: int) -> str:
@@ -609,20 +609,20 @@ def _annotations(cfg, name, scene, kind, layout, seed, sc, objs1, objs2, rels, v
     for _oid, o in sorted(objs1.items()):
         if o.structural:
             continue
-        st1.append(_obj_record(o, STABLE, int((v1.pixels[:, o.instance_id] >= thr).sum())))
+        st1.append(_obj_record(o, NodeState.STABLE, int((v1.pixels[:, o.instance_id] >= thr).sum())))
     for oid, o in sorted(objs2.items()):
         if o.structural:
             continue
         n2 = int((v2.pixels[:, o.instance_id] >= thr).sum())
         if oid in moved:
-            rec = _obj_record(o, APPEARED, n2)
+            rec = _obj_record(o, NodeState.APPEARED, n2)
             rec["twin"] = oid + OLD_SUFFIX
-            old = _obj_record(objs1[oid], MISSING, vis[oid]["stage2_old_place"])
+            old = _obj_record(objs1[oid], NodeState.MISSING, vis[oid]["stage2_old_place"])
             old["id"] = oid + OLD_SUFFIX
             old["twin"] = oid
             st2 += [rec, old]
         else:
-            st2.append(_obj_record(o, STABLE, n2))
+            st2.append(_obj_record(o, NodeState.STABLE, n2))
     st2.sort(key=lambda r: r["id"])
     return {
         "format": FORMAT, "format_version": FORMAT_VERSION, "sequence": name, "scene": scene, "kind": kind,
@@ -1213,8 +1213,8 @@ def dataset_stats(root: str | os.PathLike, verify: bool = False) -> dict:
         rows.append({
             "name": seq.name, "kind": seq.kind, "keyframes": seq.num_keyframes(0) * len(seq.stages),
             "objects": len(objs1), "observed": sum(o.n_views > 0 for o in objs1),
-            "stable": sum(o.state == STABLE for o in objs2), "appeared": sum(o.state == APPEARED for o in objs2),
-            "missing": sum(o.state == MISSING for o in objs2), "relations": rel_counts,
+            "stable": sum(o.state == NodeState.STABLE for o in objs2), "appeared": sum(o.state == NodeState.APPEARED for o in objs2),
+            "missing": sum(o.state == NodeState.MISSING for o in objs2), "relations": rel_counts,
             "min_reloc_views": min((min(v.values()) for v in relv), default=0),
             "bytes": _du(seq.root),
         })

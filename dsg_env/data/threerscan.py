@@ -70,7 +70,8 @@ import numpy as np
 from dsg_env.data.io import DataError, as_rgb, decode_image, depth_from_array, read_json
 from dsg_env.geometry import AABB, Frame, aabb_from_points, check_rigid
 from dsg_env.graph import vocab
-from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE, SceneGraph
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 
 __all__ = [
     "RELATION_MAP",
@@ -555,7 +556,7 @@ class ThreeRScanPair:
             if not self._keep(ob.label):
                 continue
             nid = self.node_id(ob.label, iid)
-            g.add_node(nid, ob.label, state=STABLE, box=ob.box,
+            g.add_node(nid, ob.label, state=NodeState.STABLE, box=ob.box,
                        attrs={"instance_id": iid, "global_id": ob.global_id, "attributes": ob.attributes})
             id_of[iid] = nid
         g.meta["unmapped_relations"] = {"reference": self._add_edges(g, self.reference, id_of)}
@@ -579,7 +580,7 @@ class ThreeRScanPair:
         for iid, ob in sorted(ref_objs.items()):
             nid = self.node_id(ob.label, iid)
             if iid in ch.removed:
-                g.update_node(nid, state=MISSING, attrs={"change": "removed"})
+                g.update_node(nid, state=NodeState.MISSING, attrs={"change": "removed"})
             elif iid in ch.rigid:
                 s_iid, T_ref_to_rescan, sym = ch.rigid[iid]
                 if s_iid in res_objs:
@@ -589,8 +590,8 @@ class ThreeRScanPair:
                     box = aabb_from_points(corners)
                 label = res_objs[s_iid].label if s_iid in res_objs else ob.label
                 twin = self.node_id(label, s_iid, rescan_only=True)
-                g.update_node(nid, state=MISSING, attrs={"change": "rigid", "twin": twin})
-                g.add_node(twin, label, state=APPEARED, box=box,
+                g.update_node(nid, state=NodeState.MISSING, attrs={"change": "rigid", "twin": twin})
+                g.add_node(twin, label, state=NodeState.APPEARED, box=box,
                            attrs={"instance_id": s_iid, "change": "rigid", "twin": nid, "symmetry": sym,
                                   "global_id": ob.global_id})
                 id_of[s_iid] = twin
@@ -605,7 +606,7 @@ class ThreeRScanPair:
             if iid in id_of or iid in rigid_targets or iid in ref_objs:
                 continue
             nid = self.node_id(ob.label, iid, rescan_only=True)
-            g.add_node(nid, ob.label, state=APPEARED, box=ob.box,
+            g.add_node(nid, ob.label, state=NodeState.APPEARED, box=ob.box,
                        attrs={"instance_id": iid, "change": "new", "global_id": ob.global_id,
                               "attributes": ob.attributes})
             id_of[iid] = nid

@@ -71,9 +71,11 @@ from dsg_env.envs.noisy_graph import NoiseModel, episode_rng
 from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import FRAMES, EncoderConfig, GraphEncoder, NodeTable
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 from dsg_env.sim.base import scene_kind
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.builtin.simulator import BuiltinConfig, BuiltinSimulator
+from dsg_env.sim.scenes import FLOORPLANS_PER_KIND, ROOM_KINDS, floorplan_name
 
 __all__ = ["ACTIONS", "CATEGORIES", "DynamicSceneEnv", "EnvConfig"]
 
@@ -81,7 +83,6 @@ ACTIONS: tuple[str, ...] = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", 
 STOP = ACTIONS.index("Stop")
 #: Every object category of the built-in catalogue (sorted): the goal index and the node one-hot.
 CATEGORIES: tuple[str, ...] = tuple(sorted(cat.CATALOGUE))
-_KIND_BASE = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
 
 
 @dataclass
@@ -144,7 +145,7 @@ class EnvConfig:
 
     def validate(self) -> EnvConfig:
         s = str(self.scene)
-        if s not in _KIND_BASE and s != "any":
+        if s not in ROOM_KINDS and s != "any":
             scene_kind(s)  # raises naming the bad scene
         if int(self.graph_every) < 1:
             raise ValueError(f"graph_every must be >= 1, got {self.graph_every}")
@@ -238,9 +239,9 @@ class DynamicSceneEnv(gym.Env):
     def _choose_scene(self) -> str:
         s = str(self.config.scene)
         if s == "any":
-            s = self._rand_elem(tuple(_KIND_BASE))
-        if s in _KIND_BASE:
-            return f"FloorPlan{_KIND_BASE[s] + self._rand_int(1, 31)}"
+            s = self._rand_elem(ROOM_KINDS)
+        if s in ROOM_KINDS:
+            return floorplan_name(s, self._rand_int(1, FLOORPLANS_PER_KIND + 1))
         return s
 
     def walkthrough_poses(self) -> list[np.ndarray]:
@@ -325,8 +326,8 @@ class DynamicSceneEnv(gym.Env):
         layouts are canonical (the first ``n``), else those of ``reset(seed=0..n-1)`` (n required)."""
         s = str(self.config.scene)
         if not self.config.random_layout:
-            kinds = tuple(_KIND_BASE) if s == "any" else (s,) if s in _KIND_BASE else ()
-            out = [(f"FloorPlan{_KIND_BASE[k] + i}", None) for k in kinds for i in range(1, 31)] if kinds \
+            kinds = ROOM_KINDS if s == "any" else (s,) if s in ROOM_KINDS else ()
+            out = [(floorplan_name(k, i), None) for k in kinds for i in range(1, FLOORPLANS_PER_KIND + 1)] if kinds \
                 else [(s, None)]
             return out[:n] if n is not None else out
         if n is None:
@@ -468,9 +469,9 @@ class DynamicSceneEnv(gym.Env):
         from dsg_env.eval.nodes import GTObject
 
         moved = set(self.moved_ids)
-        out = [GTObject(o.object_id, o.object_type, o.aabb, "appeared" if o.object_id in moved else "stable")
+        out = [GTObject(o.object_id, o.object_type, o.aabb, NodeState.APPEARED if o.object_id in moved else NodeState.STABLE)
                for o in self.sim.objects() if not o.structural]
-        out += [GTObject(f"{o.object_id}#old", o.object_type, o.aabb, "missing")
+        out += [GTObject(f"{o.object_id}#old", o.object_type, o.aabb, NodeState.MISSING)
                 for o in self.prior_objects if o.object_id in moved]
         return out
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from dsg_env.geometry import Frame
 from dsg_env.graph.relation_rules import support_predicate
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 
 __all__ = ["DSG_SOURCES", "GRAPH_SOURCES", "GraphSource", "ground_truth_graph", "make_graph_source"]
 
@@ -42,7 +43,7 @@ def ground_truth_graph(sim, moved_ids=(), name: str = "oracle") -> SceneGraph:
     g = SceneGraph(name=name, meta={"source": name})
     objs = [o for o in sim.objects() if not o.structural]
     for o in objs:
-        g.add_node(o.object_id, o.object_type, state="appeared" if o.object_id in moved else "stable",
+        g.add_node(o.object_id, o.object_type, state=NodeState.APPEARED if o.object_id in moved else NodeState.STABLE,
                    box=o.aabb, n_obs=1)
     for o in objs:
         for p in o.parent_receptacles:

@@ -49,6 +49,7 @@ import numpy as np
 from dsg_env.envs.graph_sources import GraphSource, ground_truth_graph
 from dsg_env.geometry import AABB, Frame, project
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 
 __all__ = ["NoiseModel", "NoisyOracleSource", "episode_rng", "place_seen"]
 
@@ -516,14 +517,14 @@ class NoisyOracleSource(GraphSource):
             if moved and nm.track_changes and n.id not in self._seen_new:
                 continue  # the agent has not seen it at its new place yet
             u, z = self._draws(n.id)
-            if self._node(g, _Inst(n.id, n.label, n.box, u, z), "appeared" if moved else "stable",
+            if self._node(g, _Inst(n.id, n.label, n.box, u, z), NodeState.APPEARED if moved else NodeState.STABLE,
                           "moved" if moved else "object"):
                 shown.add(n.id)
         for m in sorted(self._moved):
             u, z = self._draws(m + "#old")
             ghost = bool(u[8] < nm.ghost_rate)
             if ghost or (nm.track_changes and m not in self._seen_old):
-                self._node(g, _Inst(f"{m}#old", self._prior[m][0], self._moved[m], u, z), "stable",
+                self._node(g, _Inst(f"{m}#old", self._prior[m][0], self._moved[m], u, z), NodeState.STABLE,
                            "ghost" if ghost else "old")
         self._spurious(g, gt)
         for s, p, o in gt.edges():
@@ -546,7 +547,7 @@ class NoisyOracleSource(GraphSource):
             label = self._labels[min(len(self._labels) - 1, int(u[1] * len(self._labels)))]
             c = tmpl.box.center.copy()
             c[:2] = lo[:2] + u[2:4] * (hi[:2] - lo[:2])
-            g.add_node(f"spurious#{i}", label, state="stable", box=AABB.from_center_size(c, tmpl.box.size), n_obs=1,
+            g.add_node(f"spurious#{i}", label, state=NodeState.STABLE, box=AABB.from_center_size(c, tmpl.box.size), n_obs=1,
                        attrs={"noise": "spurious"})
 
 

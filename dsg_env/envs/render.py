@@ -12,9 +12,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from dsg_env.graph.state import NodeState
+
 __all__ = ["STATE_COLORS", "render_panel", "top_down_map"]
 
-STATE_COLORS = {"stable": (60, 170, 75), "appeared": (245, 150, 40), "missing": (220, 50, 50)}
+STATE_COLORS = {NodeState.STABLE: (60, 170, 75), NodeState.APPEARED: (245, 150, 40), NodeState.MISSING: (220, 50, 50)}
 _SIZE = 256
 
 

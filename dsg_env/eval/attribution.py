@@ -47,6 +47,7 @@ from dsg_env.eval.nodes import (
     default_label_similarity,
     predicted_boxes,
 )
+from dsg_env.graph.state import NodeState
 
 __all__ = ["FP_CAUSES", "LOST_CAUSES", "NodeAttribution", "aggregate_attributions", "attribute_nodes"]
 
@@ -94,7 +95,7 @@ def attribute_nodes(
         boxes = [metrics.boxes[o.id] for o in kept]
     else:
         kept, boxes, _ = predicted_boxes(preds, cfg)
-    final = [g for g in gts if g.state != "missing"]
+    final = [g for g in gts if g.state != NodeState.MISSING]
     out = NodeAttribution()
     tp_pred = {m.pred_id for m in metrics.matches}
     tp_gt = {m.gt_id for m in metrics.matches}

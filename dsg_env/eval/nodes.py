@@ -43,6 +43,7 @@ from scipy.optimize import linear_sum_assignment
 
 from dsg_env.eval.config import EvalConfig
 from dsg_env.geometry import AABB, aabb_from_points, box_iou_matrix
+from dsg_env.graph.state import NODE_STATES, NodeState
 
 __all__ = [
     "GT_STATES",
@@ -64,7 +65,7 @@ __all__ = [
 ]
 
 LabelSim = Callable[[Sequence[str], Sequence[str]], np.ndarray]
-GT_STATES: tuple[str, ...] = ("stable", "appeared", "missing")
+GT_STATES: tuple[NodeState, ...] = NODE_STATES
 _EPS = 1e-9  # tolerance on the >= threshold tests, so an IoU of exactly 0.3 is not lost to rounding
 
 
@@ -106,7 +107,7 @@ class GTObject:
     id: Hashable
     label: str
     box: AABB
-    state: str = "stable"
+    state: NodeState = NodeState.STABLE
 
     def __post_init__(self):
         if self.state not in GT_STATES:
@@ -147,7 +148,7 @@ def pred_objects_from_graph(
     pts = points or {}
     out = []
     for n in graph.nodes():
-        if n.state == "missing" and not include_missing:
+        if n.state == NodeState.MISSING and not include_missing:
             continue
         if n.id not in pts and n.box is None:
             raise ValueError(f"predicted node {n.id!r} has neither points nor a box")
@@ -603,8 +604,8 @@ def evaluate_nodes(
     _check_unique([o.id for o in preds], "predicted")
     _check_unique([g.id for g in gts], "ground-truth")
     kept, boxes, dropped = predicted_boxes(preds, cfg)
-    final = [g for g in gts if g.state != "missing"]
-    missing = [g for g in gts if g.state == "missing"]
+    final = [g for g in gts if g.state != NodeState.MISSING]
+    missing = [g for g in gts if g.state == NodeState.MISSING]
 
     iou = _iou(boxes, [g.box for g in final])
     sim = _label_matrix(sim_fn, [o.label for o in kept], [g.label for g in final]) if kept and final \

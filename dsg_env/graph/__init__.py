@@ -13,6 +13,7 @@ from dsg_env.graph.scene_graph import (
     RemovedNode,
     SceneGraph,
 )
+from dsg_env.graph.state import NodeState
 
 __all__ = [
     "NODE_STATES",
@@ -22,6 +23,7 @@ __all__ = [
     "GraphDiff",
     "GraphEncoder",
     "GraphFormatError",
+    "NodeState",
     "ObjectNode",
     "RemovedNode",
     "SceneGraph",

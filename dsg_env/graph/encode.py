@@ -60,7 +60,8 @@ from gymnasium import spaces
 
 from dsg_env.geometry import check_rigid
 from dsg_env.graph import vocab
-from dsg_env.graph.scene_graph import NODE_STATES, SceneGraph
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NODE_STATES, NodeState
 
 __all__ = ["FRAMES", "EncoderConfig", "GraphEncoder", "NodeTable", "to_gym_graph"]
 
@@ -233,7 +234,7 @@ class GraphEncoder:
         if not isinstance(graph, SceneGraph):
             raise TypeError(f"encode needs a SceneGraph, got {type(graph).__name__}")
         nodes = graph.nx.nodes
-        ids = sorted(nid for nid, st in nodes(data="state") if self.config.include_missing or st != "missing")
+        ids = sorted(nid for nid, st in nodes(data="state") if self.config.include_missing or st != NodeState.MISSING)
         n = len(ids)
         cat = np.zeros((n, self.cat_dim), np.float32)
         pos, cen, size = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))

@@ -65,10 +65,12 @@ import numpy as np
 
 from dsg_env.geometry import AABB
 from dsg_env.graph import vocab
+from dsg_env.graph.state import NODE_STATES, NodeState
 from dsg_env.io import jsonable, write_text_atomic
 
 __all__ = [
     "NODE_STATES",
+    "NodeState",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
     "Edge",
@@ -81,8 +83,6 @@ __all__ = [
 
 SCHEMA_NAME = "dsg-env/scene-graph"
 SCHEMA_VERSION = 1
-STABLE, APPEARED, MISSING = "stable", "appeared", "missing"
-NODE_STATES: tuple[str, ...] = (STABLE, APPEARED, MISSING)
 _NODE_FIELDS = ("label", "state", "centroid", "box", "n_obs", "first_seen", "last_seen", "feature", "attrs")
 
 
@@ -111,7 +111,7 @@ class ObjectNode:
 
     id: str
     label: str
-    state: str = STABLE
+    state: NodeState = NodeState.STABLE
     centroid: np.ndarray | None = None
     box: AABB | None = None
     n_obs: int = 0
@@ -216,11 +216,8 @@ def _check_id(node_id: Any, what: str = "node id") -> str:
     return node_id
 
 
-def _check_state(state: Any) -> str:
-    s = str(state).strip().lower()
-    if s not in NODE_STATES:
-        raise ValueError(f"unknown node state {state!r}; expected one of {list(NODE_STATES)}")
-    return s
+def _check_state(state: Any) -> NodeState:
+    return NodeState.parse(state)
 
 
 def _vec3(v: Any, name: str) -> np.ndarray | None:
@@ -338,7 +335,7 @@ class SceneGraph:
         node_id: str,
         label: str,
         *,
-        state: str = STABLE,
+        state: NodeState = NodeState.STABLE,
         centroid=None,
         box=None,
         n_obs: int = 0,
@@ -671,7 +668,7 @@ class SceneGraph:
         h = nx.MultiDiGraph(name=self.name, stage=self._stage or "")
         for nid in sorted(self._g.nodes):
             d = self._g.nodes[nid]
-            flat: dict[str, Any] = {"label": d["label"], "state": d["state"], "n_obs": int(d["n_obs"])}
+            flat: dict[str, Any] = {"label": d["label"], "state": str(d["state"]), "n_obs": int(d["n_obs"])}
             for k in ("first_seen", "last_seen"):
                 if d[k] is not None:
                     flat[k] = int(d[k])
@@ -724,7 +721,7 @@ class SceneGraph:
         attrs = d.get("attrs") or {}
         if not isinstance(attrs, dict):
             raise ValueError(f"{tag}: attrs must be a dict, got {type(attrs).__name__}")
-        return {"label": label, "state": _check_state(d.get("state", STABLE)), "centroid": centroid,
+        return {"label": label, "state": _check_state(d.get("state", NodeState.STABLE)), "centroid": centroid,
                 "box": box, "n_obs": n_obs, "first_seen": first, "last_seen": last,
                 "feature": _feature(d.get("feature"), f"{tag}: feature"), "attrs": dict(attrs)}
 

@@ -156,6 +156,7 @@ def save_map(m: SemanticGaussianMap, folder: str | Path) -> Path:
             ],
             "removed": m.removed,
             "merged": m.merged,
+            "transitions": m.transitions,
             "stage_start": m._stage_start,
             "rng_state": m._rng.bit_generator.state,  # the window's keyframe draws go on where they were
             "backend_used": m.backend_used,
@@ -378,6 +379,7 @@ def load_map(folder: str | Path, device: str | None = None) -> SemanticGaussianM
     m._next_id = next_id
     m.removed = list(meta["removed"])
     m.merged = list(meta.get("merged", []))
+    m.transitions = list(meta.get("transitions", []))
     m._stage_start = _int_field(meta, "stage_start", mj) if "stage_start" in meta else 0
     if meta.get("rng_state") is not None:
         try:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dsg_env.graph.state import NodeState
 from dsg_env.mapping.support import Support
 
 
@@ -42,7 +43,7 @@ class MapObject:
     first_seen: int = 0
     last_seen: int = 0
     stage_created: int = 0
-    state: str = "stable"
+    state: NodeState = NodeState.STABLE
     best_view: BestView | None = None
     source_ids: Counter = field(default_factory=Counter)  # GT ids of oracle detections (debugging only)
     cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
@@ -74,5 +75,5 @@ class MapObject:
             obj_id=int(d["obj_id"]), feature=np.asarray(d["feature"], dtype=np.float32), n_obs=int(d["n_obs"]),
             label_votes=Counter(d.get("label_votes", {})), first_seen=int(d["first_seen"]),
             last_seen=int(d["last_seen"]), stage_created=int(d.get("stage_created", 0)),
-            state=d.get("state", "stable"), source_ids=Counter(d.get("source_ids", {})),
+            state=NodeState.parse(d.get("state", NodeState.STABLE)), source_ids=Counter(d.get("source_ids", {})),
         )

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from dsg_env.geometry import AABB, TELEPORTED, Frame, aabb_from_points, backproject, project
+from dsg_env.graph.state import NodeState
 from dsg_env.mapping.association import AssociationResult, associate, point_overlap_matrix
 from dsg_env.mapping.config import MapConfig
 from dsg_env.mapping.gaussians import BACKGROUND_ID, GaussianStore
@@ -123,9 +124,10 @@ class SemanticGaussianMap:
         self._stage_start = 0  # first keyframe of the current stage
         self.removed: list[dict] = []  # history of removed objects (change detection records why)
         self.merged: list[dict] = []  # duplicate fragments folded into another object (mapping.merge)
+        self.transitions: list[dict] = []  # every state change of an object and its reason (set_state)
         self.stage = 0
         self._next_id = 1
-        self._rng = np.random.default_rng(self.config.seed)
+        self._rng = np.random.default_rng(0 if self.config.seed is None else self.config.seed)
         self.timings: Counter = Counter()
         self.backend_used: str | None = None
 
@@ -326,7 +328,7 @@ class SemanticGaussianMap:
         oid = self._next_id
         self._next_id += 1
         o = MapObject(oid, d.feature.astype(np.float32), n_obs=1, first_seen=keyframe, last_seen=keyframe,
-                      stage_created=self.stage, state="stable" if self.stage == 0 else "appeared")
+                      stage_created=self.stage, state=NodeState.STABLE if self.stage == 0 else NodeState.APPEARED)
         o.label_votes[d.label] += d.score
         self.objects_by_id[oid] = o
         return oid
@@ -533,6 +535,33 @@ class SemanticGaussianMap:
             a.best_view = b.best_view
             a.best_view.mask = a.best_view.mask | (a.best_view.labels_image == keep)
         self.merged.append({"kept": keep, "dropped": drop, "stage": self.stage, "label": b.label})
+
+    def set_state(self, obj_id: int, state: NodeState | str, reason: str) -> bool:
+        """The one way an object's change state changes after its creation; the change is recorded in
+        ``transitions`` with ``reason``. Returns whether the state changed (setting the current state is
+        a no-op, not recorded).
+
+        Raises:
+            KeyError: no object ``obj_id`` in the map.
+            ValueError: an unknown state, an empty reason, or ``appeared`` (an object is Appeared only
+                from its creation in a revisit stage, never by a transition).
+        """
+        new = NodeState.parse(state)
+        if obj_id not in self.objects_by_id:
+            raise KeyError(f"set_state: no object {obj_id} in the map")
+        if not str(reason).strip():
+            raise ValueError("set_state needs a reason")
+        o = self.objects_by_id[obj_id]
+        if new == o.state:
+            return False
+        if new == NodeState.APPEARED:
+            raise ValueError(f"set_state: object {obj_id} ({o.state}) cannot become appeared: an object is "
+                             "Appeared only from its creation in a revisit stage")
+        self.transitions.append({"obj_id": obj_id, "label": o.label, "from": str(o.state), "to": str(new),
+                                 "reason": str(reason), "stage": self.stage,
+                                 "keyframe": self.keyframes[-1].index if self.keyframes else None})
+        o.state = new
+        return True
 
     def remove_object(self, obj_id: int, reason: str, extra_gaussians: torch.Tensor | None = None) -> int:
         """Delete an object and its Gaussians (plus ``extra_gaussians`` [N] bool); record it in ``removed``."""

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dsg_env.geometry import AABB, Frame
+from dsg_env.sim.scenes import floorplan_kind
 
 STRUCTURAL_TYPES = ("Floor", "Wall", "Ceiling")
 
@@ -161,8 +162,7 @@ def scene_kind(scene: str) -> tuple[str, int]:
     base = name[: -len("_physics")] if name.endswith("_physics") else name
     if base.startswith("FloorPlan") and base[len("FloorPlan"):].isdigit():
         n = int(base[len("FloorPlan"):])
-        for kind, lo in (("kitchen", 0), ("living_room", 200), ("bedroom", 300), ("bathroom", 400)):
-            if lo + 1 <= n <= lo + 30:
-                return kind, n
+        if (kind := floorplan_kind(n)) is not None:
+            return kind, n
     raise ValueError(f"unknown scene {scene!r}: expected FloorPlan1..30 (kitchens), FloorPlan201..230 "
                      "(living rooms), FloorPlan301..330 (bedrooms) or FloorPlan401..430 (bathrooms)")

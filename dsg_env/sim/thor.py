@@ -270,5 +270,6 @@ def _kind_of(scene_name: str) -> str:
     m = re.search(r"FloorPlan(\d+)", scene_name)
     if not m:
         return "unknown"
-    n = int(m.group(1))
-    return {0: "kitchen", 2: "living_room", 3: "bedroom", 4: "bathroom"}.get(n // 100, "unknown")
+    from dsg_env.sim.scenes import floorplan_kind
+
+    return floorplan_kind(int(m.group(1))) or "unknown"

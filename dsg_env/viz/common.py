@@ -12,17 +12,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE  # noqa: E402
+from dsg_env.graph.state import UNCERTAIN, NodeState  # noqa: E402
 from dsg_env.io import write_bytes_atomic  # noqa: E402
 
 __all__ = ["STATE_COLORS", "figure_to_array", "new_axes", "save_figure", "state_color", "to_uint8_image"]
 
 # the paper's three node states (+ the current-view stage's internal "uncertain")
 STATE_COLORS: dict[str, str] = {
-    STABLE: "#2ca02c",  # green
-    APPEARED: "#1f77b4",  # blue
-    MISSING: "#d62728",  # red
-    "uncertain": "#ff7f0e",  # orange
+    NodeState.STABLE: "#2ca02c",  # green
+    NodeState.APPEARED: "#1f77b4",  # blue
+    NodeState.MISSING: "#d62728",  # red
+    UNCERTAIN: "#ff7f0e",  # orange
 }
 _UNKNOWN_COLOR = "#7f7f7f"
 

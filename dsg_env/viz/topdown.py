@@ -16,6 +16,7 @@ from matplotlib.lines import Line2D
 
 from dsg_env.geometry import AABB
 from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 from dsg_env.sim.base import RoomInfo
 from dsg_env.viz.common import STATE_COLORS, new_axes, state_color
 
@@ -152,7 +153,7 @@ def topdown_figure(
             centers[n.id] = xy
             col = state_color(n.state)
             states_seen.add(n.state)
-            ls = "--" if n.state == "missing" else "-"
+            ls = "--" if n.state == NodeState.MISSING else "-"
             if n.box is not None:
                 lo, size = n.box.min[:2], n.box.size[:2]
                 ax.add_patch(patches.Rectangle(lo, size[0], size[1], fc=col, ec="none", alpha=float(box_alpha),

@@ -6,7 +6,7 @@ import torch
 
 from dsg_env.change.config import ChangeConfig, CurrentViewConfig
 from dsg_env.change.current_view import classify, masked_rgb_ssim
-from dsg_env.change.states import MISSING, STABLE, UNCERTAIN
+from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.geometry import look_at
 from dsg_env.mapping import MapConfig
 from dsg_env.pipeline import DSGConfig
@@ -23,8 +23,8 @@ def _cfg(method="dsg", **cur):
 
 def test_classify_eq6_thresholds():
     c = CurrentViewConfig()
-    assert classify(0.95, c) == STABLE and classify(0.9, c) == STABLE
-    assert classify(0.5, c) == UNCERTAIN and classify(0.3, c) == MISSING and classify(0.1, c) == MISSING
+    assert classify(0.95, c) == NodeState.STABLE and classify(0.9, c) == NodeState.STABLE
+    assert classify(0.5, c) == UNCERTAIN and classify(0.3, c) == NodeState.MISSING and classify(0.1, c) == NodeState.MISSING
 
 
 def test_masked_ssim_is_one_on_identical_regions_and_ignores_outside():
@@ -53,7 +53,7 @@ def test_half_out_of_frame_object_is_skipped_not_removed():
     box = next(o for o, lab in ((o, d.map.objects_by_id[o].label) for o in d.map.objects_by_id) if lab == "Box")
     check = reps[0].change.checks[box]
     # either the frustum guard skips it, or it is judged and the optimal view clears it
-    assert check.state in (None, STABLE, UNCERTAIN)
+    assert check.state in (None, NodeState.STABLE, UNCERTAIN)
     if check.state is None:
         assert "frustum" in check.reason
     if check.state == UNCERTAIN:
@@ -88,4 +88,4 @@ def test_object_occluded_by_an_unmapped_occluder_is_not_removed():
     assert "Box" not in _labels_removed(d)
     box = next(o for o in d.map.objects_by_id if d.map.objects_by_id[o].label == "Box")
     c = reps[0].change.checks.get(box)
-    assert c is None or c.state != MISSING
+    assert c is None or c.state != NodeState.MISSING

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-ROOM_KINDS = ("kitchen", "living_room", "bedroom", "bathroom")
+from dsg_env.sim.scenes import ROOM_KINDS  # noqa: F401  (re-exported; the one table is dsg_env.sim.scenes)
 
 
 @dataclass(frozen=True)
