@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
 import torch
@@ -36,17 +35,15 @@ def run(seq, perception: str, width: int, height: int, iterations: int | None) -
     dsg = DSG(cfg)
     frames = list(seq.frames(0))
     train, held = frames[0::2], frames[1::2]
-    t0 = time.perf_counter()
-    for f in train:
-        dsg.update(f)
-    sec = (time.perf_counter() - t0) / len(train)
+    run = dsg.run_stage(train, relations=False)
+    sec = run.seconds / len(train)
     ps = []
     with torch.no_grad():
         for f in held:
             r = resize_frame(f, width, height)
             img = dsg.map.render(r.K, r.T_wc, width, height).rgb.clamp(0, 1).numpy()
             ps.append(psnr(img, r.rgb / 255.0))
-    g = dsg.scene_graph(relations=False)
+    g = run.graph
     gt = seq.gt_graph(0, observed_only=True)
     nm = evaluate_nodes(pred_objects_from_graph(g, points=dsg.points_by_node()), gt_objects_from_graph(gt))
     comp = {k: v / len(train) for k, v in dsg.timings.items() if k in ("perception", "integrate", "optimize")}

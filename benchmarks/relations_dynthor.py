@@ -138,8 +138,7 @@ def run_gt(seq: DynThorSequence, stage: int, frames, gt, rcfg: RelationConfig, e
                         "with_view": sum(o.view is not None for o in objs), "novisual_same_edges": same})
 
 
-def run_map(dsg: DSG, seq: DynThorSequence, stage: int, gt, eval_cfg, t_mapping: float) -> dict:
-    graph = dsg.scene_graph(relations=True)
+def run_map(dsg: DSG, graph, seq: DynThorSequence, stage: int, gt, eval_cfg, t_mapping: float) -> dict:
     rep = dsg.last_relation_report
     keep_flagged = not METHODS[dsg.config.method].remove
     preds = pred_objects_from_graph(graph, points=dsg.points_by_node(), include_missing=keep_flagged)
@@ -227,15 +226,10 @@ def main(argv=None) -> int:
         for k, stage in enumerate(seq.stages):
             bar.set_postfix_str(f"{seq.name} {stage}")
             gt = seq.gt_graph(k, observed_only=bcfg.observed_only)
-            if k:
-                dsg.begin_stage()
-            t0 = time.perf_counter()
             frames = list(seq.frames(k, stride=bcfg.stride))
-            for f in frames:
-                dsg.update(f)
-            t_map = time.perf_counter() - t0
+            run = dsg.run_stage(frames)
             rows.append(run_gt(seq, k, frames, gt, rcfg, bcfg.eval, a.width, a.height))
-            rows.append(run_map(dsg, seq, k, gt, bcfg.eval, t_map))
+            rows.append(run_map(dsg, run.graph, seq, k, gt, bcfg.eval, run.seconds))
             bar.update(1)
         run_info = dsg.run_info()
     bar.close()

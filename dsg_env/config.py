@@ -10,6 +10,13 @@ when the dataclass is built), so an error names the field by its dotted path fro
 ``DSGConfig.change.current: tau_low (0.95) must be < tau_high (0.9)``. :func:`override` applies
 dotted assignments (``map.optim.iterations=20``, the command line's ``--set``) to a copy.
 
+A tagged union (a choice among variants, each with its own configuration) is a dataclass with a
+``__variants__ = (tag field, value field, {tag: value type})`` class attribute, e.g. the perception
+``PerceptionConfig(kind="foundation", config=FoundationConfig(...))``: :func:`from_dict` reads the
+value field as the type its tag names; a plain string for such a field (``"oracle-noisy"``) is the
+variant with its default configuration; assigning a new tag (``--set perception.kind=foundation``)
+resets the value field to ``None``, which the class replaces by the tag's default.
+
 This module imports only the standard library (the bottom layer, beside ``geometry`` and ``io``).
 """
 
@@ -23,7 +30,7 @@ import typing
 from collections.abc import Iterable
 from typing import Any, TypeVar
 
-__all__ = ["check_below", "check_range", "from_dict", "override", "to_dict", "validate"]
+__all__ = ["TaggedUnion", "check_below", "check_range", "from_dict", "override", "to_dict", "validate"]
 
 C = TypeVar("C")
 
@@ -64,6 +71,8 @@ def _convert(tp, value, where: str):
     if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
             return value
+        if isinstance(value, str) and getattr(tp, "__variants__", None):  # "oracle-noisy": that variant's defaults
+            return tp(**{tp.__variants__[0]: value})
         if not isinstance(value, dict):
             raise ValueError(f"{where}: expected a mapping for {tp.__name__}, got {type(value).__name__}")
         return _build(tp, value, where)
@@ -99,8 +108,29 @@ def _build(cls: type[C], d: dict, where: str) -> C:
     unknown = sorted(set(d) - set(names))
     if unknown:
         raise ValueError(f"{where}: unknown {cls.__name__} keys {unknown}; known: {', '.join(names)}")
-    hints = typing.get_type_hints(cls)
-    return cls(**{k: _convert(hints[k], v, f"{where}.{k}") for k, v in d.items()})
+    hints = _hints(cls)
+    out = {k: _convert(hints[k], v, f"{where}.{k}") for k, v in d.items() if k not in _variant_fields(cls)}
+    variants = getattr(cls, "__variants__", None)
+    if variants and d.get(variants[1]) is not None:
+        tag_field, value_field, table = variants
+        tag = out.get(tag_field, names[tag_field].default)
+        if tag not in table:
+            raise ValueError(f"{where}.{tag_field}: unknown {tag_field} {tag!r}; choose one of {list(table)}")
+        out[value_field] = _convert(table[tag], d[value_field], f"{where}.{value_field}")
+    return cls(**out)
+
+
+def _hints(cls) -> dict:
+    """The resolved field types of ``cls``; a class whose annotations name types its module imports only
+    when needed says where they are with a ``_config_types()`` static method (a name -> type dict)."""
+    extra = getattr(cls, "_config_types", None)
+    return typing.get_type_hints(cls, localns=extra() if callable(extra) else None)
+
+
+def _variant_fields(cls) -> tuple[str, ...]:
+    """The value field of a tagged union (read by its tag's type, not its annotation), else ()."""
+    variants = getattr(cls, "__variants__", None)
+    return (variants[1],) if variants else ()
 
 
 def from_dict(cls: type[C], d: dict) -> C:
@@ -129,6 +159,33 @@ def validate(config: C, _path: str | None = None) -> C:
                 raise
             raise ValueError(f"{path}: {e}") from None
     return config
+
+
+class TaggedUnion:
+    """Base of a tagged-union configuration dataclass (see the module docstring): a subclass sets
+    ``__variants__ = (tag field, value field, {tag: value type})``. A value left None becomes the tag's
+    :meth:`default_value` when the dataclass is built; :meth:`validate` checks the tag and the value's type."""
+
+    __variants__: tuple[str, str, dict[str, type]]
+
+    def __post_init__(self):
+        tag, value, table = self.__variants__
+        if getattr(self, value) is None and getattr(self, tag) in table:
+            setattr(self, value, self.default_value(getattr(self, tag)))
+
+    @classmethod
+    def default_value(cls, tag: str):
+        """The value a tag gets when none is given (its type's defaults)."""
+        return cls.__variants__[2][tag]()
+
+    def validate(self):
+        tag, value, table = self.__variants__
+        t, v = getattr(self, tag), getattr(self, value)
+        if t not in table:
+            raise ValueError(f"{tag}: unknown {tag} {t!r}; choose one of {list(table)}")
+        if not isinstance(v, table[t]):
+            raise ValueError(f"{value}: {tag} {t!r} needs a {table[t].__name__}, got {type(v).__name__}")
+        return self
 
 
 def check_range(config, name: str, lo: float | None = None, hi: float | None = None) -> None:
@@ -160,18 +217,25 @@ def _set(node, keys: list[str], raw: str, where: str):
         if not (dataclasses.is_dataclass(child) and not isinstance(child, type)):
             raise ValueError(f"{where}.{name} is a {type(child).__name__}, not a configuration with fields")
         return dataclasses.replace(node, **{name: _set(child, keys[1:], raw, f"{where}.{name}")})
-    tp, where = typing.get_type_hints(type(node))[name], f"{where}.{name}"
+    variants = getattr(type(node), "__variants__", None)
+    if variants and name == variants[1]:  # the value of a tagged union: the type its tag names
+        tp, where = variants[2][getattr(node, variants[0])], f"{where}.{name}"
+    else:
+        tp, where = _hints(type(node))[name], f"{where}.{name}"
     try:
         parsed = json.loads(raw)
     except json.JSONDecodeError:  # not JSON: the text itself (a string field)
-        return dataclasses.replace(node, **{name: _convert(tp, raw, where)})
-    try:
-        value = _convert(tp, parsed, where)
-    except ValueError as e:  # JSON of another type (e.g. a string field given "5"): the text itself
+        value = _convert(tp, raw, where)
+    else:
         try:
-            value = _convert(tp, raw, where)
-        except ValueError:
-            raise e from None
+            value = _convert(tp, parsed, where)
+        except ValueError as e:  # JSON of another type (e.g. a string field given "5"): the text itself
+            try:
+                value = _convert(tp, raw, where)
+            except ValueError:
+                raise e from None
+    if variants and name == variants[0] and value != getattr(node, name):  # a new variant: its default value
+        return dataclasses.replace(node, **{name: value, variants[1]: None})
     return dataclasses.replace(node, **{name: value})
 
 

@@ -3,10 +3,9 @@
 ``DSG(config)`` is the one object users drive::
 
     dsg = DSG(DSGConfig(method="dsg"))
-    for frame in stage1: dsg.update(frame)
-    dsg.begin_stage()                      # a revisit: the historical map is the map as it stood
-    for frame in stage2: dsg.update(frame)
-    graph = dsg.scene_graph()
+    dsg.run_stage(stage1, graph=False)     # update on each frame
+    graph = dsg.run_stage(stage2).graph    # a revisit (begin_stage: the historical map is the map as it
+                                           # stood), update on each frame, then the scene graph
 
 Every method runs on the same perception and map code and differs only in its update rule
 (:data:`METHODS`):
@@ -25,8 +24,9 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable
 from copy import deepcopy
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -40,10 +40,11 @@ from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.graph.state import NodeState
 from dsg_env.mapping import MapConfig, SemanticGaussianMap
 from dsg_env.mapping.gaussians import GaussianStore
-from dsg_env.perception import DETECTOR_PRESETS, OracleConfig, OracleNoiseConfig, make_detector
-from dsg_env.relations.describe import RuleDescriber
+from dsg_env.perception import make_detector
+from dsg_env.perception.config import PerceptionConfig, with_noise_seed
+from dsg_env.relations.config import DescriberConfig, ReasonerConfig, make_describer, make_reasoner
 from dsg_env.relations.objects import RelationObject, View
-from dsg_env.relations.reason import GeometricReasoner, RelationConfig, reason_relations
+from dsg_env.relations.reason import RelationConfig, reason_relations
 
 
 @dataclass(frozen=True)
@@ -67,19 +68,43 @@ METHODS: dict[str, MethodSpec] = {
 }
 
 
+#: The random consumers of a run, each with its own seed split from ``DSGConfig.seed`` (in this order).
+SEED_CONSUMERS: tuple[str, ...] = ("perception", "map", "relations")
+
+
 @dataclass
 class DSGConfig:
-    """Full configuration of a run; recorded next to every result."""
+    """Full configuration of a run, one tree: recorded next to every result (:meth:`record`).
+
+    Attributes:
+        method: a key of :data:`METHODS` (its association mode is applied to the map's copy).
+        perception: the detector and its settings (``DSGConfig(perception="oracle-noisy")`` is
+            ``PerceptionConfig(kind="oracle-noisy")``).
+        map, change, dynamicgsg, relations: the stages' settings.
+        reasoner, describer: the relation reasoner and the visual describer (offline defaults:
+            geometric, rule-based).
+        visual_context: the paper's "w/ visual context" (descriptions given to the reasoner).
+        floor_z: the floor height of the optimal-viewpoint search.
+        seed: the root seed of every random consumer (:data:`SEED_CONSUMERS`: the perception noise,
+            the map's keyframe window draws, the candidate-pair subsets); a consumer's own seed field
+            left None is filled by :meth:`resolved` from it, an explicit one is kept.
+    """
 
     method: str = "dsg"
-    perception: str = "oracle"  # oracle | oracle-noisy | foundation
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     map: MapConfig = field(default_factory=MapConfig)
     change: ChangeConfig = field(default_factory=ChangeConfig)
     dynamicgsg: DynamicGSGConfig = field(default_factory=DynamicGSGConfig)
     relations: RelationConfig = field(default_factory=RelationConfig)
-    visual_context: bool = True  # the paper's "w/ visual context" (descriptions given to the reasoner)
+    reasoner: ReasonerConfig = field(default_factory=ReasonerConfig)
+    describer: DescriberConfig = field(default_factory=DescriberConfig)
+    visual_context: bool = True
     floor_z: float = 0.0
-    seed: int = 0  # seeds the perception noise (oracle-noisy); 0 is the noise every run had before it did
+    seed: int = 0
+
+    def __post_init__(self):
+        if isinstance(self.perception, str):  # DSGConfig(perception="oracle-noisy"): that detector's defaults
+            self.perception = PerceptionConfig(kind=self.perception)
 
     def to_dict(self) -> dict:
         return _config.to_dict(self)
@@ -92,18 +117,58 @@ class DSGConfig:
         """This level's rules; :func:`dsg_env.config.validate` checks the whole tree (``DSG`` does)."""
         if self.method not in METHODS:
             raise ValueError(f"method: unknown method {self.method!r}; choose one of {sorted(METHODS)}")
-        if self.perception not in DETECTOR_PRESETS:
-            raise ValueError(f"perception: unknown detector {self.perception!r}; choose one of {DETECTOR_PRESETS}")
+        if not isinstance(self.perception, PerceptionConfig):
+            raise ValueError(f"perception: expected a PerceptionConfig, got {type(self.perception).__name__}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
         return self
 
+    def seeds(self) -> dict[str, int]:
+        """The seed of each of :data:`SEED_CONSUMERS`, split from the root :attr:`seed`."""
+        return dict.fromkeys(SEED_CONSUMERS, int(self.seed))
+
+    def resolved(self) -> DSGConfig:
+        """What a ``DSG`` runs: a copy (never sharing a part with this one) with the method's map
+        association mode and every unset (None) consumer seed filled from :meth:`seeds`; validated."""
+        c = deepcopy(self)
+        if c.method in METHODS:
+            c.map.association.mode = METHODS[c.method].association
+        s = c.seeds()
+        c.perception = with_noise_seed(c.perception, s["perception"])
+        if c.map.seed is None:
+            c.map.seed = s["map"]
+        if c.relations.candidates.seed is None:
+            c.relations.candidates = replace(c.relations.candidates, seed=s["relations"])
+        return _config.validate(c)
+
+    def record(self) -> dict:
+        """:meth:`to_dict` for a run's record: the same tree with every API key replaced by ``"<set>"``."""
+        return _redacted(self.to_dict())
+
+
+def _redacted(d):
+    if isinstance(d, dict):
+        return {k: ("<set>" if k == "api_key" and v is not None else _redacted(v)) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_redacted(x) for x in d]
+    return d
+
 
 def config_detector(config: DSGConfig):
-    """The detector ``config.perception`` names, its noise (``oracle-noisy``) seeded by ``config.seed``."""
-    if config.perception in ("oracle", "oracle-noisy"):
-        return make_detector(config.perception, OracleConfig(noise=OracleNoiseConfig(seed=config.seed)))
-    return make_detector(config.perception)
+    """The detector ``config.perception`` names, its noise seeded from ``config.seed`` (unless set)."""
+    return make_detector(with_noise_seed(config.perception, config.seeds()["perception"]))
+
+
+@dataclass
+class StageRun:
+    """What :meth:`DSG.run_stage` did: the stage index, frames run and skipped, mapping seconds (without
+    the graph), and the stage's scene graph (None with ``graph=False``)."""
+
+    stage: int
+    keyframes: int = 0
+    skipped: int = 0
+    seconds: float = 0.0
+    graph: SceneGraph | None = None
 
 
 @dataclass
@@ -123,22 +188,22 @@ class DSG:
     """The dynamic scene graph builder (see the module docstring)."""
 
     def __init__(self, config: DSGConfig | None = None, detector=None, reasoner=None, describer=None):
-        # a copy: the method's overrides below never reach the caller's config (or another DSG built from it)
-        self.config = deepcopy(config) if config is not None else DSGConfig()
-        if self.config.method not in METHODS:
-            raise ValueError(f"unknown method {self.config.method!r}; choose one of {sorted(METHODS)}")
+        config = config if config is not None else DSGConfig()
+        if config.method not in METHODS:
+            raise ValueError(f"unknown method {config.method!r}; choose one of {sorted(METHODS)}")
+        # a copy: the method's overrides and the seeds never reach the caller's config (or another DSG built from it)
+        self.config = config.resolved()
         self.spec = METHODS[self.config.method]
-        self.config.map.association.mode = self.spec.association
-        _config.validate(self.config)
         self.map = SemanticGaussianMap(self.config.map)
-        self.detector = detector if detector is not None else config_detector(self.config)
-        self.reasoner = reasoner if reasoner is not None else GeometricReasoner()
-        self.describer = describer if describer is not None else RuleDescriber()
+        self.detector = detector if detector is not None else make_detector(self.config.perception)
+        self.reasoner = reasoner if reasoner is not None else make_reasoner(self.config.reasoner)
+        self.describer = describer if describer is not None else make_describer(self.config.describer)
         self.historical: GaussianStore | None = None
         self.reports: list[UpdateReport] = []
         self.timings: Counter = Counter()
         self.n_frames: Counter = Counter()
         self.last_relation_report = None
+        self._stages_run = 0
 
     @property
     def stage(self) -> int:
@@ -191,6 +256,27 @@ class DSG:
         self.n_frames[self.stage] += 1
         self.reports.append(rep)
         return rep
+
+    def run_stage(self, frames: Iterable[Frame], graph: bool = True, relations: bool = True,
+                  on_update: Callable[[Frame, UpdateReport], None] | None = None) -> StageRun:
+        """One pass over a stage: a revisit (:meth:`begin_stage`) when the map already holds keyframes
+        or an earlier stage ran, :meth:`update` on each frame (``on_update(frame, report)`` after each),
+        then the scene graph (``graph=False``: none; ``relations=False``: nodes only)."""
+        if self._stages_run or self.map.keyframes:
+            self.begin_stage()
+        self._stages_run += 1
+        t0 = time.perf_counter()
+        run = StageRun(stage=self.stage)
+        for f in frames:
+            rep = self.update(f)
+            run.keyframes += 1
+            run.skipped += rep.skipped is not None
+            if on_update is not None:
+                on_update(f, rep)
+        run.seconds = time.perf_counter() - t0
+        if graph:
+            run.graph = self.scene_graph(relations=relations)
+        return run
 
     def _this_stage(self) -> set[int]:
         """Objects created during the current stage: they are not in the historical map, so they are
@@ -248,7 +334,7 @@ class DSG:
         return {
             "package_version": __version__,
             "method": self.config.method,
-            "config": self.config.to_dict(),
+            "config": self.config.record(),
             "perception": getattr(self.detector, "name", type(self.detector).__name__),
             "rasterizer_backend": self.map.backend_used,
             "reasoner": getattr(self.reasoner, "name", type(self.reasoner).__name__),

@@ -157,3 +157,106 @@ def test_bench_overrides_reach_every_method_and_its_cache_key():
         BenchConfig(overrides=["method=dsg"]).validate()
     with pytest.raises(ValueError, match="iterationz"):
         BenchConfig(overrides=["map.optim.iterationz=3"]).validate()
+
+
+# -- the one tree: perception, reasoner and describer are fields (tagged unions) -------------------
+from dsg_env.perception import FoundationConfig, OracleConfig, PerceptionConfig  # noqa: E402
+from dsg_env.relations.config import (  # noqa: E402
+    DescriberConfig,
+    LLMRelationsConfig,
+    ReasonerConfig,
+    VLMDescriberConfig,
+    make_describer,
+    make_reasoner,
+)
+from dsg_env.relations.reason import GeometricConfig, GeometricReasoner, LLMReasoner  # noqa: E402
+
+
+def test_perception_is_a_tagged_union_set_by_name_dict_or_dotted_path():
+    noisy = DSGConfig(perception="oracle-noisy").perception
+    assert noisy.kind == "oracle-noisy" and isinstance(noisy.config, OracleConfig) and noisy.config.noise.enabled
+    assert DSGConfig.from_dict({"perception": "oracle-noisy"}).perception == noisy
+    f = DSGConfig.from_dict({"perception": {"kind": "foundation", "config": {"box_threshold": 0.3}}}).perception
+    assert f == PerceptionConfig("foundation", FoundationConfig(box_threshold=0.3))
+    cfg = override(DSGConfig(), ["perception.kind=foundation"])  # a new kind gets its own defaults
+    assert cfg.perception == PerceptionConfig("foundation")
+    assert override(DSGConfig(), ["perception=oracle-noisy"]).perception == noisy
+    assert override(DSGConfig(perception="oracle-noisy"), ["perception.config.noise.miss_prob=0.5"]) \
+        .perception.config.noise.miss_prob == 0.5
+    with pytest.raises(ValueError, match=r"DSGConfig\.perception: config: kind 'foundation' needs a FoundationConfig"):
+        validate(DSGConfig(perception=PerceptionConfig("foundation", OracleConfig())))
+    with pytest.raises(ValueError, match=r"DSGConfig\.perception\.kind: unknown kind 'yolo'"):
+        DSGConfig.from_dict({"perception": {"kind": "yolo", "config": {}}})
+    with pytest.raises(ValueError, match=r"DSGConfig\.perception: kind: unknown kind 'yolo'"):
+        validate(DSGConfig(perception="yolo"))
+    with pytest.raises(ValueError, match=r"DSGConfig\.perception\.config: unknown FoundationConfig keys \['noise'\]"):
+        DSGConfig.from_dict({"perception": {"kind": "foundation", "config": {"noise": {}}}})
+
+
+def test_reasoner_and_describer_are_fields_and_build_what_they_name():
+    d = DSGConfig()
+    assert isinstance(make_reasoner(d.reasoner), GeometricReasoner) and d.describer.kind == "rule"
+    r = ReasonerConfig("geometric", GeometricConfig(min_contained=0.7))
+    assert make_reasoner(r).config.min_contained == 0.7
+    cfg = DSGConfig.from_dict({"reasoner": {"kind": "llm", "config": {"client": {
+        "base_url": "http://127.0.0.1:9/v1", "model": "m", "api_key": "sk-secret", "cache_dir": ""}}},
+        "describer": "vlm"})
+    assert isinstance(cfg.reasoner.config, LLMRelationsConfig) and isinstance(cfg.describer.config, VLMDescriberConfig)
+    assert isinstance(make_reasoner(cfg.reasoner), LLMReasoner)  # built, never called
+    assert make_describer(DescriberConfig()).name == "rule"
+    rec = cfg.record()  # what a run writes: no key
+    assert rec["reasoner"]["config"]["client"]["api_key"] == "<set>" and "sk-secret" not in json.dumps(rec)
+    assert DSGConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match=r"DSGConfig\.reasoner\.config: fallback must be"):
+        override(cfg, ["reasoner.config.fallback=maybe"])
+
+
+@pytest.mark.parametrize("cfg", [
+    DSGConfig(perception=PerceptionConfig("foundation", FoundationConfig(box_threshold=0.3, classes=("Mug",)))),
+    DSGConfig(perception="oracle-noisy", reasoner=ReasonerConfig("llm"), describer=DescriberConfig("vlm"), seed=5),
+    DSGConfig(method="dynamicgsg", describer=DescriberConfig("rule"), visual_context=False),
+], ids=["foundation", "llm-vlm", "rule"])
+def test_round_trip_keeps_every_variant(cfg):
+    assert DSGConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+
+def test_the_root_seed_fills_every_consumer_and_a_dsg_records_the_tree():
+    a = DSG(DSGConfig(perception="oracle-noisy", seed=4), detector=None)
+    s = DSGConfig(seed=4).seeds()
+    assert (a.config.perception.config.noise.seed, a.config.map.seed, a.config.relations.candidates.seed) == \
+        (s["perception"], s["map"], s["relations"])
+    assert a.detector.config.noise.seed == s["perception"] and a.map.config.seed == s["map"]
+    explicit = DSGConfig(seed=4)
+    explicit.map.seed = 11  # an explicit consumer seed is kept
+    assert DSG(explicit, detector=object()).config.map.seed == 11
+    info = a.run_info()
+    assert info["config"] == a.config.record() and DSGConfig.from_dict(info["config"]) == a.config
+    assert DSGConfig().resolved() == DSGConfig().resolved() and DSGConfig().map.seed is None  # resolving copies
+
+
+def test_building_a_dsg_shares_no_part_of_the_callers_tree():
+    cfg = DSGConfig(perception="oracle-noisy")
+    a = DSG(cfg)
+    assert a.config.perception is not cfg.perception and a.config.reasoner is not cfg.reasoner
+    cfg.perception.config.noise.miss_prob = 0.9
+    assert a.config.perception.config.noise.miss_prob == 0.1 and a.detector.config.noise.miss_prob == 0.1
+    assert cfg.perception.config.noise.seed is None  # the caller's seeds stay unset
+
+
+def test_the_env_dsg_source_takes_a_dsg_config():
+    from dsg_env.envs.dynamic_scene import _config_from
+    from dsg_env.envs.graph_sources import DSGSourceConfig, make_graph_source
+
+    c = DSGSourceConfig.coerce({"map_width": 64, "map_height": 48, "perception": "oracle-noisy", "seed": 3})
+    assert (c.dsg.map.width, c.dsg.map.height, c.dsg.perception.kind, c.dsg.seed) == (64, 48, "oracle-noisy", 3)
+    assert DSGSourceConfig().dsg_config().map.width == 80  # the env's default resolution
+    part = DSGSourceConfig.coerce({"dsg": {"map": {"optim": {"iterations": 2}}}, "relations": False})
+    assert (part.dsg.map.width, part.dsg.map.optim.iterations, part.relations) == (80, 2, False)
+    assert DSGSourceConfig.coerce(DSGConfig(seed=2)).dsg.seed == 2
+    with pytest.raises(ValueError, match="unknown key"):
+        DSGSourceConfig.coerce({"map_depth": 3})
+    assert _config_from(None, {"dsg": {"map_width": 40}}).dsg.dsg.map.width == 40
+    rec = make_graph_source("dsg-single", {"map_width": 40, "seed": 2}).record()
+    assert rec["method"] == "dsg-single" and rec["map"]["width"] == 40 and rec["seed"] == 2
+    assert rec["map"]["seed"] == DSGConfig(seed=2).seeds()["map"]  # the full, resolved tree
+    assert from_dict(DSGSourceConfig, json.loads(json.dumps(to_dict(c)))) == c

@@ -45,7 +45,8 @@ from dsg_env.eval.config import EvalConfig
 from dsg_env.eval.edges import evaluate_edges
 from dsg_env.eval.nodes import evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph
 from dsg_env.graph.state import NodeState
-from dsg_env.pipeline import DSG, METHODS, DSGConfig, config_detector
+from dsg_env.perception import make_detector
+from dsg_env.pipeline import DSG, METHODS, DSGConfig
 
 #: The paper's five rows, then the ``oracle-map`` ceiling (an upper bound printed beside them).
 ALL_METHODS: tuple[str, ...] = ("conceptgraphs", "dynamicgsg", "dsg-noremove", "dsg-single", "dsg", ORACLE_MAP)
@@ -108,7 +109,7 @@ class BenchConfig:
 
     def dsg_config(self, method: str) -> DSGConfig:
         cfg = DSGConfig(method=method, perception=self.perception, seed=self.seed)
-        cfg.map.width, cfg.map.height, cfg.map.seed = self.width, self.height, self.seed
+        cfg.map.width, cfg.map.height = self.width, self.height
         if self.map_iterations is not None:
             cfg.map.optim.iterations = int(self.map_iterations)
         return _config.override(cfg, self.overrides) if self.overrides else cfg
@@ -120,8 +121,6 @@ class BenchConfig:
             d.pop(k)
         d["dsg"] = self.dsg_config(method).to_dict()
         d["version"] = __version__
-        if self.perception == "oracle-noisy" and self.seed:  # results cached before the seed reached the noise
-            d["noise_seed"] = self.seed
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -148,19 +147,20 @@ def evaluate_graph(pred_graph, points: dict, seq: DynThorSequence, cfg: BenchCon
 
 def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
     """The ``oracle-map`` ceiling on one sequence (:mod:`dsg_env.bench.ceiling`), scored like a method."""
-    from dsg_env.relations.describe import RuleDescriber
+    from dsg_env.relations.config import make_describer, make_reasoner
     from dsg_env.relations.objects import RelationObject
-    from dsg_env.relations.reason import GeometricReasoner, reason_relations
+    from dsg_env.relations.reason import reason_relations
 
     seq = DynThorSequence(seq_root)
-    dcfg = cfg.dsg_config("dsg")
+    dcfg = cfg.dsg_config("dsg").resolved()  # the seeds and settings dsg's own task runs with
     t0 = time.perf_counter()
-    graph, points, n = oracle_map(seq, dcfg.perception, cfg.stride, cfg.width, cfg.height,
-                                  detector=config_detector(dcfg), map_config=dcfg.map)
+    graph, points, n = oracle_map(seq, dcfg.perception.kind, cfg.stride, cfg.width, cfg.height,
+                                  detector=make_detector(dcfg.perception), map_config=dcfg.map)
     t_map = time.perf_counter() - t0
-    # the same geometric reasoner on perfect nodes: Table III's ceiling
+    # the methods' reasoner (default: geometric) on perfect nodes: Table III's ceiling
     objs = [RelationObject(nd.id, nd.label, points[nd.id], nd.box, None) for nd in graph.nodes()]
-    rels, report = reason_relations(objs, GeometricReasoner(), RuleDescriber(), dcfg.relations)
+    rels, report = reason_relations(objs, make_reasoner(dcfg.reasoner), make_describer(dcfg.describer),
+                                    dcfg.relations)
     for r in rels:
         graph.add_edge(r.subject, r.predicate, r.object, confidence=r.confidence, source=r.source)
     nodes, edges, _ = evaluate_graph(graph, points, seq, cfg)
@@ -170,9 +170,9 @@ def run_ceiling(seq_root: str, method: str, cfg: BenchConfig) -> dict:
                        "keyframes": n, "per_keyframe_s": t_map / max(1, n), "components_s": {}},
             "relations": {"n_candidates": report.n_candidates, "n_relations": report.n_relations,
                           "predicates": dict(report.predicates)},
-            "run_info": {"package_version": __version__, "method": method, "config": dcfg.to_dict(),
-                         "perception": dcfg.perception, "rasterizer_backend": None, "reasoner": "geometric",
-                         "describer": "rule"},
+            "run_info": {"package_version": __version__, "method": method, "config": dcfg.resolved().record(),
+                         "perception": dcfg.perception.kind, "rasterizer_backend": None,
+                         "reasoner": dcfg.reasoner.kind, "describer": dcfg.describer.kind},
             "graph": graph.to_json()}
 
 
@@ -208,21 +208,15 @@ def run_task(seq_root: str, method: str, cfg: BenchConfig, progress: bool = Fals
     dsg = DSG(cfg.dsg_config(method))
     t0 = time.perf_counter()
     per_stage = []
-    for k, stage in enumerate(seq.stages):
-        if k:
-            dsg.begin_stage()
+    for stage in seq.stages:
         frames = seq.frames(stage, stride=cfg.stride)
         if progress:
             from tqdm.auto import tqdm
 
             frames = tqdm(frames, total=-(-seq.num_keyframes(stage) // cfg.stride), leave=False,
                           desc=f"{seq.name} {method} {stage}", unit="kf", disable=None)
-        ts = time.perf_counter()
-        n = 0
-        for f in frames:
-            dsg.update(f)
-            n += 1
-        per_stage.append({"stage": stage, "keyframes": n, "seconds": time.perf_counter() - ts})
+        run = dsg.run_stage(frames, graph=False)  # the graph once, after the last stage
+        per_stage.append({"stage": stage, "keyframes": run.keyframes, "seconds": run.seconds})
     t_map = time.perf_counter() - t0
     graph = dsg.scene_graph(relations=True)
     rel_report = dsg.last_relation_report
@@ -465,7 +459,9 @@ def run_benchmark(
         bar.close()
     order = {(s.name, m): i for i, (s, m) in enumerate((s, m) for s in seqs for m in cfg.methods)}
     records.sort(key=lambda r: order.get((r["sequence"], r["method"]), 1 << 30))
-    return {"config": cfg.to_dict(), "records": records, "wall_s": time.perf_counter() - t0,
+    # the config with the full DSG tree each method ran (seeds and the method's overrides applied)
+    full = {**cfg.to_dict(), "dsg": {m: cfg.dsg_config(m).resolved().record() for m in cfg.methods if m in METHODS}}
+    return {"config": full, "records": records, "wall_s": time.perf_counter() - t0,
             "dataset": {"root": str(Path(data).resolve()), "manifest": ds.manifest if hasattr(ds, "manifest") else None},
             "package_version": __version__}
 

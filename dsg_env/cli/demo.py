@@ -83,17 +83,19 @@ def run_demo(out: Path, seed: int = 0, keyframes: int = 16, relocated: int = 3, 
 
     dsg = DSG(dcfg)
     best_view = None  # (uncertain-object count, stage-2 keyframe, ChangeReport) with an optimal viewpoint
+
+    def keep_best_view(f, rep):
+        nonlocal best_view
+        ch = rep.change
+        if ch is not None and ch.viewpoint is not None and (best_view is None or len(ch.optimal) > best_view[0]):
+            best_view = (len(ch.optimal), f, ch, dsg.historical)
+
     for k, stage in enumerate(seq.stages):
-        if k:
-            dsg.begin_stage()
         log(f"[{2 + k}/4] {stage}: {'mapping' if k == 0 else 'revisit with dual-view change detection'}")
         frames = seq.frames(stage)
-        for f in (tqdm(frames, total=seq.num_keyframes(stage), desc=stage, unit="kf", disable=None) if progress else frames):
-            rep = dsg.update(f)
-            ch = rep.change
-            if ch is not None and ch.viewpoint is not None and (best_view is None or len(ch.optimal) > best_view[0]):
-                best_view = (len(ch.optimal), f, ch, dsg.historical)
-    graph = dsg.scene_graph(relations=True)
+        if progress:
+            frames = tqdm(frames, total=seq.num_keyframes(stage), desc=stage, unit="kf", disable=None)
+        graph = dsg.run_stage(frames, graph=k == len(seq.stages) - 1, on_update=keep_best_view).graph
     gt = seq.gt_graph(-1, observed_only=True)
     nm = evaluate_nodes(pred_objects_from_graph(graph, points=dsg.points_by_node()), gt_objects_from_graph(gt))
 

@@ -126,8 +126,6 @@ def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool 
     out.mkdir(parents=True, exist_ok=True)
     summary = {"run_info": dsg.run_info(), "stages": []}
     for k, (name, frames) in enumerate(stages):
-        if k or dsg.map.keyframes:
-            dsg.begin_stage()
         if progress:
             from tqdm.auto import tqdm
 
@@ -135,12 +133,8 @@ def run_sequence(stages, dsg, out: Path, relations: bool = True, progress: bool 
             frames = tqdm(frames, total=len(frames) if hasattr(frames, "__len__") else None,
                           desc=f"stage {name}", unit="kf", disable=None)
         t0 = time.perf_counter()
-        n = skipped = 0
-        for f in frames:
-            rep = dsg.update(f)
-            n += 1
-            skipped += rep.skipped is not None
-        g = dsg.scene_graph(relations=relations)
+        run = dsg.run_stage(frames, relations=relations)  # a revisit after the first stage or a loaded map
+        n, skipped, g = run.keyframes, run.skipped, run.graph
         g.save(out / f"scene_graph_{k}_{name}.json")
         states = {n_.id: n_.state for n_ in g.nodes()}
         removed = [{kk: v for kk, v in r.items()} for r in dsg.map.removed if r["stage"] == dsg.stage]
@@ -179,7 +173,7 @@ def _run(args) -> int:
     cfg = override(cfg, args.overrides)  # a bad --set is the CLI's one-line error, before any work
     # unreadable data (ValueError, DataError, OSError) is the CLI's one-line error, before any work
     stages = stages_of(args.format, args.data, args.rescan, args.stride)
-    stages = [(n, _checked(fr, cfg.perception)) for n, fr in stages]
+    stages = [(n, _checked(fr, cfg.perception.kind)) for n, fr in stages]
     evaluate = ground_truth_of(args.format, args.data)
     dsg = DSG(cfg)
     if args.resume_map:

@@ -112,7 +112,9 @@ class EnvConfig:
             ``"egocentric"`` (distance, bearing, height from the agent; a policy steers by them),
             ``"camera"`` (3-D camera frame) or ``"world"`` (with ``pose`` the agent must subtract itself).
         max_depth: depth clip (m).
-        dsg: settings of DSG-family sources (mapping resolution, relations).
+        dsg: settings of DSG-family sources: the ``DSGConfig`` tree they build from and whether
+            they reason relations (:class:`DSGSourceConfig`; a dict such as ``{"map_width": 64,
+            "map_height": 48}`` is read by :meth:`DSGSourceConfig.coerce`).
         info_graph: put the SceneGraph into ``info["scene_graph"]``.
         cache_dir: folder of the walkthrough map cache of DSG-family sources (default
             :func:`~dsg_env.envs.map_cache.default_cache_dir`: ``$DSG_CACHE_DIR``, else the user cache
@@ -170,8 +172,8 @@ def _config_from(config: EnvConfig | None, overrides: dict) -> EnvConfig:
     bad = set(overrides) - names
     if bad:
         raise TypeError(f"unknown DynamicSceneEnv option(s) {sorted(bad)}; known: {sorted(names)}")
-    if isinstance(overrides.get("dsg"), dict):
-        overrides = {**overrides, "dsg": DSGSourceConfig(**overrides["dsg"])}
+    if "dsg" in overrides:  # a DSGSourceConfig, a DSGConfig, or a dict (DSGSourceConfig.coerce)
+        overrides = {**overrides, "dsg": DSGSourceConfig.coerce(overrides["dsg"])}
     if "events" in overrides:
         overrides = {**overrides, "events": tuple(int(e) for e in overrides["events"])}
     return replace(cfg, **overrides).validate()
@@ -498,4 +500,8 @@ class DynamicSceneEnv(gym.Env):
             self.sim.close()
 
     def config_dict(self) -> dict:
-        return asdict(self.config)
+        """The env's configuration; with a DSG-family source, ``dsg.dsg`` is the full DSG tree it runs."""
+        d = asdict(self.config)
+        if hasattr(self.source, "record"):
+            d["dsg"]["dsg"] = self.source.record()
+        return d

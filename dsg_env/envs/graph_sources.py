@@ -18,12 +18,17 @@ and ``graph()`` (the graph as it stands).
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+import json
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 from dsg_env.geometry import Frame
 from dsg_env.graph.relation_rules import support_predicate
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.graph.state import NodeState
+
+if TYPE_CHECKING:
+    from dsg_env.pipeline import DSGConfig
 
 __all__ = ["DSG_SOURCES", "GRAPH_SOURCES", "GraphSource", "ground_truth_graph", "make_graph_source"]
 
@@ -112,22 +117,79 @@ class StaleSource(GraphSource):
         self._graph = ground_truth_graph(sim, (), self.name)
 
 
+def _env_dsg_config():
+    from dsg_env.pipeline import DSGConfig
+
+    cfg = DSGConfig()
+    cfg.map.width, cfg.map.height = 80, 60  # the env's small mapping resolution (a reset maps its walkthrough)
+    return cfg
+
+
+#: Shorthands of ``EnvConfig(dsg={...})`` for fields of the DSG tree (the env's former own knobs).
+DSG_SHORTHANDS: dict[str, str] = {"map_width": "map.width", "map_height": "map.height",
+                                  "perception": "perception", "seed": "seed"}
+
+
 @dataclass
 class DSGSourceConfig:
-    """Settings of a live DSG-family source (small mapping resolution for the env).
+    """Settings of a live DSG-family source.
 
     Attributes:
-        map_width, map_height: mapping resolution (DSGConfig.map.width/height).
+        dsg: the :class:`~dsg_env.pipeline.DSGConfig` the source builds its DSG from (its method is
+            the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution.
         relations: run the relation reasoner when the graph is read (edges).
-        perception: DSG perception (``oracle`` | ``oracle-noisy`` | ``foundation``).
-        seed: DSGConfig.seed.
     """
 
-    map_width: int = 80
-    map_height: int = 60
+    dsg: DSGConfig | None = None
     relations: bool = True
-    perception: str = "oracle"
-    seed: int = 0
+
+    @staticmethod
+    def _config_types() -> dict:
+        """Names of the annotations :mod:`dsg_env.config` resolves (the pipeline loads only when asked:
+        an env with an oracle graph source never imports torch)."""
+        from dsg_env.pipeline import DSGConfig
+
+        return {"DSGConfig": DSGConfig}
+
+    def dsg_config(self) -> DSGConfig:
+        """The DSG tree this source builds from (``dsg``; None: the defaults at 80x60)."""
+        return _env_dsg_config() if self.dsg is None else self.dsg
+
+    @classmethod
+    def coerce(cls, value) -> DSGSourceConfig:
+        """A ``DSGSourceConfig``, a ``DSGConfig`` (relations on), or a dict of this class's fields
+        (``dsg`` as a ``DSGConfig`` or its ``to_dict`` data, partial allowed) and of
+        :data:`DSG_SHORTHANDS` (``{"map_width": 64, "map_height": 48, "perception": "oracle-noisy",
+        "seed": 3}``, applied to ``dsg``); ``ValueError`` naming an unknown key."""
+        from dsg_env import config as _config
+        from dsg_env.pipeline import DSGConfig
+
+        if value is None:
+            return cls()
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, DSGConfig):
+            return cls(dsg=value)
+        if not isinstance(value, dict):
+            raise ValueError(f"dsg: expected a DSGSourceConfig, DSGConfig or dict, got {type(value).__name__}")
+        d = dict(value)
+        unknown = sorted(set(d) - {"dsg", "relations"} - set(DSG_SHORTHANDS))
+        if unknown:
+            raise ValueError(f"dsg: unknown key(s) {unknown}; known: dsg, relations, {', '.join(DSG_SHORTHANDS)}")
+        dsg = d.pop("dsg", None)
+        if isinstance(dsg, dict):
+            dsg = DSGConfig.from_dict(_merged(_config.to_dict(_env_dsg_config()), dsg))
+        sets = [f"{DSG_SHORTHANDS[k]}={json.dumps(d.pop(k))}" for k in list(d) if k in DSG_SHORTHANDS]
+        if sets:
+            dsg = _config.override(_env_dsg_config() if dsg is None else dsg, sets)
+        return cls(dsg=dsg, **d)
+
+
+def _merged(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merged(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
 
 
 class DSGSource(GraphSource):
@@ -140,13 +202,13 @@ class DSGSource(GraphSource):
 
     renders_walkthrough = True
 
-    def __init__(self, method: str, config: DSGSourceConfig | None = None, cache_dir: str | None = None):
+    def __init__(self, method: str, config: DSGSourceConfig | dict | None = None, cache_dir: str | None = None):
         from dsg_env.pipeline import METHODS
 
         if method not in METHODS:
             raise ValueError(f"unknown DSG method {method!r}; choose one of {sorted(METHODS)}")
         self.name = method
-        self.config = config or DSGSourceConfig()
+        self.config = DSGSourceConfig.coerce(config)
         super().__init__()
         self.dsg = None
         self._index = 0
@@ -154,19 +216,19 @@ class DSGSource(GraphSource):
         self.cache_status = "off"
 
     def _new(self):
-        from dsg_env.mapping import MapConfig
-        from dsg_env.pipeline import DSG, DSGConfig
+        from dsg_env.pipeline import DSG
 
-        c = self.config
-        cfg = DSGConfig(method=self.name, perception=c.perception, seed=c.seed,
-                        map=MapConfig(width=int(c.map_width), height=int(c.map_height), seed=c.seed))
-        return DSG(cfg)
+        return DSG(replace(self.config.dsg_config(), method=self.name))
 
-    def _feed(self, frame: Frame) -> None:
+    def record(self) -> dict:
+        """The full DSG tree this source runs (seeds and the method's overrides applied), for a record."""
+        return replace(self.config.dsg_config(), method=self.name).resolved().record()
+
+    def _numbered(self, frame: Frame) -> Frame:
         f = copy.copy(frame)
         f.index = self._index  # keyframe indices increase across walkthrough and episode
         self._index += 1
-        self.dsg.update(f)
+        return f
 
     def start(self, sim, walkthrough_frames: list[Frame]) -> None:
         from dsg_env.envs.map_cache import MapCache, Walkthrough, cache_inputs, cache_key
@@ -177,7 +239,7 @@ class DSGSource(GraphSource):
         cache = key = inputs = None
         if self.cache_dir and isinstance(walkthrough_frames, Walkthrough):  # cameras known without rendering
             cache = MapCache(self.cache_dir)
-            inputs = cache_inputs(sim, walkthrough_frames, self.dsg.config.to_dict(), self.config.relations)
+            inputs = cache_inputs(sim, walkthrough_frames, self.dsg.config.record(), self.config.relations)
             key = cache_key(inputs)
             graph = cache.load(key, self.dsg)
             if graph is not None:
@@ -185,9 +247,8 @@ class DSGSource(GraphSource):
                 self._graph = graph
                 self.cache_status = "hit"
                 return
-        for f in walkthrough_frames:
-            self._feed(f)
-        self._graph = self.dsg.scene_graph(relations=self.config.relations)
+        run = self.dsg.run_stage((self._numbered(f) for f in walkthrough_frames), relations=self.config.relations)
+        self._graph = run.graph
         if cache is not None:
             cache.store(key, self.dsg, self._graph, inputs)
             self.cache_status = "miss"
@@ -196,11 +257,11 @@ class DSGSource(GraphSource):
         self.dsg.begin_stage()
 
     def observe(self, sim, frame: Frame) -> None:
-        self._feed(frame)
+        self.dsg.update(self._numbered(frame))  # the episode's stage runs online, one agent frame at a time
         self._graph = self.dsg.scene_graph(relations=self.config.relations)
 
 
-def make_graph_source(name: str, dsg_config: DSGSourceConfig | None = None, cache_dir: str | None = None,
+def make_graph_source(name: str, dsg_config: DSGSourceConfig | dict | None = None, cache_dir: str | None = None,
                       noise=None) -> GraphSource:
     """The source called ``name`` (one of :data:`GRAPH_SOURCES`); DSG-family sources cache their
     walkthrough maps in ``cache_dir`` (None: no cache); ``noise``: the ``noisy-oracle``'s

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from dsg_env.perception.config import DETECTOR_PRESETS, PerceptionConfig
 from dsg_env.perception.detection import (
     Detection,
     Detector,
@@ -52,6 +53,7 @@ __all__ = [
     "OracleConfig",
     "OracleDetector",
     "OracleNoiseConfig",
+    "PerceptionConfig",
     "TextEmbedder",
     "box_iou",
     "get_text_embedder",
@@ -65,14 +67,12 @@ __all__ = [
     "validate_detections",
 ]
 
-DETECTOR_PRESETS = ("oracle", "oracle-noisy", "foundation")
-
-
-def make_detector(name: str = "oracle", config=None) -> Detector:
-    """Build a detector by preset name.
+def make_detector(name: str | PerceptionConfig = "oracle", config=None) -> Detector:
+    """Build a detector by preset name, or from a :class:`PerceptionConfig` (its kind and config).
 
     Args:
-        name: ``"oracle"``, ``"oracle-noisy"`` or ``"foundation"``.
+        name: ``"oracle"``, ``"oracle-noisy"`` or ``"foundation"``; or a ``PerceptionConfig``
+            (then ``config`` must be None).
         config: ``OracleConfig`` for the oracle presets (for ``"oracle-noisy"`` its noise is
             replaced by ``OracleNoiseConfig.noisy(seed=config.noise.seed)`` unless it already
             has noise enabled), ``FoundationConfig`` for ``"foundation"``; ``None`` for defaults.
@@ -80,6 +80,10 @@ def make_detector(name: str = "oracle", config=None) -> Detector:
     Raises:
         ValueError: for an unknown name or a config of the wrong type.
     """
+    if isinstance(name, PerceptionConfig):
+        if config is not None:
+            raise ValueError("make_detector(PerceptionConfig) takes no separate config: it is the PerceptionConfig's")
+        name, config = name.validate().kind, name.config
     if name in ("oracle", "oracle-noisy"):
         if config is not None and not isinstance(config, OracleConfig):
             raise ValueError(f"make_detector({name!r}) needs an OracleConfig, got {type(config).__name__}")

@@ -108,7 +108,8 @@ class OracleNoiseConfig:
     when their noise should be independent.
 
     Attributes:
-        seed: base seed; per-object rngs derive from ``(seed, frame.index, instance id)``.
+        seed: base seed; per-object rngs derive from ``(seed, frame.index, instance id)`` (None: 0,
+            or in a ``DSG`` the perception seed split from ``DSGConfig.seed``).
         miss_prob: probability an object is not detected in a frame.
         morph_prob: probability an object's mask is eroded or dilated (50/50).
         morph_max_radius: radius in pixels of the elliptical structuring element, drawn in
@@ -131,7 +132,7 @@ class OracleNoiseConfig:
             cosine to the clean feature about ``1 / sqrt(1 + feature_noise**2)``.
     """
 
-    seed: int = 0
+    seed: int | None = None  # None: a DSG derives it from DSGConfig.seed; a detector alone uses 0
     miss_prob: float = 0.0
     morph_prob: float = 0.0
     morph_max_radius: int = 2
@@ -177,7 +178,7 @@ class OracleNoiseConfig:
         )  # fmt: skip
 
     @classmethod
-    def noisy(cls, seed: int = 0, **overrides) -> OracleNoiseConfig:
+    def noisy(cls, seed: int | None = None, **overrides) -> OracleNoiseConfig:
         """A moderate preset: every effect on at levels a real open-vocabulary pipeline shows."""
         base = cls(
             seed=seed,
@@ -283,6 +284,7 @@ class OracleDetector:
         import cv2
 
         cfg, noise = self.config, self.config.noise
+        seed = 0 if noise.seed is None else noise.seed
         inst = self._check(frame)
         H, W = inst.shape
         ids, inverse = np.unique(inst, return_inverse=True)
@@ -305,7 +307,7 @@ class OracleDetector:
             otype = object_type(oid)
             if not otype or otype.lower() in self._ignored:
                 continue
-            rng = _rng(noise.seed, frame.index, iid)
+            rng = _rng(seed, frame.index, iid)
             # Draw every random number of this object in a fixed order, whether used or not, so
             # turning one effect up does not reshuffle the others.
             u_miss, u_conf, u_morph, u_dil = rng.random(4)
@@ -329,12 +331,12 @@ class OracleDetector:
             pending.append((mask, label, 1.0, oid, {"noise": tags}, rng))
 
         n_spurious = (
-            int(_rng(noise.seed, frame.index, _SPURIOUS_KEY).poisson(noise.spurious_rate))
+            int(_rng(seed, frame.index, _SPURIOUS_KEY).poisson(noise.spurious_rate))
             if (noise.spurious_rate > 0)
             else 0
         )
         if n_spurious:
-            srng = _rng(noise.seed, frame.index, _SPURIOUS_KEY, 1)
+            srng = _rng(seed, frame.index, _SPURIOUS_KEY, 1)
             for _ in range(n_spurious):
                 mask = self._blob(H, W, srng, cv2)
                 label = str(srng.choice(noise.spurious_labels))

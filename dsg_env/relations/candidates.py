@@ -47,7 +47,7 @@ class CandidateConfig:
             is estimated on them), bounding the cost for dense map objects; ``None`` = all. The
             reference side is never subsampled (a sparse reference would miss neighbours); only its
             points within the query object's box grown by ``d`` are searched, which is exact.
-        seed: seed of that subset.
+        seed: seed of that subset (None: 0, or in a ``DSG`` the relations seed split from ``DSGConfig.seed``).
         faiss_threads: OpenMP threads FAISS uses during the call (the previous setting is restored
             afterwards); ``None`` leaves FAISS's setting alone. Each search is small (at most
             ``max_points`` queries against one object), so one thread is fastest: on a busy 2-core
@@ -59,7 +59,7 @@ class CandidateConfig:
     min_iou: float = 0.0
     min_overlap: float = 0.05
     max_points: int | None = 2048
-    seed: int = 0
+    seed: int | None = None
     faiss_threads: int | None = 1
 
     def __post_init__(self):
@@ -169,7 +169,7 @@ def candidate_pairs(
 
     def queries_of(k: int) -> np.ndarray:
         if k not in queries:
-            rng = np.random.default_rng([cfg.seed, k])
+            rng = np.random.default_rng([0 if cfg.seed is None else cfg.seed, k])
             queries[k] = np.ascontiguousarray(_subsample(objects[k].points, cfg.max_points, rng), dtype=np.float32)
         return queries[k]
 

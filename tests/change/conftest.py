@@ -24,10 +24,10 @@ class BoxDetector:
 def run_stages(cfg: DSGConfig, stage1, stage2, detector=None) -> tuple[DSG, list]:
     """Stage 1 then a revisit; returns the builder and the stage-2 update reports."""
     d = DSG(cfg, detector=detector)
-    for f in stage1:
-        d.update(f)
-    d.begin_stage()
-    return d, [d.update(f) for f in stage2]
+    d.run_stage(stage1, graph=False)
+    reports = []
+    d.run_stage(stage2, graph=False, on_update=lambda f, rep: reports.append(rep))
+    return d, reports
 
 
 @pytest.fixture(scope="session")
