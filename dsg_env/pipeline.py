@@ -68,7 +68,8 @@ METHODS: dict[str, MethodSpec] = {
 }
 
 
-#: The random consumers of a run, each with its own seed split from ``DSGConfig.seed`` (in this order).
+#: The random consumers of a run, each with its own seed split from ``DSGConfig.seed`` (in this order;
+#: a new consumer goes at the end, so the others keep their streams).
 SEED_CONSUMERS: tuple[str, ...] = ("perception", "map", "relations")
 
 
@@ -124,8 +125,11 @@ class DSGConfig:
         return self
 
     def seeds(self) -> dict[str, int]:
-        """The seed of each of :data:`SEED_CONSUMERS`, split from the root :attr:`seed`."""
-        return dict.fromkeys(SEED_CONSUMERS, int(self.seed))
+        """The seed of each of :data:`SEED_CONSUMERS`: consumer ``i`` gets the 32-bit state of child ``i``
+        of ``numpy.random.SeedSequence(seed).spawn(len(SEED_CONSUMERS))``, so the consumers draw
+        independent streams and equal root seeds give equal runs."""
+        children = np.random.SeedSequence(int(self.seed)).spawn(len(SEED_CONSUMERS))
+        return {name: int(c.generate_state(1)[0]) for name, c in zip(SEED_CONSUMERS, children)}
 
     def resolved(self) -> DSGConfig:
         """What a ``DSG`` runs: a copy (never sharing a part with this one) with the method's map

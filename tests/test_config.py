@@ -16,7 +16,7 @@ from dsg_env.change.config import ChangeConfig, CurrentViewConfig, OptimalViewCo
 from dsg_env.config import from_dict, override, to_dict, validate
 from dsg_env.eval.config import EvalConfig
 from dsg_env.mapping.config import AssociationConfig, MapConfig
-from dsg_env.perception import make_detector
+from dsg_env.perception import OracleConfig, OracleNoiseConfig, make_detector
 from dsg_env.pipeline import DSG, DSGConfig, config_detector
 
 
@@ -121,11 +121,22 @@ def test_dsg_seed_reaches_the_perception_noise(frames):
         return _detection_bytes(DSG(DSGConfig(perception="oracle-noisy", seed=seed)).detector, frames)
 
     assert run(1) == run(1)  # equal seeds: equal bytes
-    assert run(1) != run(2)  # different seeds: different noisy runs
-    # the default seed gives the noise every run had before the seed reached it
-    assert run(0) == _detection_bytes(make_detector("oracle-noisy"), frames)
-    # the benchmark's seed is the one its methods (and the oracle-map ceiling) get
-    assert config_detector(BenchConfig(perception="oracle-noisy", seed=3).dsg_config("dsg")).config.noise.seed == 3
+    assert run(1) != run(2) and run(0) != run(1)  # different seeds: different noisy runs
+    # the noise seed is the perception child of the root seed's split, as if set explicitly
+    s = DSGConfig(seed=1).seeds()["perception"]
+    alone = make_detector("oracle-noisy", OracleConfig(noise=OracleNoiseConfig(seed=s)))
+    assert run(1) == _detection_bytes(alone, frames)
+    # the benchmark's seed is the root its methods (and the oracle-map ceiling) get
+    assert config_detector(BenchConfig(perception="oracle-noisy", seed=3).dsg_config("dsg")).config.noise.seed == \
+        DSGConfig(seed=3).seeds()["perception"]
+
+
+def test_the_root_seed_is_split_with_seed_sequence_spawn():
+    s = DSGConfig(seed=5).seeds()
+    kids = np.random.SeedSequence(5).spawn(3)
+    assert list(s) == ["perception", "map", "relations"] and len(set(s.values())) == 3
+    assert s == {k: int(c.generate_state(1)[0]) for k, c in zip(s, kids)}
+    assert DSGConfig(seed=5).seeds() == s and DSGConfig(seed=6).seeds() != s
 
 
 def test_dotted_overrides_copy_convert_and_name_the_field():
@@ -160,7 +171,7 @@ def test_bench_overrides_reach_every_method_and_its_cache_key():
 
 
 # -- the one tree: perception, reasoner and describer are fields (tagged unions) -------------------
-from dsg_env.perception import FoundationConfig, OracleConfig, PerceptionConfig  # noqa: E402
+from dsg_env.perception import FoundationConfig, PerceptionConfig  # noqa: E402
 from dsg_env.relations.config import (  # noqa: E402
     DescriberConfig,
     LLMRelationsConfig,

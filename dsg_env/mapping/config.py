@@ -144,7 +144,7 @@ class MapConfig:
     optim: OptimConfig = field(default_factory=OptimConfig)
     prune: PruneConfig = field(default_factory=PruneConfig)
     merge: MergeConfig = field(default_factory=MergeConfig)
-    seed: int | None = None  # the window's keyframe draws; None: a DSG splits it from DSGConfig.seed, a map alone uses 0
+    seed: int | None = None  # the window's keyframe draws (None: a DSG sets it from DSGConfig.seed; alone: 0)
 
     def to_dict(self) -> dict:
         return _config.to_dict(self)
