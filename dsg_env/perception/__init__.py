@@ -7,6 +7,9 @@ Detectors (all with ``detect(frame) -> list[Detection]`` and a ``name``):
   mask noise, label confusion, score jitter).
 - ``"foundation"``: GroundingDINO -> SAM -> CLIP through ``transformers`` (loaded lazily).
 
+:class:`PerceptionConfig` (``kind`` + that detector's config) is how a run names one; it is
+``DSGConfig.perception``, and ``make_detector(PerceptionConfig(...))`` builds it.
+
 Importing this package imports neither ``transformers`` nor ``sentence_transformers``; they load on
 first use. :func:`label_similarity` (text-embedding cosine, threshold 0.75) is the evaluation's
 label comparison.
