@@ -119,7 +119,7 @@ class BenchConfig:
         d = self.to_dict()
         for k in ("methods", "sequences", "split", "overrides"):  # overrides: their effect is in d["dsg"]
             d.pop(k)
-        d["dsg"] = self.dsg_config(method).to_dict()
+        d["dsg"] = self.dsg_config(method).resolved().to_dict()  # with the seeds each consumer draws from
         d["version"] = __version__
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
