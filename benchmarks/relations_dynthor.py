@@ -48,6 +48,7 @@ from dsg_env.bench.runner import BenchConfig, edge_triples, json_safe  # noqa: E
 from dsg_env.data.dynthor import DynThorDataset, DynThorSequence  # noqa: E402
 from dsg_env.eval.edges import evaluate_edges  # noqa: E402
 from dsg_env.eval.nodes import PredObject, evaluate_nodes, gt_objects_from_graph, pred_objects_from_graph  # noqa: E402
+from dsg_env.graph.state import NodeState  # noqa: E402
 from dsg_env.pipeline import DSG, METHODS  # noqa: E402
 from dsg_env.relations.candidates import CandidateConfig  # noqa: E402
 from dsg_env.relations.describe import RuleDescriber  # noqa: E402
@@ -79,7 +80,7 @@ def stage_simulator(seq: DynThorSequence, stage: int, width: int, height: int):
         sc.version += 1
     boxes = {o.object_id: o.aabb for o in sim.objects()}
     for g in seq.objects(stage):
-        if g.state == "missing":
+        if g.state == NodeState.MISSING:
             continue
         b = boxes.get(g.id)
         if b is None:
@@ -119,7 +120,7 @@ def _row(seq, stage, source, n_objects, report, em, n_matched, t_objects, extra=
 def run_gt(seq: DynThorSequence, stage: int, frames, gt, rcfg: RelationConfig, eval_cfg, width, height) -> dict:
     t0 = time.perf_counter()
     sim = stage_simulator(seq, stage, width, height)
-    keep = {n.id for n in gt.nodes() if n.state != "missing"}
+    keep = {n.id for n in gt.nodes() if n.state != NodeState.MISSING}
     objs = objects_from_simulator(_FilteredSim(sim, keep), frames, seed=0)
     t_obj = time.perf_counter() - t0
     rels, rep = reason_relations(objs, GeometricReasoner(), RuleDescriber(), rcfg)
@@ -137,8 +138,7 @@ def run_gt(seq: DynThorSequence, stage: int, frames, gt, rcfg: RelationConfig, e
                         "with_view": sum(o.view is not None for o in objs), "novisual_same_edges": same})
 
 
-def run_map(dsg: DSG, seq: DynThorSequence, stage: int, gt, eval_cfg, t_mapping: float) -> dict:
-    graph = dsg.scene_graph(relations=True)
+def run_map(dsg: DSG, graph, seq: DynThorSequence, stage: int, gt, eval_cfg, t_mapping: float) -> dict:
     rep = dsg.last_relation_report
     keep_flagged = not METHODS[dsg.config.method].remove
     preds = pred_objects_from_graph(graph, points=dsg.points_by_node(), include_missing=keep_flagged)
@@ -226,15 +226,10 @@ def main(argv=None) -> int:
         for k, stage in enumerate(seq.stages):
             bar.set_postfix_str(f"{seq.name} {stage}")
             gt = seq.gt_graph(k, observed_only=bcfg.observed_only)
-            if k:
-                dsg.begin_stage()
-            t0 = time.perf_counter()
             frames = list(seq.frames(k, stride=bcfg.stride))
-            for f in frames:
-                dsg.update(f)
-            t_map = time.perf_counter() - t0
+            run = dsg.run_stage(frames)
             rows.append(run_gt(seq, k, frames, gt, rcfg, bcfg.eval, a.width, a.height))
-            rows.append(run_map(dsg, seq, k, gt, bcfg.eval, t_map))
+            rows.append(run_map(dsg, run.graph, seq, k, gt, bcfg.eval, run.seconds))
             bar.update(1)
         run_info = dsg.run_info()
     bar.close()

@@ -61,7 +61,7 @@ import networkx as nx
 
 from dsg_env.graph import vocab
 from dsg_env.graph.records import ObjectNode, RemovedNode
-from dsg_env.graph.states import check_state
+from dsg_env.graph.state import NodeState
 from dsg_env.graph.validate import NODE_FIELDS, check_id, validate_node
 from dsg_env.io import jsonable, write_text_atomic
 
@@ -157,7 +157,7 @@ def graph_from_json(cls: type[SceneGraph], data: dict, source: str = "<dict>") -
                 raise GraphFormatError(f"{source}: edge #{i} ({ed.get('source')!r}, {ed.get('key')!r}, "
                                        f"{ed.get('target')!r}): {e}") from e
         for s, states in (gd.get("history") or {}).items():
-            g._history[str(s)] = {str(k): check_state(v) for k, v in states.items()}
+            g._history[str(s)] = {str(k): NodeState.parse(v) for k, v in states.items()}
         stage = gd.get("stage")
         if stage is not None and stage not in g._history:
             raise GraphFormatError(f"{source}: current stage {stage!r} is not in the history")
@@ -207,7 +207,7 @@ def write_graphml(g: SceneGraph, path: str | os.PathLike) -> Path:
     h = nx.MultiDiGraph(name=g.name, stage=g.stage or "")
     for nid in g.node_ids():
         d = g.nx.nodes[nid]
-        flat: dict[str, Any] = {"label": d["label"], "state": d["state"], "n_obs": int(d["n_obs"])}
+        flat: dict[str, Any] = {"label": d["label"], "state": str(d["state"]), "n_obs": int(d["n_obs"])}
         for k in ("first_seen", "last_seen"):
             if d[k] is not None:
                 flat[k] = int(d[k])

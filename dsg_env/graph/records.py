@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dsg_env.geometry import AABB
-from dsg_env.graph.states import STABLE
+from dsg_env.graph.state import NodeState
 from dsg_env.io import jsonable
 
 __all__ = ["Edge", "GraphDiff", "ObjectNode", "RemovedNode"]
@@ -31,7 +31,7 @@ class ObjectNode:
 
     id: str
     label: str
-    state: str = STABLE
+    state: NodeState = NodeState.STABLE
     centroid: np.ndarray | None = None
     box: AABB | None = None
     n_obs: int = 0

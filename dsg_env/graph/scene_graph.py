@@ -33,16 +33,14 @@ from dsg_env.graph.io import (
     write_graphml,
 )
 from dsg_env.graph.records import Edge, GraphDiff, ObjectNode, RemovedNode
-from dsg_env.graph.states import APPEARED, MISSING, NODE_STATES, STABLE, check_state
+from dsg_env.graph.state import NODE_STATES, NodeState
 from dsg_env.graph.validate import NODE_FIELDS, check_id, validate_node
 
 __all__ = [
-    "APPEARED",
-    "MISSING",
     "NODE_STATES",
+    "NodeState",
     "SCHEMA_NAME",
     "SCHEMA_VERSION",
-    "STABLE",
     "Edge",
     "GraphDiff",
     "GraphFormatError",
@@ -120,7 +118,7 @@ class SceneGraph:
         node_id: str,
         label: str,
         *,
-        state: str = STABLE,
+        state: NodeState = NodeState.STABLE,
         centroid=None,
         box=None,
         n_obs: int = 0,
@@ -205,7 +203,7 @@ class SceneGraph:
     def nodes(self, state: str | None = None, label: str | None = None) -> list[ObjectNode]:
         """All nodes sorted by id, optionally only one state and/or one label."""
         if state is not None:
-            state = check_state(state)
+            state = NodeState.parse(state)
         out = []
         for nid in sorted(self._g.nodes):
             d = self._g.nodes[nid]

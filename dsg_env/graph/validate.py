@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from dsg_env.geometry import AABB
-from dsg_env.graph.states import STABLE, check_state
+from dsg_env.graph.state import NodeState
 
 __all__ = ["NODE_FIELDS", "check_id", "validate_node"]
 
@@ -83,6 +83,6 @@ def validate_node(node_id: str, d: dict) -> dict:
     attrs = d.get("attrs") or {}
     if not isinstance(attrs, dict):
         raise ValueError(f"{tag}: attrs must be a dict, got {type(attrs).__name__}")
-    return {"label": label, "state": check_state(d.get("state", STABLE)), "centroid": centroid,
+    return {"label": label, "state": NodeState.parse(d.get("state", NodeState.STABLE)), "centroid": centroid,
             "box": box, "n_obs": n_obs, "first_seen": first, "last_seen": last,
             "feature": _feature(d.get("feature"), f"{tag}: feature"), "attrs": dict(attrs)}

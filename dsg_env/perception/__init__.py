@@ -7,6 +7,9 @@ Detectors (all with ``detect(frame) -> list[Detection]`` and a ``name``):
   mask noise, label confusion, score jitter).
 - ``"foundation"``: GroundingDINO -> SAM -> CLIP through ``transformers`` (loaded lazily).
 
+:class:`PerceptionConfig` (``kind`` + that detector's config) is how a run names one; it is
+``DSGConfig.perception``, and ``make_detector(PerceptionConfig(...))`` builds it.
+
 Importing this package imports neither ``transformers`` nor ``sentence_transformers``; they load on
 first use. :func:`label_similarity` (text-embedding cosine, threshold 0.75) is the evaluation's
 label comparison.
@@ -16,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from dsg_env.perception.config import DETECTOR_PRESETS, PerceptionConfig
 from dsg_env.perception.detection import (
     Detection,
     Detector,
@@ -52,6 +56,7 @@ __all__ = [
     "OracleConfig",
     "OracleDetector",
     "OracleNoiseConfig",
+    "PerceptionConfig",
     "TextEmbedder",
     "box_iou",
     "get_text_embedder",
@@ -65,14 +70,12 @@ __all__ = [
     "validate_detections",
 ]
 
-DETECTOR_PRESETS = ("oracle", "oracle-noisy", "foundation")
-
-
-def make_detector(name: str = "oracle", config=None) -> Detector:
-    """Build a detector by preset name.
+def make_detector(name: str | PerceptionConfig = "oracle", config=None) -> Detector:
+    """Build a detector by preset name, or from a :class:`PerceptionConfig` (its kind and config).
 
     Args:
-        name: ``"oracle"``, ``"oracle-noisy"`` or ``"foundation"``.
+        name: ``"oracle"``, ``"oracle-noisy"`` or ``"foundation"``; or a ``PerceptionConfig``
+            (then ``config`` must be None).
         config: ``OracleConfig`` for the oracle presets (for ``"oracle-noisy"`` its noise is
             replaced by ``OracleNoiseConfig.noisy(seed=config.noise.seed)`` unless it already
             has noise enabled), ``FoundationConfig`` for ``"foundation"``; ``None`` for defaults.
@@ -80,6 +83,10 @@ def make_detector(name: str = "oracle", config=None) -> Detector:
     Raises:
         ValueError: for an unknown name or a config of the wrong type.
     """
+    if isinstance(name, PerceptionConfig):
+        if config is not None:
+            raise ValueError("make_detector(PerceptionConfig) takes no separate config: it is the PerceptionConfig's")
+        name, config = name.validate().kind, name.config
     if name in ("oracle", "oracle-noisy"):
         if config is not None and not isinstance(config, OracleConfig):
             raise ValueError(f"make_detector({name!r}) needs an OracleConfig, got {type(config).__name__}")

@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field, replace
 from dsg_env.data.nuisance import NuisanceConfig
 from dsg_env.data.trajectory import TrajectoryConfig
 from dsg_env.graph.relation_rules import RelationRules
+from dsg_env.sim.scenes import FLOORPLANS_PER_KIND, ROOM_KINDS, floorplan_name
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "KINDS", "OLD_SUFFIX", "PRESETS", "SPLITS", "STAGES", "DynThorConfig",
            "GenerationError", "preset_config", "scene_for_seed", "sequence_name", "split_of", "split_seeds"]
@@ -18,8 +19,7 @@ __all__ = ["FORMAT", "FORMAT_VERSION", "KINDS", "OLD_SUFFIX", "PRESETS", "SPLITS
 FORMAT = "dsg-env/dynthor"
 FORMAT_VERSION = 1
 STAGES: tuple[str, str] = ("stage1", "stage2")
-KINDS: tuple[str, ...] = ("kitchen", "living_room", "bedroom", "bathroom")
-_KIND_BASE = {"kitchen": 0, "living_room": 200, "bedroom": 300, "bathroom": 400}
+KINDS: tuple[str, ...] = ROOM_KINDS
 SPLITS = {"test": (0, 20), "train": (20, 120)}
 OLD_SUFFIX = "#old"
 _RUNTIME_FIELDS = ("threads", "fsync")  # settings that do not change the files (left out of the manifest)
@@ -176,9 +176,8 @@ def scene_for_seed(seed: int) -> tuple[str, str, int | None]:
     if seed < 0:
         raise ValueError(f"sequence seeds must be >= 0, got {seed}")
     kind = KINDS[seed % 4]
-    n = _KIND_BASE[kind] + 1 + (seed // 4) % 30
     layout = None if seed < 120 else seed // 120
-    return f"FloorPlan{n}", kind, layout
+    return floorplan_name(kind, 1 + (seed // 4) % FLOORPLANS_PER_KIND), kind, layout
 
 
 def sequence_name(seed: int) -> str:

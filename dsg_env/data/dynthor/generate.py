@@ -39,7 +39,7 @@ from dsg_env.data.trajectory import KeyPose
 from dsg_env.geometry import AABB, project, world_to_unity
 from dsg_env.graph import vocab
 from dsg_env.graph.relation_rules import RelationRules
-from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE
+from dsg_env.graph.state import NodeState
 
 __all__ = ["generate_dataset", "generate_sequence"]
 
@@ -247,20 +247,20 @@ def _stage_objects(s: Stage1Scene, plan: RelocationPlan, thr: int) -> dict[str, 
     for _oid, o in sorted(s.objs1.items()):
         if o.structural:
             continue
-        st1.append(_obj_record(o, STABLE, int((plan.v1.pixels[:, o.instance_id] >= thr).sum())))
+        st1.append(_obj_record(o, NodeState.STABLE, int((plan.v1.pixels[:, o.instance_id] >= thr).sum())))
     for oid, o in sorted(plan.objs2.items()):
         if o.structural:
             continue
         n2 = int((plan.v2.pixels[:, o.instance_id] >= thr).sum())
         if oid in moved:
-            rec = _obj_record(o, APPEARED, n2)
+            rec = _obj_record(o, NodeState.APPEARED, n2)
             rec["twin"] = oid + OLD_SUFFIX
-            old = _obj_record(s.objs1[oid], MISSING, plan.vis[oid]["stage2_old_place"])
+            old = _obj_record(s.objs1[oid], NodeState.MISSING, plan.vis[oid]["stage2_old_place"])
             old["id"] = oid + OLD_SUFFIX
             old["twin"] = oid
             st2 += [rec, old]
         else:
-            st2.append(_obj_record(o, STABLE, n2))
+            st2.append(_obj_record(o, NodeState.STABLE, n2))
     st2.sort(key=lambda r: r["id"])
     return {"stage1": st1, "stage2": st2}
 

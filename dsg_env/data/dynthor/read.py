@@ -17,7 +17,8 @@ from dsg_env.data.dynthor.config import FORMAT, FORMAT_VERSION, DynThorConfig, s
 from dsg_env.data.io import DataError, as_rgb, read_depth, read_image, read_json
 from dsg_env.geometry import AABB, Frame, check_rigid
 from dsg_env.graph import vocab
-from dsg_env.graph.scene_graph import NODE_STATES, SceneGraph
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NODE_STATES
 
 __all__ = ["DynThorDataset", "DynThorObject", "DynThorSequence"]
 

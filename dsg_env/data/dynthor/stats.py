@@ -7,7 +7,7 @@ from pathlib import Path
 
 from dsg_env.data.dynthor.check import check_sequence
 from dsg_env.data.dynthor.read import DynThorDataset
-from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE
+from dsg_env.graph.state import NodeState
 
 __all__ = ["dataset_stats", "format_stats"]
 
@@ -41,8 +41,9 @@ def dataset_stats(root: str | os.PathLike, verify: bool = False) -> dict:
         rows.append({
             "name": seq.name, "kind": seq.kind, "keyframes": seq.num_keyframes(0) * len(seq.stages),
             "objects": len(objs1), "observed": sum(o.n_views > 0 for o in objs1),
-            "stable": sum(o.state == STABLE for o in objs2), "appeared": sum(o.state == APPEARED for o in objs2),
-            "missing": sum(o.state == MISSING for o in objs2), "relations": rel_counts,
+            "stable": sum(o.state == NodeState.STABLE for o in objs2),
+            "appeared": sum(o.state == NodeState.APPEARED for o in objs2),
+            "missing": sum(o.state == NodeState.MISSING for o in objs2), "relations": rel_counts,
             "min_reloc_views": min((min(v.values()) for v in relv), default=0),
             "bytes": _du(seq.root),
         })

@@ -13,7 +13,8 @@ from dsg_env.data.io import DataError, read_json
 from dsg_env.data.threerscan.formats import RescanChange, ThreeRScanConfig, transform_from_json
 from dsg_env.data.threerscan.scan import ThreeRScanScan
 from dsg_env.geometry import aabb_from_points
-from dsg_env.graph.scene_graph import APPEARED, MISSING, STABLE, SceneGraph
+from dsg_env.graph.scene_graph import SceneGraph
+from dsg_env.graph.state import NodeState
 
 __all__ = ["ThreeRScan", "ThreeRScanPair"]
 
@@ -60,7 +61,7 @@ class ThreeRScanPair:
             if not self._keep(ob.label):
                 continue
             nid = self.node_id(ob.label, iid)
-            g.add_node(nid, ob.label, state=STABLE, box=ob.box,
+            g.add_node(nid, ob.label, state=NodeState.STABLE, box=ob.box,
                        attrs={"instance_id": iid, "global_id": ob.global_id, "attributes": ob.attributes})
             id_of[iid] = nid
         g.meta["unmapped_relations"] = {"reference": self._add_edges(g, self.reference, id_of)}
@@ -84,7 +85,7 @@ class ThreeRScanPair:
         for iid, ob in sorted(ref_objs.items()):
             nid = self.node_id(ob.label, iid)
             if iid in ch.removed:
-                g.update_node(nid, state=MISSING, attrs={"change": "removed"})
+                g.update_node(nid, state=NodeState.MISSING, attrs={"change": "removed"})
             elif iid in ch.rigid:
                 s_iid, T_ref_to_rescan, sym = ch.rigid[iid]
                 if s_iid in res_objs:
@@ -94,8 +95,8 @@ class ThreeRScanPair:
                     box = aabb_from_points(corners)
                 label = res_objs[s_iid].label if s_iid in res_objs else ob.label
                 twin = self.node_id(label, s_iid, rescan_only=True)
-                g.update_node(nid, state=MISSING, attrs={"change": "rigid", "twin": twin})
-                g.add_node(twin, label, state=APPEARED, box=box,
+                g.update_node(nid, state=NodeState.MISSING, attrs={"change": "rigid", "twin": twin})
+                g.add_node(twin, label, state=NodeState.APPEARED, box=box,
                            attrs={"instance_id": s_iid, "change": "rigid", "twin": nid, "symmetry": sym,
                                   "global_id": ob.global_id})
                 id_of[s_iid] = twin
@@ -110,7 +111,7 @@ class ThreeRScanPair:
             if iid in id_of or iid in rigid_targets or iid in ref_objs:
                 continue
             nid = self.node_id(ob.label, iid, rescan_only=True)
-            g.add_node(nid, ob.label, state=APPEARED, box=ob.box,
+            g.add_node(nid, ob.label, state=NodeState.APPEARED, box=ob.box,
                        attrs={"instance_id": iid, "change": "new", "global_id": ob.global_id,
                               "attributes": ob.attributes})
             id_of[iid] = nid

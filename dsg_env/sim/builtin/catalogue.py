@@ -11,10 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from dsg_env.sim.scenes import ROOM_KINDS
+
 __all__ = ["can_place", "CATALOGUE", "FURNITURE", "ObjectSpec", "PICKUPABLE_TYPES", "RECEPTACLE_TYPES",
            "ROOM_KINDS", "SMALL", "spec", "STRUCTURAL_TYPES"]
-
-ROOM_KINDS = ("kitchen", "living_room", "bedroom", "bathroom")
 
 
 @dataclass(frozen=True)
