@@ -5,7 +5,7 @@
 
 Part 1 (throughput): one env per source on ``DSG/ObjectSearch-Kitchen-v0`` (96x96, defaults), with
 a walkthrough map cache in a fresh folder (``--cache-dir``, default a temporary one, never the
-user's): a cold reset (DSG-family sources map the walkthrough and fill the cache), a warm reset of
+user's): a cold reset (DSG-family sources map the walkthrough and fill the cache), the median of five warm resets of
 the same seed (the map loaded from the cache), then ``--steps`` random non-Stop actions; steps/s
 with the ratio to the oracle in the same run, and the targets of issue 16 (oracle >= 500 steps/s,
 DSG-family with graph_every=5 >= 20 steps/s, warm reset <= 1.0 s). The load average is printed
@@ -42,6 +42,7 @@ from agents.evaluate import evaluate_sources, format_table  # noqa: E402
 # issue 16 targets (2 cores, 96x96): steps/s per source; warm-cache reset seconds of the DSG-family sources
 TARGETS = {"oracle": 500.0, "dsg": 20.0, "dsg-single": 20.0, "dynamicgsg": 20.0, "conceptgraphs": 20.0}
 WARM_RESET_TARGET_S = 1.0
+WARM_RESETS = 5  # warm resets per source; the table gives their median
 
 
 def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: int = 0) -> dict:
@@ -49,9 +50,12 @@ def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: 
     t0 = time.perf_counter()
     env.reset(seed=seed)
     t_cold = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    env.reset(seed=seed)
-    t_reset = time.perf_counter() - t0
+    warm = []
+    for _ in range(WARM_RESETS):  # the median of a few: one reset is a single noisy sample on a shared machine
+        t0 = time.perf_counter()
+        env.reset(seed=seed)
+        warm.append(time.perf_counter() - t0)
+    t_reset = float(np.median(warm))
     status = getattr(env.unwrapped.source, "cache_status", "")
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
