@@ -16,9 +16,11 @@ TYPES = ("Apple", "Bowl", "Cup", "Mug", "Plate", "Spoon")
 
 
 class FakeSim:
-    """``objects()`` of a grid of boxes; ``move`` relocates some (the only simulator call the source makes)."""
+    """``objects()`` of a grid of boxes; ``move`` relocates some (the simulator calls the source makes:
+    ``objects()`` and the protocol's ``scene_version``)."""
 
     def __init__(self, n: int):
+        self.scene_version = 0
         self.objs = []
         for i in range(n):
             c = np.array([(i % 20) * 1.0, (i // 20) * 1.0, 0.5])
@@ -29,6 +31,7 @@ class FakeSim:
         return list(self.objs)
 
     def move(self, ids, dxy=(0.0, 40.0)):
+        self.scene_version += 1
         for o in self.objs:
             if o.object_id in ids:
                 o.aabb = AABB(o.aabb.min + [*dxy, 0], o.aabb.max + [*dxy, 0])
