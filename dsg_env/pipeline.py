@@ -47,6 +47,9 @@ from dsg_env.relations.memo import RelationMemo
 from dsg_env.relations.objects import RelationObject, View
 from dsg_env.relations.reason import RelationConfig, reason_relations
 
+__all__ = ["config_detector", "DSG", "DSGConfig", "METHODS", "MethodSpec", "SEED_CONSUMERS", "StageRun",
+           "UpdateReport"]
+
 
 @dataclass(frozen=True)
 class MethodSpec:

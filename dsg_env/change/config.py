@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 from dsg_env import config as _config
 
+__all__ = ["ChangeConfig", "CurrentViewConfig", "OptimalViewConfig"]
+
 
 @dataclass
 class CurrentViewConfig:

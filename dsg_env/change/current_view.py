@@ -12,6 +12,8 @@ from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.mapping.render import MapRender
 from dsg_env.splat.ssim import ssim
 
+__all__ = ["classify", "current_view_check", "masked_rgb_ssim", "ViewCheck"]
+
 
 @dataclass
 class ViewCheck:

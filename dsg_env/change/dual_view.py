@@ -14,6 +14,8 @@ from dsg_env.change.viewpoint_search import ViewpointResult, render_mask_of, sea
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.mapping.semantic_map import SemanticGaussianMap
 
+__all__ = ["ChangeReport", "current_view_stage", "dual_view_update", "optimal_view_stage"]
+
 
 @dataclass
 class ChangeReport:

@@ -25,6 +25,8 @@ from dsg_env.mapping.gaussians import BACKGROUND_ID
 from dsg_env.mapping.render import render_gaussians
 from dsg_env.mapping.semantic_map import SemanticGaussianMap, resize_frame
 
+__all__ = ["dynamicgsg_update", "DynamicGSGConfig"]
+
 
 @dataclass
 class DynamicGSGConfig:

@@ -8,6 +8,8 @@ from torch import Tensor
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.splat import rasterization
 
+__all__ = ["frustum_loss", "optimal_view_loss", "semantic_render", "visibility_loss", "visibility_scores"]
+
 
 def visibility_scores(points: Tensor, viewmat: Tensor, K: Tensor, width: int, height: int, delta: float) -> Tensor:
     """``s_k`` of Eq. 11 for ``[P, 3]`` world points under a world-to-camera ``viewmat``.

@@ -7,6 +7,8 @@ import numpy as np
 from dsg_env.change.config import OptimalViewConfig
 from dsg_env.geometry import yaw_pitch_pose
 
+__all__ = ["is_valid", "project_to_valid"]
+
 
 def project_to_valid(T_wc: np.ndarray, start: np.ndarray, obstacles: np.ndarray | None, floor_z: float,
                      cfg: OptimalViewConfig) -> np.ndarray:

@@ -15,6 +15,8 @@ from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.mapping.render import viewmat_from_pose
 from dsg_env.splat.pose import apply_pose_delta
 
+__all__ = ["render_mask_of", "search_viewpoint", "ViewpointResult"]
+
 
 @dataclass
 class ViewpointResult:

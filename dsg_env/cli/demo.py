@@ -24,6 +24,8 @@ from dsg_env.cli.args import (
     positive_int,
 )
 
+__all__ = ["add_parser", "run_demo"]
+
 
 def add_parser(sub) -> None:
     sub.add_parser("demo", help="DSG on a built-in kitchen: changes, scene graph and figures (offline)",

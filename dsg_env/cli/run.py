@@ -22,6 +22,8 @@ from typing import TYPE_CHECKING
 
 from dsg_env.cli.args import add_config_overrides, image_side, input_dir, output_dir, positive_int
 
+__all__ = ["add_parser", "ground_truth_of", "node_metrics_line", "run_sequence", "SizedFrames", "stages_of"]
+
 if TYPE_CHECKING:
     from dsg_env.geometry import Frame
 
