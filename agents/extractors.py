@@ -14,7 +14,7 @@
    goal flag, ``(distance / max_range, bearing_cos, bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
 5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose and
-   goal as they are;
+   goal as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
 6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
@@ -58,11 +58,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         feature_names: the names of the ``node_feats`` columns (``env.unwrapped.node_feature_names``)
             where the goal summary finds its columns; None: the egocentric layout's last 12 columns.
         max_range: the encoder's distance clip (m), to scale the summary's distance to [0, 1].
+        use_graph: run the message passing and pooling of items 1-3 (False: the graph reaches the
+            head only through the goal summary). Measured reason: see ``agents.ppo.POLICY_DEFAULTS``.
+        use_pose: append ``pose`` when the space has it.
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
-                 use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0):
+                 use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
+                 use_graph: bool = True, use_pose: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
@@ -74,12 +78,16 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         feat_dim = int(sp["node_feats"].shape[-1])
         self.n_edge_types = int(sp["edge_type"].high.max()) + 1 if sp["edge_type"].high.size else len(vocab.PREDICATES)
         self.rounds = int(rounds)
-        self.node_in = nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
-        self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
-        self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
-        self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU()) for _ in range(self.rounds)])
-        self.query = nn.Linear(self.n_goal, hidden)
-        out = 3 * hidden + self.n_goal
+        self.use_graph = bool(use_graph)
+        out = self.n_goal
+        if self.use_graph:
+            self.node_in = nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+            self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
+            self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
+            self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU())
+                                      for _ in range(self.rounds)])
+            self.query = nn.Linear(self.n_goal, hidden)
+            out += 3 * hidden
         self.goal_summary = bool(goal_summary)
         if self.goal_summary:
             names = list(feature_names) if feature_names is not None else [None] * (feat_dim - len(_EGO_TAIL)) + list(
@@ -90,7 +98,7 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             self.summary_cols = [names.index(c) for c in GOAL_SUMMARY_COLUMNS]
             self.max_range = float(max_range)
             out += len(GOAL_SUMMARY_COLUMNS)
-        self.has_pose = "pose" in sp
+        self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
         self.has_depth = bool(use_depth) and "depth" in sp
@@ -151,7 +159,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
 
     def forward(self, obs: dict) -> torch.Tensor:
         B = obs["node_feats"].shape[0]
-        parts = [self.graph_features(obs), obs["goal"].float().reshape(B, -1)]
+        parts = [self.graph_features(obs)] if self.use_graph else []
+        parts.append(obs["goal"].float().reshape(B, -1))
         if self.goal_summary:
             parts.append(self.goal_features(obs))
         if self.has_pose:

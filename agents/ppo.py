@@ -53,12 +53,25 @@ __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "lo
            "make_vec_env", "save_model", "train"]
 
 #: PPO hyperparameters of the training recipe (``dsg agents train`` flags override them).
-#: ``n_steps`` is per env (2 envs: 512 steps a rollout, 8 minibatches of 64, 4 epochs).
-PPO_DEFAULTS: dict = {"n_steps": 256, "batch_size": 64, "n_epochs": 4, "learning_rate": 3e-4, "gamma": 0.99,
+#: ``n_steps`` is per env (2 envs: 256 steps a rollout, 4 minibatches of 64, 10 epochs). Measured
+#: reasons (ObjectSearch-Kitchen, oracle, the POLICY_DEFAULTS network, 2 dummy envs, training
+#: episodes' success with the stochastic policy, issue 17 notes): the old 256 steps x 4 epochs gave
+#: 40 updates in 20k steps and a policy that turned in place; 128 steps x 10 epochs (more gradient
+#: steps per sample, cheap with the small network) took training success from 0.14 to 0.72 in 12k
+#: steps. gamma 0.99 -> 0.95: with 0.99 a Stop at a success position was worth only ~0.035 more than
+#: turning and stopping a step later, and the deterministic 20k-step policy never stopped (held-out
+#: success 0.0); 0.95 makes the delay cost ~0.13 (shortest paths are <= ~20 steps, the horizon of 0.95).
+PPO_DEFAULTS: dict = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.95,
                       "gae_lambda": 0.95, "ent_coef": 0.01, "clip_range": 0.2}
 
 #: SceneGraphExtractor settings of the recipe (``make_ppo`` passes them; ``policy_kwargs`` overrides).
-POLICY_DEFAULTS: dict = {"goal_summary": True, "use_depth": True}
+#: Measured reasons (1 torch thread, batch 64 forward + backward, load ~9): the full extractor 650 ms,
+#: without depth 447 ms, without message passing 139 ms, the goal summary + goal + pose alone 5 ms;
+#: PPO with the full extractor trained at 12.8 env steps/s (load 8.6) and had not learnt by 2k steps,
+#: the summary network at 26-50 steps/s learnt (see PPO_DEFAULTS). The graph reaches the policy
+#: through the goal summary (the nearest goal-flagged node's egocentric distance, bearing, height);
+#: ``use_graph=True`` / ``use_depth=True`` give the message passing and the depth CNN back.
+POLICY_DEFAULTS: dict = {"goal_summary": True, "use_graph": False, "use_depth": False}
 
 #: truncation of training episodes (evaluation keeps the task's 500). Measured reason: shortest paths
 #: in the kitchens are 0-4 m (<= 20 steps); a 500-step episode of a policy that has not learnt to

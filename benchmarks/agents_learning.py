@@ -117,8 +117,10 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
     kw = {} if args.max_steps is None else {"max_steps": args.max_steps, "max_episode_steps": args.max_steps}
     t0 = time.perf_counter()
     eval_env = make_vec_env(task, 1, 0, "dummy", graph_source=source, **kw)
+    # --eval-every 0: no curve points (eval_freq 0 never evaluates), only the final evaluation
     cb = TaskEvalCallback(eval_env, n_eval_episodes=args.eval_episodes,
-                          eval_freq=max(args.eval_every // args.n_envs, 1), deterministic=True, verbose=0)
+                          eval_freq=max(args.eval_every // args.n_envs, 1) if args.eval_every > 0 else 0,
+                          deterministic=True, verbose=0)
 
     class Clock(BaseCallback):  # wall time of each evaluation point
         def __init__(self):
@@ -219,7 +221,7 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--steps", type=int, default=100_000)
     p.add_argument("--n-envs", type=int, default=2)
-    p.add_argument("--eval-every", type=int, default=10_000)
+    p.add_argument("--eval-every", type=int, default=10_000, help="env steps between curve points (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--final-episodes", type=int, default=30)
     p.add_argument("--max-steps", type=int, default=None, help="episode limit (default: the task's, 500); "

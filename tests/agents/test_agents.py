@@ -122,6 +122,44 @@ def test_goal_summary_is_the_nearest_goal_node_in_the_egocentric_frame():
         SceneGraphExtractor(env.observation_space, feature_names=names[:-1])
 
 
+def test_extractor_without_message_passing_reads_the_graph_through_the_goal_summary():
+    # the recipe's network (agents.ppo.POLICY_DEFAULTS): no message passing, no depth CNN
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    from agents.extractors import SceneGraphExtractor
+
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source="oracle", **CHEAP)
+    obs, _ = env.reset(seed=0)
+    space, names = env.observation_space, list(env.unwrapped.node_feature_names)
+    torch.manual_seed(0)
+    ex = SceneGraphExtractor(space, features_dim=32, feature_names=names, use_graph=False, use_depth=False)
+    assert not any(hasattr(ex, m) for m in ("node_in", "msg", "cnn"))
+    full = SceneGraphExtractor(space, features_dim=32, feature_names=names, use_depth=False)
+    assert sum(p.numel() for p in ex.parameters()) < sum(p.numel() for p in full.parameters())
+
+    def feats(o):
+        t = {k: torch.as_tensor(np.asarray(v))[None] for k, v in o.items()}
+        with torch.no_grad():
+            return ex(preprocess_obs(t, space))
+
+    base = feats(obs)
+    assert base.shape == (1, 32)
+    x, m = obs["node_feats"], obs["node_mask"]
+    g, d, c = names.index("goal"), names.index("distance"), names.index("bearing_cos")
+    goal_rows = np.flatnonzero((m > 0) & (x[:, g] > 0.5))
+    other_rows = np.flatnonzero((m > 0) & (x[:, g] < 0.5))
+    assert len(goal_rows) and len(other_rows)
+    near = goal_rows[np.argmin(x[goal_rows, d])]
+    moved = dict(obs, node_feats=x.copy())
+    moved["node_feats"][near, c] = -moved["node_feats"][near, c] - 0.5  # the goal node is elsewhere
+    assert not torch.allclose(base, feats(moved))
+    other = dict(obs, node_feats=x.copy())
+    other["node_feats"][other_rows, c] = 0.3  # other nodes do not reach this network
+    assert torch.allclose(base, feats(other), atol=1e-6)
+    empty = dict(obs, node_mask=np.zeros_like(m))  # graph_source="none": the summary is zeros
+    assert not torch.allclose(base, feats(empty))
+
+
 def test_ppo_learns_saves_and_loads(tmp_path):
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
