@@ -208,10 +208,10 @@ def add_parser(subparsers) -> None:
     t.add_argument("--torch-threads", type=positive_int, default=1,
                    help="torch intra-op threads (1: more only contend with the envs on few cores)")
     t.add_argument("--lr", type=positive_float, default=None, help="learning rate (default 3e-4)")
-    t.add_argument("--n-steps", type=positive_int, default=None, help="rollout steps per env (default 256)")
+    t.add_argument("--n-steps", type=positive_int, default=None, help="rollout steps per env (default 128)")
     t.add_argument("--batch-size", type=positive_int, default=None, help="minibatch size (default 64)")
-    t.add_argument("--n-epochs", type=positive_int, default=None, help="epochs per rollout (default 4)")
-    t.add_argument("--gamma", type=positive_float, default=None, help="discount (default 0.99)")
+    t.add_argument("--n-epochs", type=positive_int, default=None, help="epochs per rollout (default 10)")
+    t.add_argument("--gamma", type=positive_float, default=None, help="discount (default 0.95)")
     t.add_argument("--ent-coef", type=non_negative_float, default=None, help="entropy bonus (default 0.01)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")

@@ -11,7 +11,8 @@
    object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
 3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
 4. the goal summary (``goal_summary=True``): the egocentric columns of the nearest node with the
-   goal flag, ``(distance / max_range, bearing_cos, bearing_sin, height, present)``, zeros when no
+   goal flag, ``(distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
+   bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
 5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose and
    goal as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
@@ -35,6 +36,8 @@ __all__ = ["SceneGraphExtractor"]
 _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask")
 #: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
 GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
+#: width of the goal summary (:meth:`SceneGraphExtractor.goal_features`).
+SUMMARY_DIM = 6
 #: the egocentric layout ends with these columns (see ``dsg_env.graph.encode``): where the summary's
 #: columns are when the extractor is not given ``feature_names``.
 _EGO_TAIL = ("goal", "distance", "bearing_cos", "bearing_sin", "height", "extent_forward", "extent_left",
@@ -58,6 +61,10 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         feature_names: the names of the ``node_feats`` columns (``env.unwrapped.node_feature_names``)
             where the goal summary finds its columns; None: the egocentric layout's last 12 columns.
         max_range: the encoder's distance clip (m), to scale the summary's distance to [0, 1].
+        near_range: the summary's closeness, 1 at the node, 0 from this range (m) on (and without a
+            goal node): the
+            Stop decision turns on distances around the 1 m success radius, 0.05 apart in units of
+            ``max_range`` (measured: see ``agents.ppo.POLICY_DEFAULTS``).
         use_graph: run the message passing and pooling of items 1-3 (False: the graph reaches the
             head only through the goal summary). Measured reason: see ``agents.ppo.POLICY_DEFAULTS``.
         use_pose: append ``pose`` when the space has it.
@@ -66,7 +73,7 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
                  use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
-                 use_graph: bool = True, use_pose: bool = True):
+                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
@@ -97,7 +104,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
                                  f"feature_names has {len(names)} names for {feat_dim} columns")
             self.summary_cols = [names.index(c) for c in GOAL_SUMMARY_COLUMNS]
             self.max_range = float(max_range)
-            out += len(GOAL_SUMMARY_COLUMNS)
+            self.near_range = float(near_range)
+            out += SUMMARY_DIM
         self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
@@ -147,14 +155,16 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         return torch.cat([mean, mx, pooled], -1)
 
     def goal_features(self, obs: dict) -> torch.Tensor:
-        """``[B, 5]``: (distance / max_range, bearing_cos, bearing_sin, height, 1) of the nearest
-        filled node with the goal flag; zeros when there is none."""
+        """``[B, 6]``: (distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
+        bearing_sin, height, 1) of the nearest filled node with the goal flag; zeros when there is
+        none."""
         x = obs["node_feats"].float()
         g, dist, cos, sin, height = (x[..., c] for c in self.summary_cols)
         is_goal = (obs["node_mask"].float() > 0) & (g > 0.5)
         idx = torch.where(is_goal, dist, torch.full_like(dist, float("inf"))).argmin(1, keepdim=True)
         present = is_goal.any(1, keepdim=True).float()
-        pick = [t.gather(1, idx) for t in (dist / self.max_range, cos, sin, height)]
+        near = 1.0 - dist.clamp(max=self.near_range) / self.near_range
+        pick = [t.gather(1, idx) for t in (dist / self.max_range, near, cos, sin, height)]
         return torch.cat(pick + [torch.ones_like(present)], -1) * present
 
     def forward(self, obs: dict) -> torch.Tensor:

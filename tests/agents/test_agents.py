@@ -112,7 +112,8 @@ def test_goal_summary_is_the_nearest_goal_node_in_the_egocentric_frame():
     assert len(goal_rows)
     near = goal_rows[np.argmin(x[goal_rows, col["distance"]])]
     t = {k: torch.as_tensor(np.asarray(obs[k]))[None] for k in ("node_feats", "node_mask")}
-    want = [x[near, col["distance"]] / 20.0, x[near, col["bearing_cos"]], x[near, col["bearing_sin"]],
+    want = [x[near, col["distance"]] / 20.0, 1 - min(x[near, col["distance"]], 2.0) / 2.0, x[near, col["bearing_cos"]],
+            x[near, col["bearing_sin"]],
             x[near, col["height"]], 1.0]
     assert np.allclose(ex.goal_features(t)[0].numpy(), want, atol=1e-6)
     t["node_feats"][0, goal_rows, col["goal"]] = 0.0  # no goal node: all zeros
