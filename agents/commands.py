@@ -212,7 +212,7 @@ def add_parser(subparsers) -> None:
     t.add_argument("--batch-size", type=positive_int, default=None, help="minibatch size (default 64)")
     t.add_argument("--n-epochs", type=positive_int, default=None, help="epochs per rollout (default 10)")
     t.add_argument("--gamma", type=positive_float, default=None, help="discount (default 0.95)")
-    t.add_argument("--ent-coef", type=non_negative_float, default=None, help="entropy bonus (default 0.01)")
+    t.add_argument("--ent-coef", type=non_negative_float, default=None, help="entropy bonus (default 0.0)")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE")
     t.set_defaults(func=_train)

@@ -54,15 +54,17 @@ __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "lo
 
 #: PPO hyperparameters of the training recipe (``dsg agents train`` flags override them).
 #: ``n_steps`` is per env (2 envs: 256 steps a rollout, 4 minibatches of 64, 10 epochs). Measured
-#: reasons (ObjectSearch-Kitchen, oracle, the POLICY_DEFAULTS network, 2 dummy envs, training
-#: episodes' success with the stochastic policy, issue 17 notes): the old 256 steps x 4 epochs gave
-#: 40 updates in 20k steps and a policy that turned in place; 128 steps x 10 epochs (more gradient
-#: steps per sample, cheap with the small network) took training success from 0.14 to 0.72 in 12k
-#: steps. gamma 0.99 -> 0.95: with 0.99 a Stop at a success position was worth only ~0.035 more than
-#: turning and stopping a step later, and the deterministic 20k-step policy never stopped (held-out
-#: success 0.0); 0.95 makes the delay cost ~0.13 (shortest paths are <= ~20 steps, the horizon of 0.95).
+#: reasons (ObjectSearch-Kitchen, oracle, the POLICY_DEFAULTS network, 2 envs, nice 5 on 2 shared
+#: cores; README "Train an agent"): the old 256 steps x 4 epochs (40 updates in 20k steps) left a
+#: policy that turned in place; 128 steps x 10 epochs (more gradient steps per sample, cheap with
+#: the small network) took the stochastic policy's training-episode success (failed Stops go on)
+#: from 0.14 to 0.72 in 12k steps. gamma 0.99 -> 0.95: with 0.99 a Stop at a success position was
+#: worth ~0.035 more than turning and stopping a step later; with 0.95 (a ~20-step horizon, the
+#: longest shortest paths) training success reached 0.86 at 8k steps (0.60 with 0.99). ent_coef
+#: 0.01 -> 0.0 (SB3's default): training return per 150-step episode at 20-22k steps 0.34 vs 0.24
+#: (30k: 0.77). Not yet enough: the deterministic policy's held-out success is 0.20 at 30k steps.
 PPO_DEFAULTS: dict = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.95,
-                      "gae_lambda": 0.95, "ent_coef": 0.01, "clip_range": 0.2}
+                      "gae_lambda": 0.95, "ent_coef": 0.0, "clip_range": 0.2}
 
 #: SceneGraphExtractor settings of the recipe (``make_ppo`` passes them; ``policy_kwargs`` overrides).
 #: Measured reasons (1 torch thread, batch 64 forward + backward, load ~9): the full extractor 650 ms,
