@@ -64,7 +64,7 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         near_range: the summary's closeness, 1 at the node, 0 from this range (m) on (and without a
             goal node): the
             Stop decision turns on distances around the 1 m success radius, 0.05 apart in units of
-            ``max_range`` (measured: see ``agents.ppo.POLICY_DEFAULTS``).
+            ``max_range`` (its own effect on learning is not measured separately).
         use_graph: run the message passing and pooling of items 1-3 (False: the graph reaches the
             head only through the goal summary). Measured reason: see ``agents.ppo.POLICY_DEFAULTS``.
         use_pose: append ``pose`` when the space has it.

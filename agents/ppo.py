@@ -61,8 +61,8 @@ __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "lo
 #: from 0.14 to 0.72 in 12k steps. gamma 0.99 -> 0.95: with 0.99 a Stop at a success position was
 #: worth ~0.035 more than turning and stopping a step later; with 0.95 (a ~20-step horizon, the
 #: longest shortest paths) training success reached 0.86 at 8k steps (0.60 with 0.99). ent_coef
-#: 0.01 -> 0.0 (SB3's default): training return per 150-step episode at 20-22k steps 0.34 vs 0.24
-#: (30k: 0.77). Not yet enough: the deterministic policy's held-out success is 0.20 at 30k steps.
+#: 0.01 -> 0.0 (SB3's default): training return per 150-step episode at 22k steps +0.34 vs +0.26
+#: (one run each, noisy). Not yet enough: the deterministic policy's held-out success is 0.20 at 30k steps.
 PPO_DEFAULTS: dict = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learning_rate": 3e-4, "gamma": 0.95,
                       "gae_lambda": 0.95, "ent_coef": 0.0, "clip_range": 0.2}
 

@@ -20,8 +20,9 @@ evaluation every ``--eval-every`` env steps on the same ``--eval-episodes`` held
 (seeds from ``agents.ppo.EVAL_SEED``; training envs draw theirs from the seeds ``seed + rank``),
 and a final evaluation on ``--final-episodes`` further held-out episodes (seeds from
 ``FINAL_SEED``, never looked at while choosing the recipe). Writes ``curves.csv`` (task, arm,
-seed, timesteps, success, spl, reward, length, wall_s), ``final.csv``, ``results.json`` and
-``curves.png`` (success and SPL vs env steps, mean and min/max over seeds) into ``--out``, and
+seed, timesteps, success, spl, reward, length, train_return and train_length: the mean return and
+length of the last 100 training episodes, wall_s), ``final.csv``, ``results.json`` and
+``curves.png`` (success, SPL and training return vs env steps, mean and min/max over seeds) into ``--out``, and
 prints the final table with the graph - nograph difference and the targets of issue 17
 (graph success >= 0.5 and >= 0.3 above nograph at 100k steps).
 
@@ -122,14 +123,18 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
                           eval_freq=max(args.eval_every // args.n_envs, 1) if args.eval_every > 0 else 0,
                           deterministic=True, verbose=0)
 
-    class Clock(BaseCallback):  # wall time of each evaluation point
+    class Clock(BaseCallback):  # wall time and the training episodes' return / length at each evaluation point
         def __init__(self):
             super().__init__()
             self.walls: list[float] = []
+            self.train: list[dict] = []
 
         def _on_step(self) -> bool:
             if len(cb.history) > len(self.walls):
                 self.walls.append(time.perf_counter() - t0)
+                eps = list(self.model.ep_info_buffer)  # SB3's Monitor records, last 100 training episodes
+                self.train.append({"train_return": float(np.mean([e["r"] for e in eps])) if eps else float("nan"),
+                                   "train_length": float(np.mean([e["l"] for e in eps])) if eps else float("nan")})
             return True
 
     clock = Clock()
@@ -138,8 +143,10 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
                   progress=args.progress, callbacks=[cb, clock], **kw)
     train_s = time.perf_counter() - t0
     eval_env.close()
-    curve = [{"task": task, "arm": arm, "seed": seed, **h, "wall_s": w}
-             for h, w in zip(cb.history, clock.walls + [train_s] * (len(cb.history) - len(clock.walls)))]
+    nan = {"train_return": float("nan"), "train_length": float("nan")}
+    pad = len(cb.history) - len(clock.walls)
+    curve = [{"task": task, "arm": arm, "seed": seed, **h, **tr, "wall_s": w}
+             for h, tr, w in zip(cb.history, clock.train + [nan] * pad, clock.walls + [train_s] * pad)]
     fin = evaluate_model(model, task, args.final_episodes, seed=FINAL_SEED, graph_source=source, **kw)
     final = {"task": task, "arm": arm, "seed": seed, "steps": int(model.num_timesteps), "train_s": train_s,
              "steps_per_s": model.num_timesteps / train_s, **fin}
@@ -163,9 +170,9 @@ def plot_curves(curves: list[dict], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     task_list = list(dict.fromkeys(r["task"] for r in curves))
-    fig, axes = plt.subplots(len(task_list), 2, figsize=(10, 3.6 * len(task_list)), squeeze=False)
+    fig, axes = plt.subplots(len(task_list), 3, figsize=(15, 3.6 * len(task_list)), squeeze=False)
     for i, task in enumerate(task_list):
-        for j, metric in enumerate(("success", "spl")):
+        for j, metric in enumerate(("success", "spl", "train_return")):
             ax = axes[i, j]
             for arm, colour in (("graph", "tab:blue"), ("nograph", "tab:orange")):
                 rows = [r for r in curves if r["task"] == task and r["arm"] == arm]
@@ -178,7 +185,8 @@ def plot_curves(curves: list[dict], path: Path) -> Path:
                 ax.fill_between(steps, [min(v) for v in vals], [max(v) for v in vals], color=colour, alpha=0.2)
             ax.set_title(f"{task}: {metric}")
             ax.set_xlabel("env steps")
-            ax.set_ylim(-0.02, 1.02)
+            if metric != "train_return":  # the training episodes' mean return has no fixed range
+                ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
             ax.legend(loc="upper left")
     fig.tight_layout()
