@@ -11,10 +11,11 @@
    object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
 3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
 4. the goal summary (``goal_summary=True``): the egocentric columns of the nearest node with the
-   goal flag, ``(distance / max_range, bearing_cos, bearing_sin, height, present)``, zeros when no
+   goal flag, ``(distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
+   bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
 5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose and
-   goal as they are;
+   goal as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
 6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
@@ -35,6 +36,8 @@ __all__ = ["SceneGraphExtractor"]
 _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask")
 #: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
 GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
+#: width of the goal summary (:meth:`SceneGraphExtractor.goal_features`).
+SUMMARY_DIM = 6
 #: the egocentric layout ends with these columns (see ``dsg_env.graph.encode``): where the summary's
 #: columns are when the extractor is not given ``feature_names``.
 _EGO_TAIL = ("goal", "distance", "bearing_cos", "bearing_sin", "height", "extent_forward", "extent_left",
@@ -58,11 +61,19 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         feature_names: the names of the ``node_feats`` columns (``env.unwrapped.node_feature_names``)
             where the goal summary finds its columns; None: the egocentric layout's last 12 columns.
         max_range: the encoder's distance clip (m), to scale the summary's distance to [0, 1].
+        near_range: the summary's closeness, 1 at the node, 0 from this range (m) on (and without a
+            goal node): the
+            Stop decision turns on distances around the 1 m success radius, 0.05 apart in units of
+            ``max_range`` (its own effect on learning is not measured separately).
+        use_graph: run the message passing and pooling of items 1-3 (False: the graph reaches the
+            head only through the goal summary). Measured reason: see ``agents.ppo.POLICY_DEFAULTS``.
+        use_pose: append ``pose`` when the space has it.
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
-                 use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0):
+                 use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
+                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
@@ -74,12 +85,16 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         feat_dim = int(sp["node_feats"].shape[-1])
         self.n_edge_types = int(sp["edge_type"].high.max()) + 1 if sp["edge_type"].high.size else len(vocab.PREDICATES)
         self.rounds = int(rounds)
-        self.node_in = nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
-        self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
-        self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
-        self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU()) for _ in range(self.rounds)])
-        self.query = nn.Linear(self.n_goal, hidden)
-        out = 3 * hidden + self.n_goal
+        self.use_graph = bool(use_graph)
+        out = self.n_goal
+        if self.use_graph:
+            self.node_in = nn.Sequential(nn.Linear(feat_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+            self.edge_emb = nn.Embedding(self.n_edge_types, hidden)
+            self.msg = nn.ModuleList([nn.Linear(2 * hidden, hidden) for _ in range(self.rounds)])
+            self.upd = nn.ModuleList([nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU())
+                                      for _ in range(self.rounds)])
+            self.query = nn.Linear(self.n_goal, hidden)
+            out += 3 * hidden
         self.goal_summary = bool(goal_summary)
         if self.goal_summary:
             names = list(feature_names) if feature_names is not None else [None] * (feat_dim - len(_EGO_TAIL)) + list(
@@ -89,8 +104,9 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
                                  f"feature_names has {len(names)} names for {feat_dim} columns")
             self.summary_cols = [names.index(c) for c in GOAL_SUMMARY_COLUMNS]
             self.max_range = float(max_range)
-            out += len(GOAL_SUMMARY_COLUMNS)
-        self.has_pose = "pose" in sp
+            self.near_range = float(near_range)
+            out += SUMMARY_DIM
+        self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
         self.has_depth = bool(use_depth) and "depth" in sp
@@ -139,19 +155,22 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         return torch.cat([mean, mx, pooled], -1)
 
     def goal_features(self, obs: dict) -> torch.Tensor:
-        """``[B, 5]``: (distance / max_range, bearing_cos, bearing_sin, height, 1) of the nearest
-        filled node with the goal flag; zeros when there is none."""
+        """``[B, 6]``: (distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
+        bearing_sin, height, 1) of the nearest filled node with the goal flag; zeros when there is
+        none."""
         x = obs["node_feats"].float()
         g, dist, cos, sin, height = (x[..., c] for c in self.summary_cols)
         is_goal = (obs["node_mask"].float() > 0) & (g > 0.5)
         idx = torch.where(is_goal, dist, torch.full_like(dist, float("inf"))).argmin(1, keepdim=True)
         present = is_goal.any(1, keepdim=True).float()
-        pick = [t.gather(1, idx) for t in (dist / self.max_range, cos, sin, height)]
+        near = 1.0 - dist.clamp(max=self.near_range) / self.near_range
+        pick = [t.gather(1, idx) for t in (dist / self.max_range, near, cos, sin, height)]
         return torch.cat(pick + [torch.ones_like(present)], -1) * present
 
     def forward(self, obs: dict) -> torch.Tensor:
         B = obs["node_feats"].shape[0]
-        parts = [self.graph_features(obs), obs["goal"].float().reshape(B, -1)]
+        parts = [self.graph_features(obs)] if self.use_graph else []
+        parts.append(obs["goal"].float().reshape(B, -1))
         if self.goal_summary:
             parts.append(self.goal_features(obs))
         if self.has_pose:
