@@ -131,7 +131,9 @@ class BenchConfig:
         d = self.to_dict()
         for k in ("methods", "sequences", "split", "overrides"):  # overrides: their effect is in d["dsg"]
             d.pop(k)
-        d["dsg"] = self.dsg_config(method).resolved().to_dict()  # with the seeds each consumer draws from
+        # with the seeds each consumer draws from; the ceiling runs on the dsg method's perception and map settings
+        d["dsg"] = self.dsg_config("dsg" if method in CEILING_METHODS else method).resolved().to_dict()
+        d["method"] = method
         d["version"] = __version__
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 

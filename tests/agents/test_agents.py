@@ -18,6 +18,15 @@ from agents.random_agent import RandomAgent
 CHEAP = {"width": 64, "height": 64}
 
 
+def _extract(ex, space, obs):
+    """The extractor's features of one observation (a batch of one, no gradients)."""
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    t = {k: torch.as_tensor(np.asarray(v))[None] for k, v in obs.items()}
+    with torch.no_grad():
+        return ex(preprocess_obs(t, space))
+
+
 def _episode(env, agent, seed):
     obs, info = env.reset(seed=seed)
     agent.reset(obs, info)
@@ -67,7 +76,6 @@ def test_random_agent_is_seeded():
 
 
 def test_extractor_ignores_padding_and_sees_the_goal():
-    from stable_baselines3.common.preprocessing import preprocess_obs
 
     from agents.extractors import SceneGraphExtractor
 
@@ -78,9 +86,7 @@ def test_extractor_ignores_padding_and_sees_the_goal():
     ex = SceneGraphExtractor(space, features_dim=32)
 
     def feats(o):
-        t = {k: torch.as_tensor(np.asarray(v))[None] for k, v in o.items()}
-        with torch.no_grad():
-            return ex(preprocess_obs(t, space))
+        return _extract(ex, space, o)
 
     base = feats(obs)
     assert base.shape == (1, 32)
@@ -125,7 +131,6 @@ def test_goal_summary_is_the_nearest_goal_node_in_the_egocentric_frame():
 
 def test_extractor_without_message_passing_reads_the_graph_through_the_goal_summary():
     # the recipe's network (agents.ppo.POLICY_DEFAULTS): no message passing, no depth CNN
-    from stable_baselines3.common.preprocessing import preprocess_obs
 
     from agents.extractors import SceneGraphExtractor
 
@@ -139,9 +144,7 @@ def test_extractor_without_message_passing_reads_the_graph_through_the_goal_summ
     assert sum(p.numel() for p in ex.parameters()) < sum(p.numel() for p in full.parameters())
 
     def feats(o):
-        t = {k: torch.as_tensor(np.asarray(v))[None] for k, v in o.items()}
-        with torch.no_grad():
-            return ex(preprocess_obs(t, space))
+        return _extract(ex, space, o)
 
     base = feats(obs)
     assert base.shape == (1, 32)

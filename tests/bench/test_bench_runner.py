@@ -211,3 +211,12 @@ def test_run_task_reports_every_keyframe(tiny_data):
     ticks = []
     rec = run_task(str(seq.root), "conceptgraphs", _cfg(novisual=False), on_keyframe=lambda: ticks.append(1))
     assert len(ticks) == rec["timing"]["keyframes"] == task_keyframes(seq, _cfg())
+
+
+def test_every_method_and_the_ceiling_has_its_own_task_hash():
+    from dsg_env.bench.runner import ALL_METHODS
+
+    cfg = BenchConfig()
+    hashes = {m: cfg.task_hash(m) for m in ALL_METHODS}  # the oracle-map ceiling included
+    assert len(set(hashes.values())) == len(ALL_METHODS)
+    assert BenchConfig(seed=1).task_hash("oracle-map") != hashes["oracle-map"]
