@@ -342,12 +342,13 @@ def _worker(args):
     return run_task(seq_root, method, cfg, on_keyframe=None if q is None else (lambda: q.put(1)))
 
 
-#: Seconds per keyframe at 160x120 on one core of a quiet 2-core machine (the runner's timing table, stride
-#: 2, issue notes of 2026-12-15: dsg 0.67, conceptgraphs 0.47): the estimate printed before a run scales them
-#: by the pixels, and prefers the times measured by tasks cached in the same output folder.
+#: Seconds per keyframe of one single-threaded worker at 160x120 (the default: two workers on two cores),
+#: measured by the runner's timing table on the small split at stride 2 (2026-12-16, 2 workers, load 0.3-3.4;
+#: 394 s wall for 480 keyframes, against 492 s for one worker with two threads). The estimate printed before
+#: a run scales them by the pixels, and prefers the times of tasks cached in the same output folder.
 REFERENCE_S_PER_KEYFRAME: dict[str, float] = {
-    "dsg": 0.70, "dsg-single": 0.55, "dsg-noremove": 0.70, "dynamicgsg": 0.50, "conceptgraphs": 0.50,
-    ORACLE_MAP: 0.05,
+    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 2.0,
+    ORACLE_MAP: 0.02,
 }
 
 

@@ -5,7 +5,14 @@ import json
 import pytest
 
 from dsg_env.bench import BenchConfig, run_benchmark, write_report
-from dsg_env.bench.runner import default_workers, estimate_seconds, load_cached, run_task, task_keyframes
+from dsg_env.bench.runner import (
+    REFERENCE_S_PER_KEYFRAME,
+    default_workers,
+    estimate_seconds,
+    load_cached,
+    run_task,
+    task_keyframes,
+)
 from dsg_env.cli import main
 from dsg_env.data.dynthor import DynThorDataset, generate_dataset, preset_config
 
@@ -201,9 +208,12 @@ def test_estimate_counts_keyframes_and_prefers_measured_times(tiny_data):
     assert n == sum(-(-seq.num_keyframes(st) // 2) for st in seq.stages) and n > 0
     scale = 96 * 72 / (160 * 120)
     tasks = [(seq, "dsg"), (seq, "conceptgraphs")]
-    assert estimate_seconds(tasks, cfg, 1) == pytest.approx(n * (0.70 + 0.50) * scale)
-    assert estimate_seconds(tasks, cfg, 2) == pytest.approx(n * (0.70 + 0.50) * scale / 2)
-    assert estimate_seconds(tasks, cfg, 1, measured={"dsg": 2.0}) == pytest.approx(n * (2.0 + 0.50 * scale))
+    ref = REFERENCE_S_PER_KEYFRAME
+    per = (ref["dsg"] + ref["conceptgraphs"]) * scale
+    assert estimate_seconds(tasks, cfg, 1) == pytest.approx(n * per)
+    assert estimate_seconds(tasks, cfg, 2) == pytest.approx(n * per / 2)
+    assert estimate_seconds(tasks, cfg, 1, measured={"dsg": 9.0}) == pytest.approx(
+        n * (9.0 + ref["conceptgraphs"] * scale))
 
 
 def test_run_task_reports_every_keyframe(tiny_data):
