@@ -23,6 +23,7 @@ This module sits above :mod:`dsg_env.pipeline` (it drives ``DSG``), which is why
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -480,7 +481,9 @@ def run_benchmark(
     else:
         # one thread per worker: processes x threads never exceed the cores (no oversubscription)
         os.environ["DSG_BENCH_THREADS"] = str(max(1, usable_cores() // workers))
-        with multiprocessing.get_context("spawn").Manager() as manager:
+        # the keyframe queue needs a manager process: started only when a bar reads it
+        manager = multiprocessing.get_context("spawn").Manager() if bar is not None else contextlib.nullcontext()
+        with manager:
             queue = manager.Queue() if bar is not None else None
             with process_pool(workers, queue) as pool:
                 pending = {pool.submit(_worker, t) for t in tasks}
