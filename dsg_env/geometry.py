@@ -65,6 +65,10 @@ def intrinsics_from_fov(width: int, height: int, vfov_deg: float) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # Poses
 # ---------------------------------------------------------------------------------------------
+_EYE3 = np.eye(3)
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def check_rigid(T: np.ndarray, name: str = "pose", atol: float = 1e-4) -> np.ndarray:
     """Validate a 4x4 rigid transform and return it as float64.
 
@@ -78,9 +82,13 @@ def check_rigid(T: np.ndarray, name: str = "pose", atol: float = 1e-4) -> np.nda
     if not np.all(np.isfinite(T)):
         raise ValueError(f"{name} contains NaN or inf")
     R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=atol) or abs(np.linalg.det(R) - 1.0) > atol:
+    # max-abs tests instead of np.allclose / np.linalg.det: the env checks every step's pose, and
+    # those two were ~0.6 ms of a ~4 ms oracle step (cProfile, 1000 steps)
+    det = float(R[0, 0] * (R[1, 1] * R[2, 2] - R[1, 2] * R[2, 1]) - R[0, 1] * (R[1, 0] * R[2, 2] - R[1, 2] * R[2, 0])
+                + R[0, 2] * (R[1, 0] * R[2, 1] - R[1, 1] * R[2, 0]))
+    if float(np.abs(R @ R.T - _EYE3).max()) > atol or abs(det - 1.0) > atol:
         raise ValueError(f"{name} is not a rigid transform (rotation part is not orthonormal with det +1)")
-    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=atol):
+    if float(np.abs(T[3] - _LAST_ROW).max()) > atol:
         raise ValueError(f"{name} last row must be [0, 0, 0, 1], got {T[3].tolist()}")
     return T
 
@@ -123,11 +131,14 @@ def yaw_pitch_pose(position, yaw_deg: float, pitch_deg: float = 0.0) -> np.ndarr
             positive looks down).
     """
     yaw, pitch = np.deg2rad(yaw_deg), np.deg2rad(pitch_deg)
-    fwd = np.array([np.cos(yaw) * np.cos(pitch), np.sin(yaw) * np.cos(pitch), -np.sin(pitch)])
-    right = np.array([np.sin(yaw), -np.cos(yaw), 0.0])
-    down = np.cross(fwd, right)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = right, down, fwd, np.asarray(position, dtype=np.float64)
+    cy, sy, cp, sp = float(np.cos(yaw)), float(np.sin(yaw)), float(np.cos(pitch)), float(np.sin(pitch))
+    f0, f1, f2 = cy * cp, sy * cp, -sp  # forward
+    r0, r1, r2 = sy, -cy, 0.0  # right
+    # down = forward x right, written out term by term as np.cross computes it (same bits; np.cross
+    # and the array building were ~0.4 ms of an env step)
+    T = np.array([[r0, f1 * r2 - f2 * r1, f0, 0.0], [r1, f2 * r0 - f0 * r2, f1, 0.0],
+                  [r2, f0 * r1 - f1 * r0, f2, 0.0], [0.0, 0.0, 0.0, 1.0]])
+    T[:3, 3] = np.asarray(position, dtype=np.float64)
     return T
 
 

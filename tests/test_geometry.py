@@ -36,6 +36,32 @@ def test_yaw_pitch_pose_axes():
     assert T[2, 2] < 0  # looking down
 
 
+def test_yaw_pitch_pose_has_the_bits_of_the_cross_product_form():
+    # the written-out pose must equal the np.cross construction bit for bit (datasets store these
+    # poses; their sha256 is checked across commits), signed zeros included
+    for yaw in list(range(-360, 361, 15)) + [12.34, 271.5]:
+        for pitch in (-60.0, -30.0, 0.0, 30.0, 60.0, 90.0, 7.7):
+            T = g.yaw_pitch_pose([0.5, -1.0, 1.5], yaw, pitch)
+            y, p = np.deg2rad(yaw), np.deg2rad(pitch)
+            fwd = np.array([np.cos(y) * np.cos(p), np.sin(y) * np.cos(p), -np.sin(p)])
+            right = np.array([np.sin(y), -np.cos(y), 0.0])
+            ref = np.eye(4)
+            ref[:3, 0], ref[:3, 1], ref[:3, 2], ref[:3, 3] = right, np.cross(fwd, right), fwd, [0.5, -1.0, 1.5]
+            assert T.tobytes() == ref.tobytes(), (yaw, pitch)
+
+
+def test_check_rigid_rejects_what_is_not_rigid():
+    T = g.yaw_pitch_pose([1, 2, 1.5], 30.0, 20.0)
+    assert g.check_rigid(T) is not None
+    for bad, msg in ((np.diag([-1.0, 1.0, 1.0, 1.0]), "det"), (np.diag([1.001, 1.0, 1.0, 1.0]), "orthonormal")):
+        with pytest.raises(ValueError, match=msg):
+            g.check_rigid(bad)
+    last = T.copy()
+    last[3, 0] = 0.01
+    with pytest.raises(ValueError, match="last row"):
+        g.check_rigid(last)
+
+
 @pytest.mark.parametrize("yaw, pitch", [(0.0, 0.0), (90.0, 30.0), (215.0, -30.0), (359.0, 60.0)])
 def test_yaw_pitch_of_inverts_yaw_pitch_pose(yaw, pitch):
     pos, y, p = g.yaw_pitch_of(g.yaw_pitch_pose([1.0, -2.0, 1.5], yaw, pitch))

@@ -213,6 +213,7 @@ class DynamicSceneEnv(gym.Env):
                                     config=EncoderConfig(frame=str(c.node_frame)))
         #: the name of every ``node_feats`` column (:attr:`GraphEncoder.feature_names`).
         self.node_feature_names: tuple[str, ...] = self.encoder.feature_names
+        self._graph: SceneGraph | None = None  # the graph the agent sees (set on reset)
         self._table: NodeTable | None = None  # the encoder's table of self._graph; None: stale
         self.source: GraphSource = make_graph_source(c.graph_source, c.dsg, c.cache_dir or None, c.graph_noise)
         H, W = int(c.height), int(c.width)
@@ -439,7 +440,10 @@ class DynamicSceneEnv(gym.Env):
 
     def _set_graph(self, graph: SceneGraph) -> None:
         """The graph the agent sees from now on; its encoder table is rebuilt on the next observation
-        (a source may also have updated the same object in place, so the table is always dropped)."""
+        unless the source handed back the same graph and never edits a graph in place
+        (``GraphSource.fresh_graphs``)."""
+        if graph is self._graph and self.source.fresh_graphs:
+            return
         self._graph = graph
         self._table = None
 

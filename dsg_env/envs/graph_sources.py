@@ -62,6 +62,10 @@ class GraphSource:
 
     name = "none"
     renders_walkthrough = False  # whether start() needs the rendered walkthrough frames
+    # graph() returns a new SceneGraph whenever the graph changes and never edits one it returned, so
+    # the env keeps its encoder table while graph() returns the same object (a source that edits its
+    # graph in place sets this False)
+    fresh_graphs = True
 
     def __init__(self):
         self._graph = SceneGraph(name=self.name, meta={"source": self.name})

@@ -53,7 +53,7 @@ size, edge labels as predicate indices) for a wrapper exposing ``gymnasium.space
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from gymnasium import spaces
@@ -108,6 +108,9 @@ class NodeTable:
     log_count: np.ndarray  # [n]
     edges: np.ndarray  # [k, 3] (subject row, object row, predicate index)
     edge_conf: np.ndarray  # [k]
+    # GraphEncoder._edges when every row has a slot (n <= MAX_N): pose-independent, so built once
+    # per table (it was ~0.3 ms of every env step); None: not built
+    all_slot_edges: np.ndarray | None = None
 
 
 class GraphEncoder:
@@ -263,9 +266,12 @@ class GraphEncoder:
                 rows.append((row[s], row[o], pidx[p]))
                 conf.append(c)
         edges = np.asarray(rows, np.int64).reshape(-1, 3)
-        return NodeTable(tuple(ids), tuple(labels), cat, pos, has_p, cen, has_c, size, state,
-                         np.minimum(np.log1p(counts), np.log1p(self.config.max_count)), edges,
-                         np.asarray(conf, np.float64))
+        table = NodeTable(tuple(ids), tuple(labels), cat, pos, has_p, cen, has_c, size, state,
+                          np.minimum(np.log1p(counts), np.log1p(self.config.max_count)), edges,
+                          np.asarray(conf, np.float64))
+        if n <= self.max_nodes:
+            table = replace(table, all_slot_edges=self._edges(table, np.arange(n)))
+        return table
 
     def _select(self, table: NodeTable, T_wc: np.ndarray) -> np.ndarray:
         """Row indices of ``table`` that get slots, in slot order (the truncation policy)."""
@@ -325,6 +331,8 @@ class GraphEncoder:
 
     def _edges(self, table: NodeTable, rows: np.ndarray) -> np.ndarray:
         """``[K, 3]`` int64 (subject slot, object slot, predicate index) after the truncation policy."""
+        if table.all_slot_edges is not None and len(rows) == len(table.ids):
+            return table.all_slot_edges
         if not len(table.edges):
             return np.zeros((0, 3), np.int64)
         slot = np.full(len(table.ids), -1, np.int64)

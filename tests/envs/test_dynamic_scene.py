@@ -90,6 +90,21 @@ def test_events_and_graph_every():
     assert not np.allclose(info["scene_graph"].node(new).box.center, g0.node(new).box.center)
 
 
+def test_observation_equals_a_fresh_encoding_while_the_table_is_kept():
+    # the env keeps its encoder table while the source hands back the same graph; every observation
+    # must still equal a fresh encoding of the graph the agent sees (also after the event's update)
+    env = DynamicSceneEnv(graph_source="oracle", graph_every=2, events=(3,), event_moved=1, **FAST)
+    obs, _ = env.reset(seed=2)
+    tables = []
+    for t in range(8):
+        ref = env.encoder.encode(env.scene_graph, env._frame.T_wc, goal=None)
+        assert all(np.array_equal(obs[k], ref[k]) for k in ref), t
+        tables.append(env._table)
+        obs, *_ = env.step(1 + t % 2)
+    assert tables[1] is tables[0]  # step 2 re-read the same graph: the table was kept
+    assert len({id(x) for x in tables}) == 2  # ... and rebuilt once, after the event's new graph
+
+
 def test_stop_terminates_and_max_steps_truncates():
     env = DynamicSceneEnv(graph_source="none", max_steps=3, **FAST)
     env.reset(seed=0)

@@ -182,3 +182,15 @@ def test_table_reuse_matches_a_fresh_encode():
         a, b = enc.encode(g, T, goal="Mug"), enc.encode(g, T, goal="Mug", table=table)
         for k in a:
             np.testing.assert_array_equal(a[k], b[k])
+
+
+@pytest.mark.parametrize("max_edges", [1, 4])
+def test_the_tables_prebuilt_edges_equal_the_computed_ones(max_edges):
+    from dataclasses import replace
+
+    enc = GraphEncoder(CATS, max_nodes=5, max_edges=max_edges, config=CAMERA)
+    table = enc.tabulate(scene())
+    assert table.all_slot_edges is not None
+    rows = np.arange(len(table.ids))
+    np.testing.assert_array_equal(enc._edges(table, rows), enc._edges(replace(table, all_slot_edges=None), rows))
+    assert GraphEncoder(CATS, max_nodes=2, max_edges=4).tabulate(scene()).all_slot_edges is None  # truncated
