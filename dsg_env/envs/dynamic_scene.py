@@ -73,7 +73,7 @@ from dsg_env.geometry import Frame, yaw_pitch_pose
 from dsg_env.graph.encode import FRAMES, EncoderConfig, GraphEncoder, NodeTable
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.graph.state import NodeState
-from dsg_env.sim.backends import SIMULATORS, make_simulator
+from dsg_env.sim.backends import SIMULATORS, config_class, make_simulator
 from dsg_env.sim.base import EmbodiedSimulator, scene_kind
 from dsg_env.sim.builtin import catalogue as cat
 from dsg_env.sim.scenes import FLOORPLANS_PER_KIND, ROOM_KINDS, floorplan_name
@@ -84,6 +84,10 @@ ACTIONS: tuple[str, ...] = ("MoveAhead", "RotateLeft", "RotateRight", "LookUp", 
 STOP = ACTIONS.index("Stop")
 #: Every object category of the built-in catalogue (sorted): the goal index and the node one-hot.
 CATEGORIES: tuple[str, ...] = tuple(sorted(cat.CATALOGUE))
+
+
+#: the simulator config fields the env sets itself (``EnvConfig.simulator_settings`` cannot)
+ENV_SIM_FIELDS: tuple[str, ...] = ("width", "height", "fov", "rotate_step", "horizon_step")
 
 
 @dataclass
@@ -97,6 +101,10 @@ class EnvConfig:
         simulator: the :class:`~dsg_env.sim.base.EmbodiedSimulator` backend: ``"builtin"`` (offline,
             procedural rooms) or ``"ai2thor"`` (the real AI2-THOR build; needs ``pip install
             'dsg-env[thor]'`` and its Unity build; a seeded layout is ``InitialRandomSpawn``).
+        simulator_settings: further fields of the backend's config (:func:`~dsg_env.sim.backends.config_class`),
+            e.g. ``{"controller_kwargs": {"platform": "CloudRendering"}}`` for ``"ai2thor"`` on a
+            headless machine or ``{"render_cache": 0}`` for ``"builtin"``; the camera fields come from
+            ``width``, ``height`` and ``fov`` and cannot be set here.
         graph_source: ``oracle`` | ``noisy-oracle`` | ``dsg`` | ``dsg-single`` | ``dsg-noremove`` |
             ``dynamicgsg`` | ``conceptgraphs`` | ``stale`` | ``none`` (see :mod:`dsg_env.envs.graph_sources`).
         graph_noise: the ``noisy-oracle``'s :class:`~dsg_env.envs.noisy_graph.NoiseModel`, its dict, a
@@ -128,6 +136,7 @@ class EnvConfig:
     scene: str = "kitchen"
     random_layout: bool = False
     simulator: str = "builtin"
+    simulator_settings: dict = field(default_factory=dict)
     graph_source: str = "dsg"
     graph_every: int = 5
     width: int = 96
@@ -156,6 +165,14 @@ class EnvConfig:
             scene_kind(s)  # raises naming the bad scene
         if self.simulator not in SIMULATORS:
             raise ValueError(f"simulator must be one of {list(SIMULATORS)}, got {self.simulator!r}")
+        if not isinstance(self.simulator_settings, dict):
+            raise ValueError(f"simulator_settings must be a dict, got {type(self.simulator_settings).__name__}")
+        cls = config_class(self.simulator)
+        known = {f.name for f in fields(cls)} - set(ENV_SIM_FIELDS)
+        bad = set(self.simulator_settings) - known
+        if bad:
+            raise ValueError(f"simulator_settings: {sorted(bad)} not settable fields of {cls.__name__}; "
+                             f"known: {sorted(known)} (the camera comes from width/height/fov)")
         if int(self.graph_every) < 1:
             raise ValueError(f"graph_every must be >= 1, got {self.graph_every}")
         if int(self.max_steps) < 1:
@@ -207,7 +224,8 @@ class DynamicSceneEnv(gym.Env):
         c = self.config
         self.categories = CATEGORIES
         self.sim: EmbodiedSimulator = make_simulator(c.simulator, width=int(c.width), height=int(c.height),
-                                                     fov=float(c.fov), rotate_step=30.0, horizon_step=30.0)
+                                                     fov=float(c.fov), rotate_step=30.0, horizon_step=30.0,
+                                                     **c.simulator_settings)
         self.grid_size = self.sim.config.grid_size
         self.encoder = GraphEncoder(self.categories, c.max_nodes, c.max_edges,
                                     config=EncoderConfig(frame=str(c.node_frame)))

@@ -2,12 +2,29 @@
 
 from __future__ import annotations
 
-from dsg_env.sim.base import EmbodiedSimulator
+from dsg_env.sim.base import EmbodiedSimulator, SimConfig
 
-__all__ = ["SIMULATORS", "make_simulator"]
+__all__ = ["SIMULATORS", "config_class", "make_simulator"]
 
 #: ``builtin``: the offline procedural simulator (default); ``ai2thor``: the real AI2-THOR build.
 SIMULATORS: tuple[str, ...] = ("builtin", "ai2thor")
+
+
+def config_class(name: str) -> type[SimConfig]:
+    """The config dataclass of backend ``name`` (its fields are the settings ``make_simulator`` takes).
+
+    Raises:
+        ValueError: an unknown ``name``.
+    """
+    if name == "builtin":
+        from dsg_env.sim.builtin.simulator import BuiltinConfig
+
+        return BuiltinConfig
+    if name == "ai2thor":
+        from dsg_env.sim.thor import ThorConfig  # importable without the ai2thor package
+
+        return ThorConfig
+    raise ValueError(f"unknown simulator {name!r}; known: {list(SIMULATORS)}")
 
 
 def make_simulator(name: str, **settings) -> EmbodiedSimulator:

@@ -37,6 +37,23 @@ def test_simulator_is_validated_and_builtin_by_default():
         DynamicSceneEnv(simulator="unity")
 
 
+def test_simulator_settings_reach_the_backend_config(fake_thor):
+    env = DynamicSceneEnv(scene="FloorPlan1", width=32, height=32, graph_source="none",
+                          simulator_settings={"render_cache": 0, "agent_radius": 0.15})
+    assert env.sim.config.render_cache == 0 and env.sim.config.agent_radius == 0.15
+    env = DynamicSceneEnv(simulator_settings={"controller_kwargs": {"platform": "CloudRendering", "quality": "Low"}},
+                          **THOR)
+    env.reset(seed=0)
+    assert env.sim.controller.params["platform"] == "CloudRendering"  # what the Controller was given
+    assert env.sim.controller.params["quality"] == "Low" and env.sim.controller.params["width"] == 64
+    assert env.config_dict()["simulator_settings"]["controller_kwargs"]["platform"] == "CloudRendering"
+    env.close()
+    with pytest.raises(ValueError, match=r"simulator_settings: \['platform'\] not settable fields of ThorConfig"):
+        DynamicSceneEnv(simulator="ai2thor", simulator_settings={"platform": "CloudRendering"})
+    with pytest.raises(ValueError, match=r"\['width'\] not settable fields of BuiltinConfig"):
+        DynamicSceneEnv(simulator_settings={"width": 10})
+
+
 def test_ai2thor_without_the_package_is_one_line(monkeypatch):
     import sys
 
