@@ -8,8 +8,10 @@ Layout: the image is cut into ``tile_size`` square tiles; each tile holds the id
 whose footprint box meets it, front to back (binning walks the Gaussians in depth order). A tile is
 one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels of the Gaussian's box
 only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
-walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
+walks each tile's list back to front (gsplat's scheme: transmittance recovered by division; the colour
+composited behind a Gaussian kept as its dot product with the pixel's output gradient), writes
 one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
+Both passes composite only each Gaussian's non-zero channels (the map's object channels are one-hot).
 Arithmetic inside the kernels is float64 (``fastmath``: reassociation only changes the last bits;
 the tests hold it to the reference at 1e-9 in float64). Kernels are compiled once per machine (``cache=True``).
 """
@@ -70,7 +72,7 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
              alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
     K = colors.shape[2]
     n_tiles = offsets.shape[0] - 1
@@ -89,6 +91,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
         done = np.zeros(npix, np.bool_)
         lst = np.zeros(npix, np.int32)
         col = np.empty(K)
+        ch = np.empty(K, np.int64)
         ndone = 0
         start = offsets[job]
         for j in range(start, offsets[job + 1]):
@@ -105,8 +108,10 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
-            for k in range(K):
-                col[k] = colors[c, g, k]
+            nk = nchan[c, g]
+            for q in range(nk):
+                ch[q] = chan[c, g, q]
+                col[q] = colors[c, g, ch[q]]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
             sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
             for py in range(by0, by1):
@@ -129,8 +134,8 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
                         ndone += 1
                         continue
                     w = alpha * trans[p]
-                    for k in range(K):
-                        acc[p, k] += col[k] * w
+                    for q in range(nk):  # the zero channels would add exactly 0
+                        acc[p, ch[q]] += col[q] * w
                     trans[p] = next_t
                     lst[p] = j - start + 1
         for py in range(py0, py1):
@@ -143,7 +148,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
               alpha_min, t_final, last, v_out, v_alpha, g_pairs):  # pragma: no cover - numba
     K = colors.shape[2]
     n_tiles = offsets.shape[0] - 1
@@ -162,7 +167,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
         lst = np.empty(npix, np.int32)
         va = np.empty(npix)
         vo = np.empty((npix, K))
-        buf = np.zeros((npix, K))
+        sbuf = np.zeros(npix)  # sum_k (colour composited behind, channel k) * v_out[k]
         max_last = 0
         for py in range(py0, py1):
             for px in range(px0, px1):
@@ -177,6 +182,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
         start = offsets[job]
         gcol = np.empty(K)
         col_g = np.empty(K)
+        ch = np.empty(K, np.int64)
         for jj in range(max_last - 1, -1, -1):
             j = start + jj
             g = ids[j]
@@ -199,7 +205,10 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
             go = 0.0
             for k in range(K):
                 gcol[k] = 0.0
-                col_g[k] = colors[c, g, k]
+            nk = nchan[c, g]
+            for q in range(nk):
+                ch[q] = chan[c, g, q]
+                col_g[q] = colors[c, g, ch[q]]
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
@@ -219,12 +228,15 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                     tp = trans[p] * ra  # transmittance in front of this Gaussian
                     trans[p] = tp
                     fac = alpha * tp
-                    v_a = tfin[p] * ra * va[p]  # d(1 - T_final)/d alpha
+                    # d(1 - T_final)/d alpha + sum_k (c_k tp - behind_k / (1 - alpha)) v_out_k, the colour
+                    # sum over the non-zero channels only (cv) and the composited colour behind as one dot product
+                    cv = 0.0
+                    for q in range(nk):
+                        cv += col_g[q] * vo[p, ch[q]]
+                    v_a = tfin[p] * ra * va[p] + cv * tp - sbuf[p] * ra
+                    sbuf[p] += cv * fac
                     for k in range(K):
-                        col = col_g[k]
                         gcol[k] += fac * vo[p, k]
-                        v_a += (col * tp - buf[p, k] * ra) * vo[p, k]
-                        buf[p, k] += col * fac
                     if o * vis <= ALPHA_MAX:
                         v_sigma = -o * vis * v_a
                         gmx += v_sigma * (ca * dx + cb * dy)
@@ -255,6 +267,22 @@ def _reduce_pairs(g_pairs, offsets, ids, n_cams, n_gauss):  # pragma: no cover -
     return out
 
 
+@nb.njit(cache=True)
+def _nonzero_channels(colors):  # pragma: no cover - numba
+    C, N, K = colors.shape
+    chan = np.zeros((C, N, K), np.int32)
+    nchan = np.zeros((C, N), np.int32)
+    for c in range(C):
+        for g in range(N):
+            n = 0
+            for k in range(K):
+                if colors[c, g, k] != 0:
+                    chan[c, g, n] = k
+                    n += 1
+            nchan[c, g] = n
+    return chan, nchan
+
+
 def _np(x: Tensor) -> np.ndarray:
     return x.detach().contiguous().numpy()
 
@@ -269,7 +297,10 @@ class _RasterizeToPixels(torch.autograd.Function):
         out = np.zeros((C, height, width, K), dtype=np.float64)
         t_final = np.ones((C, height, width), dtype=np.float64)
         last = np.zeros((C, height, width), dtype=np.int32)
-        args = (_np(means2d), _np(conics), _np(opacities), _np(colors), boxes, offsets, ids)
+        cols = _np(colors)
+        # each Gaussian's non-zero channels: the map's object channels are one-hot, so most of them are zero
+        chan, nchan = _nonzero_channels(cols)
+        args = (_np(means2d), _np(conics), _np(opacities), cols, chan, nchan, boxes, offsets, ids)
         _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, t_final, last)
         ctx.args = args
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
@@ -281,13 +312,13 @@ class _RasterizeToPixels(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, v_render, v_alphas):
-        means2d, conics, opac, colors, boxes, offsets, ids = ctx.args
+        means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids = ctx.args
         C, N, K = colors.shape
         v_out = np.ascontiguousarray(v_render.detach().double().numpy())
         v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
         g_pairs = np.zeros((ids.shape[0], 6 + K))
         width, height, tile_size, ntx, alpha_min = ctx.geom
-        _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
+        _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
                   alpha_min, ctx.t_final, ctx.last, v_out, v_alpha, g_pairs)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],

@@ -84,6 +84,30 @@ def test_fast_matches_reference_values_and_gradients(n_cams, dtype, tol, d):
         assert _rel(g1[k], g0[k]) <= tol, (k, _rel(g1[k], g0[k]))
 
 
+@pytest.mark.parametrize("n_cams", [1, 2])
+def test_one_hot_channels_match_reference(n_cams):
+    # the map's object channels: each Gaussian non-zero in RGB plus one of 6 one-hot channels (the CPU
+    # kernels composite only a Gaussian's non-zero channels; gradients still reach every channel)
+    scene = random_scene(n=300, n_cams=n_cams, width=40, height=30, seed=12, d=3)
+    onehot = torch.nn.functional.one_hot(torch.arange(300) % 6, 6).to(DT)
+    onehot[::7] = 0.0  # and some Gaussians in no object channel
+    scene["colors"] = torch.cat([scene["colors"], onehot], dim=1)
+    outs = {}
+    for backend in CPU_BACKENDS:
+        t = scene_tensors(scene, requires_grad=True)
+        render, alphas, _ = _render(t, scene, render_mode="RGB+D", backend=backend)
+        g = torch.Generator().manual_seed(3)
+        ((render * torch.randn(render.shape, generator=g, dtype=DT)).sum()
+         + (alphas * torch.randn(alphas.shape, generator=g, dtype=DT)).sum()).backward()
+        outs[backend] = (render.detach(), alphas.detach(), {k: v.grad for k, v in t.items() if v.requires_grad})
+    (r0, a0, g0), (r1, a1, g1) = outs["torch"], outs["cpu"]
+    assert float(r0[..., 3:9].amax()) > 0.5  # the object channels are drawn
+    assert _rel(r1, r0) <= 1e-9 and _rel(a1, a0) <= 1e-9
+    for k in g0:
+        assert float(g0[k].abs().max()) > 0, k
+        assert _rel(g1[k], g0[k]) <= 1e-9, (k, _rel(g1[k], g0[k]))
+
+
 @pytest.mark.parametrize("backend", CPU_BACKENDS)
 @pytest.mark.parametrize("n_cams", [1, 2])
 def test_gradcheck_every_parameter(backend, n_cams):
