@@ -71,6 +71,33 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
     return offsets, ids
 
 
+@nb.njit(cache=True, inline="always")
+def _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1):  # pragma: no cover - numba
+    """The pixels ``[x0, x1)`` of one footprint row (``bx0 <= x < bx1``) that can have ``sigma <= sig_max``.
+
+    ``sigma(dx) = 0.5 ca dx^2 + cb dy dx + 0.5 cc dy^2`` is a parabola in ``dx = mx - (x + 0.5)``; its
+    roots at a slightly raised ``sig_max``, widened by one pixel each side, bound the pixels the
+    compositing test can pass, so skipping the others changes nothing (the test still runs on each).
+    """
+    if not clip or ca <= 0.0:
+        return bx0, bx1
+    s = sig_max * (1.0 + 1e-9) + 1e-9
+    b = cb * dy
+    disc = b * b - ca * (cc * dy * dy - 2.0 * s)
+    if disc < 0.0:
+        return bx0, bx0
+    sq = math.sqrt(disc)
+    lo = mx - (sq - b) / ca - 0.5  # x + 0.5 = mx - dx at the larger root
+    hi = mx + (sq + b) / ca - 0.5  # and at the smaller one
+    x0 = bx0
+    if lo > bx0:
+        x0 = min(bx1, int(math.floor(lo)) - 1)
+    x1 = bx1
+    if hi < bx1:
+        x1 = max(x0, int(math.ceil(hi)) + 2)
+    return max(bx0, x0), min(bx1, x1)
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
              alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
@@ -113,11 +140,13 @@ def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, wi
                 ch[q] = chan[c, g, q]
                 col[q] = colors[c, g, ch[q]]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
-            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            clip = alpha_min > 0 and o > 0
+            sig_max = math.log(o / alpha_min) if clip else np.inf
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
-                for px in range(bx0, bx1):
+                rx0, rx1 = _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1)
+                for px in range(rx0, rx1):
                     p = row + px
                     if done[p]:
                         continue
@@ -196,7 +225,8 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
-            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            clip = alpha_min > 0 and o > 0
+            sig_max = math.log(o / alpha_min) if clip else np.inf
             gmx = 0.0
             gmy = 0.0
             ga = 0.0
@@ -212,7 +242,8 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
-                for px in range(bx0, bx1):
+                rx0, rx1 = _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1)
+                for px in range(rx0, rx1):
                     p = row + px
                     if jj >= lst[p]:
                         continue

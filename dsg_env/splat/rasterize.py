@@ -73,16 +73,19 @@ def _check_inputs(means, quats, scales, opacities, colors, viewmats, Ks, width, 
         assert t.dtype == dtype, f"{name} has dtype {t.dtype}, means has {dtype}: use one dtype"
         assert t.device == means.device, f"{name} is on {t.device}, means on {means.device}"
     for name, t in {"means": means, **named}.items():
-        if not bool(torch.isfinite(t).all()):
+        # a NaN/inf entry makes the sum non-finite (one reduction, no [N] mask); a finite sum can still
+        # overflow, so a non-finite one is checked entry by entry
+        if not bool(torch.isfinite(t.detach().sum())) and not bool(torch.isfinite(t).all()):
             bad = int((~torch.isfinite(t)).reshape(t.shape[0], -1).any(-1).sum())
             raise ValueError(f"{name} contains NaN/inf values ({bad} of {t.shape[0]} rows)")
-    if N > 0:
-        qn = quats.norm(dim=-1)
-        if bool((qn < 1e-12).any()):
+    if N > 0:  # (the values are finite here: one min/max reduction per test, the mask only on failure)
+        qn = quats.detach().norm(dim=-1)
+        if bool(qn.min() < 1e-12):
             raise ValueError(f"quats has {int((qn < 1e-12).sum())} zero-norm rows; cannot normalise")
-        if bool((scales <= 0).any()):
+        if bool(scales.detach().min() <= 0):
             raise ValueError("scales must be activated (all > 0); apply exp() to log-scales first")
-        if bool(((opacities < 0) | (opacities > 1)).any()):
+        lo, hi = torch.aminmax(opacities.detach())
+        if bool(lo < 0) or bool(hi > 1):
             raise ValueError("opacities must be in [0, 1]; apply sigmoid() to logits first")
 
 
