@@ -8,10 +8,8 @@ Layout: the image is cut into ``tile_size`` square tiles; each tile holds the id
 whose footprint box meets it, front to back (binning walks the Gaussians in depth order). A tile is
 one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels of the Gaussian's box
 only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
-walks each tile's list back to front (gsplat's scheme: transmittance recovered by division; the colour
-composited behind a Gaussian kept as its dot product with the pixel's output gradient), writes
+walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
 one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
-Both passes composite only each Gaussian's non-zero channels (the map's object channels are one-hot).
 Arithmetic inside the kernels is float64 (``fastmath``: reassociation only changes the last bits;
 the tests hold it to the reference at 1e-9 in float64). Kernels are compiled once per machine (``cache=True``).
 """
@@ -26,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection, depth_order, pixel_bboxes
+from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection
 
 # numba tries TBB first; open3d (imported by the simulator and mapping) loads an older libtbb
 # (TBB_INTERFACE_VERSION 12050 < 12060) into the process, so that attempt fails with a NumbaWarning
@@ -38,6 +36,33 @@ if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.envi
     nb.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 __all__ = ["rasterize_cpu", "warmup"]
+
+
+@nb.njit(cache=True)
+def _pixel_bboxes(means2d, radii, width, height):  # pragma: no cover - numba
+    """:func:`~dsg_env.splat._torch_ref.pixel_bboxes` (the same float64 operations, in one pass)."""
+    C, N = radii.shape[0], radii.shape[1]
+    box = np.zeros((C, N, 4), np.int64)
+    for c in range(C):
+        for g in range(N):
+            rx, ry = radii[c, g, 0], radii[c, g, 1]
+            if rx <= 0 or ry <= 0:
+                continue
+            mx, my = np.float64(means2d[c, g, 0]), np.float64(means2d[c, g, 1])
+            box[c, g, 0] = int(min(max(math.ceil(mx - rx - 0.5), 0.0), width))
+            box[c, g, 1] = int(min(max(math.floor(mx + rx - 0.5) + 1, 0.0), width))
+            box[c, g, 2] = int(min(max(math.ceil(my - ry - 0.5), 0.0), height))
+            box[c, g, 3] = int(min(max(math.floor(my + ry - 0.5) + 1, 0.0), height))
+    return box
+
+
+def _depth_orders(depths: np.ndarray, radii: np.ndarray) -> list[np.ndarray]:
+    """:func:`~dsg_env.splat._torch_ref.depth_order` on numpy arrays (the same stable sort)."""
+    out = []
+    for c in range(depths.shape[0]):
+        ids = np.flatnonzero((radii[c, :, 0] > 0) & (radii[c, :, 1] > 0))
+        out.append(ids[np.argsort(depths[c, ids], kind="stable")])
+    return out
 
 
 @nb.njit(cache=True)
@@ -71,35 +96,8 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
     return offsets, ids
 
 
-@nb.njit(cache=True, inline="always")
-def _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1):  # pragma: no cover - numba
-    """The pixels ``[x0, x1)`` of one footprint row (``bx0 <= x < bx1``) that can have ``sigma <= sig_max``.
-
-    ``sigma(dx) = 0.5 ca dx^2 + cb dy dx + 0.5 cc dy^2`` is a parabola in ``dx = mx - (x + 0.5)``; its
-    roots at a slightly raised ``sig_max``, widened by one pixel each side, bound the pixels the
-    compositing test can pass, so skipping the others changes nothing (the test still runs on each).
-    """
-    if not clip or ca <= 0.0:
-        return bx0, bx1
-    s = sig_max * (1.0 + 1e-9) + 1e-9
-    b = cb * dy
-    disc = b * b - ca * (cc * dy * dy - 2.0 * s)
-    if disc < 0.0:
-        return bx0, bx0
-    sq = math.sqrt(disc)
-    lo = mx - (sq - b) / ca - 0.5  # x + 0.5 = mx - dx at the larger root
-    hi = mx + (sq + b) / ca - 0.5  # and at the smaller one
-    x0 = bx0
-    if lo > bx0:
-        x0 = min(bx1, int(math.floor(lo)) - 1)
-    x1 = bx1
-    if hi < bx1:
-        x1 = max(x0, int(math.ceil(hi)) + 2)
-    return max(bx0, x0), min(bx1, x1)
-
-
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
+def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
              alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
     K = colors.shape[2]
     n_tiles = offsets.shape[0] - 1
@@ -118,7 +116,6 @@ def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, wi
         done = np.zeros(npix, np.bool_)
         lst = np.zeros(npix, np.int32)
         col = np.empty(K)
-        ch = np.empty(K, np.int64)
         ndone = 0
         start = offsets[job]
         for j in range(start, offsets[job + 1]):
@@ -135,18 +132,14 @@ def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, wi
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
-            nk = nchan[c, g]
-            for q in range(nk):
-                ch[q] = chan[c, g, q]
-                col[q] = colors[c, g, ch[q]]
+            for k in range(K):
+                col[k] = colors[c, g, k]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
-            clip = alpha_min > 0 and o > 0
-            sig_max = math.log(o / alpha_min) if clip else np.inf
+            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
-                rx0, rx1 = _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1)
-                for px in range(rx0, rx1):
+                for px in range(bx0, bx1):
                     p = row + px
                     if done[p]:
                         continue
@@ -163,8 +156,8 @@ def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, wi
                         ndone += 1
                         continue
                     w = alpha * trans[p]
-                    for q in range(nk):  # the zero channels would add exactly 0
-                        acc[p, ch[q]] += col[q] * w
+                    for k in range(K):
+                        acc[p, k] += col[k] * w
                     trans[p] = next_t
                     lst[p] = j - start + 1
         for py in range(py0, py1):
@@ -177,7 +170,7 @@ def _forward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, wi
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
+def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
               alpha_min, t_final, last, v_out, v_alpha, g_pairs):  # pragma: no cover - numba
     K = colors.shape[2]
     n_tiles = offsets.shape[0] - 1
@@ -196,7 +189,7 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
         lst = np.empty(npix, np.int32)
         va = np.empty(npix)
         vo = np.empty((npix, K))
-        sbuf = np.zeros(npix)  # sum_k (colour composited behind, channel k) * v_out[k]
+        buf = np.zeros((npix, K))
         max_last = 0
         for py in range(py0, py1):
             for px in range(px0, px1):
@@ -211,7 +204,6 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
         start = offsets[job]
         gcol = np.empty(K)
         col_g = np.empty(K)
-        ch = np.empty(K, np.int64)
         for jj in range(max_last - 1, -1, -1):
             j = start + jj
             g = ids[j]
@@ -225,8 +217,7 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
-            clip = alpha_min > 0 and o > 0
-            sig_max = math.log(o / alpha_min) if clip else np.inf
+            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
             gmx = 0.0
             gmy = 0.0
             ga = 0.0
@@ -235,15 +226,11 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
             go = 0.0
             for k in range(K):
                 gcol[k] = 0.0
-            nk = nchan[c, g]
-            for q in range(nk):
-                ch[q] = chan[c, g, q]
-                col_g[q] = colors[c, g, ch[q]]
+                col_g[k] = colors[c, g, k]
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
-                rx0, rx1 = _row_span(mx, dy, ca, cb, cc, sig_max, clip, bx0, bx1)
-                for px in range(rx0, rx1):
+                for px in range(bx0, bx1):
                     p = row + px
                     if jj >= lst[p]:
                         continue
@@ -259,15 +246,12 @@ def _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, w
                     tp = trans[p] * ra  # transmittance in front of this Gaussian
                     trans[p] = tp
                     fac = alpha * tp
-                    # d(1 - T_final)/d alpha + sum_k (c_k tp - behind_k / (1 - alpha)) v_out_k, the colour
-                    # sum over the non-zero channels only (cv) and the composited colour behind as one dot product
-                    cv = 0.0
-                    for q in range(nk):
-                        cv += col_g[q] * vo[p, ch[q]]
-                    v_a = tfin[p] * ra * va[p] + cv * tp - sbuf[p] * ra
-                    sbuf[p] += cv * fac
+                    v_a = tfin[p] * ra * va[p]  # d(1 - T_final)/d alpha
                     for k in range(K):
+                        col = col_g[k]
                         gcol[k] += fac * vo[p, k]
+                        v_a += (col * tp - buf[p, k] * ra) * vo[p, k]
+                        buf[p, k] += col * fac
                     if o * vis <= ALPHA_MAX:
                         v_sigma = -o * vis * v_a
                         gmx += v_sigma * (ca * dx + cb * dy)
@@ -298,22 +282,6 @@ def _reduce_pairs(g_pairs, offsets, ids, n_cams, n_gauss):  # pragma: no cover -
     return out
 
 
-@nb.njit(cache=True)
-def _nonzero_channels(colors):  # pragma: no cover - numba
-    C, N, K = colors.shape
-    chan = np.zeros((C, N, K), np.int32)
-    nchan = np.zeros((C, N), np.int32)
-    for c in range(C):
-        for g in range(N):
-            n = 0
-            for k in range(K):
-                if colors[c, g, k] != 0:
-                    chan[c, g, n] = k
-                    n += 1
-            nchan[c, g] = n
-    return chan, nchan
-
-
 def _np(x: Tensor) -> np.ndarray:
     return x.detach().contiguous().numpy()
 
@@ -328,10 +296,7 @@ class _RasterizeToPixels(torch.autograd.Function):
         out = np.zeros((C, height, width, K), dtype=np.float64)
         t_final = np.ones((C, height, width), dtype=np.float64)
         last = np.zeros((C, height, width), dtype=np.int32)
-        cols = _np(colors)
-        # each Gaussian's non-zero channels: the map's object channels are one-hot, so most of them are zero
-        chan, nchan = _nonzero_channels(cols)
-        args = (_np(means2d), _np(conics), _np(opacities), cols, chan, nchan, boxes, offsets, ids)
+        args = (_np(means2d), _np(conics), _np(opacities), _np(colors), boxes, offsets, ids)
         _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, t_final, last)
         ctx.args = args
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
@@ -343,13 +308,13 @@ class _RasterizeToPixels(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, v_render, v_alphas):
-        means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids = ctx.args
+        means2d, conics, opac, colors, boxes, offsets, ids = ctx.args
         C, N, K = colors.shape
         v_out = np.ascontiguousarray(v_render.detach().double().numpy())
         v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
         g_pairs = np.zeros((ids.shape[0], 6 + K))
         width, height, tile_size, ntx, alpha_min = ctx.geom
-        _backward(means2d, conics, opac, colors, chan, nchan, boxes, offsets, ids, width, height, tile_size, ntx,
+        _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
                   alpha_min, ctx.t_final, ctx.last, v_out, v_alpha, g_pairs)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
@@ -383,11 +348,12 @@ def rasterize_cpu(
     C = colors.shape[0]
     ntx = (width + tile_size - 1) // tile_size
     nty = (height + tile_size - 1) // tile_size
-    boxes = pixel_bboxes(proj.means2d, proj.radii, width, height).numpy()
-    orders = depth_order(proj.depths, proj.radii)
+    radii = proj.radii.detach().numpy()
+    boxes = _pixel_bboxes(_np(proj.means2d), radii, width, height)
+    orders = _depth_orders(_np(proj.depths), radii)
     cam_start = np.zeros(C + 1, np.int64)
     cam_start[1:] = np.cumsum([len(o) for o in orders])
-    order_flat = torch.cat(orders).numpy() if C else np.zeros(0, np.int64)
+    order_flat = np.concatenate(orders).astype(np.int64) if C else np.zeros(0, np.int64)
     offsets, ids = _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty)
     alpha_min = ALPHA_MIN if truncate else 0.0
     t_min = T_MIN if truncate else 0.0

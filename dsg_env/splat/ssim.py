@@ -72,8 +72,9 @@ def ssim_map(
     if H <= r or W <= r:
         raise ValueError(f"images must be larger than the window radius {r}, got H={H}, W={W}")
     lead = img1.shape[:-3]
-    x = img1.reshape(-1, H, W, C).permute(0, 3, 1, 2)
-    y = img2.to(img1.dtype).reshape(-1, H, W, C).permute(0, 3, 1, 2)
+    # contiguous planes: the products below then run on dense memory, not on a render's strided channels
+    x = img1.reshape(-1, H, W, C).permute(0, 3, 1, 2).contiguous()
+    y = img2.to(img1.dtype).reshape(-1, H, W, C).permute(0, 3, 1, 2).contiguous()
     stack = _blur(torch.cat([x, y, x * x, y * y, x * y], dim=1), w)
     mu_x, mu_y, xx, yy, xy = stack.split(C, dim=1)
     vx, vy, vxy = xx - mu_x * mu_x, yy - mu_y * mu_y, xy - mu_x * mu_y
