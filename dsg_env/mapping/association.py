@@ -38,14 +38,21 @@ def point_overlap_matrix(det_points: list[np.ndarray], obj_points: list[np.ndarr
     import faiss
 
     out = np.zeros((len(det_points), len(obj_points)))
+    # a pair whose boxes lie farther apart than the radius (with a margin far above float32 rounding)
+    # has no point within it: its overlap is 0 without a search (most pairs of a room's objects)
+    gap = radius * (1 + 1e-3) + 1e-6
+    det_box = [(dp.min(0), dp.max(0)) if len(dp) else None for dp in det_points]
     for j, op in enumerate(obj_points):
         if len(op) == 0:
             continue
+        lo, hi = op.min(0) - gap, op.max(0) + gap
+        near = [i for i, b in enumerate(det_box) if b is not None and bool((b[0] <= hi).all() and (b[1] >= lo).all())]
+        if not near:
+            continue
         index = faiss.IndexFlatL2(3)
         index.add(np.ascontiguousarray(op, dtype=np.float32))
-        for i, dp in enumerate(det_points):
-            if len(dp) == 0:
-                continue
+        for i in near:
+            dp = det_points[i]
             d2, _ = index.search(np.ascontiguousarray(dp, dtype=np.float32), 1)
             out[i, j] = float((d2[:, 0] <= radius * radius).mean())
     return out

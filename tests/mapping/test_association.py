@@ -45,3 +45,25 @@ def test_empty_inputs():
     res = associate(np.zeros((0, 4, 4), bool), np.zeros((0, 3)), np.zeros((0, 4, 4), bool), np.zeros((0, 3)), [],
                     AssociationConfig())
     assert res.matches == []
+
+
+def test_point_overlap_matches_brute_force_near_and_far():
+    from dsg_env.mapping.association import point_overlap_matrix
+
+    rng = np.random.default_rng(0)
+    objs = [rng.normal(c, 0.1, size=(200, 3)) for c in ([0, 0, 0], [3, 0, 0], [0, 3, 1])]
+    objs.append(np.zeros((0, 3)))
+    dets = [rng.normal(c, 0.1, size=(150, 3)) for c in ([0.05, 0, 0], [3, 0.1, 0], [10, 10, 10])]
+    dets.append(np.zeros((0, 3)))
+    dets.append(objs[0][:40] + [0.0, 0.0, 0.049])  # a cloud just inside the radius of object 0's box
+    r = 0.05
+    got = point_overlap_matrix(dets, objs, r)
+    want = np.zeros_like(got)
+    for i, d in enumerate(dets):
+        for j, o in enumerate(objs):
+            if len(d) and len(o):
+                d2 = ((d[:, None, :] - o[None, :, :]) ** 2).sum(-1).min(1)
+                want[i, j] = (d2 <= r * r).mean()
+    np.testing.assert_allclose(got, want, atol=1e-6)  # faiss float32 distances vs float64
+    assert got[0, 0] > 0.3 and got[1, 1] > 0.3 and got[4, 0] == 1.0
+    assert (got[2] == 0).all() and (got[:, 3] == 0).all() and got[0, 1] == 0
