@@ -347,8 +347,11 @@ def _worker(args):
 #: measured by the runner's timing table on the small split at stride 2 (2026-12-16, 2 workers, load 0.3-3.4;
 #: 394 s wall for 480 keyframes, against 492 s for one worker with two threads). The estimate printed before
 #: a run scales them by the pixels, and prefers the times of tasks cached in the same output folder.
+#: ConceptGraphs: 2.0 x 0.83, the wall ratio of benchmarks/keyframe.py after the box pre-filter of the point
+#: association against the commit before it (0071_FloorPlan418, stride 2, one run each, load 7.4-8.9; CPU
+#: ratio 0.81, integrate 0.46x); the DSG methods measured 0.96-0.99x there, within noise, so unchanged.
 REFERENCE_S_PER_KEYFRAME: dict[str, float] = {
-    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 2.0,
+    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 1.65,
     ORACLE_MAP: 0.02,
 }
 
