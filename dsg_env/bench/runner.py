@@ -347,11 +347,12 @@ def _worker(args):
 #: measured by the runner's timing table on the small split at stride 2 (2026-12-16, 2 workers, load 0.3-3.4;
 #: 394 s wall for 480 keyframes, against 492 s for one worker with two threads). The estimate printed before
 #: a run scales them by the pixels, and prefers the times of tasks cached in the same output folder.
-#: ConceptGraphs: 2.0 x 0.83, the wall ratio of benchmarks/keyframe.py after the box pre-filter of the point
-#: association against the commit before it (0071_FloorPlan418, stride 2, one run each, load 7.4-8.9; CPU
-#: ratio 0.81, integrate 0.46x); the DSG methods measured 0.96-0.99x there, within noise, so unchanged.
+#: ConceptGraphs: 2.0 x 0.9, the mean wall ratio of benchmarks/keyframe.py after the box pre-filter of the
+#: point association against the commit before it (stride 2, one run each: 0071_FloorPlan418 0.83, integrate
+#: 0.46x, load 7.4-8.9; 0070_FloorPlan318 0.99, integrate 0.94x, load 6.8-7.5); DSG measured 0.96 and 1.12
+#: (CPU 0.99, 1.02) there, within noise, so the DSG methods are unchanged.
 REFERENCE_S_PER_KEYFRAME: dict[str, float] = {
-    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 1.65,
+    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 1.8,
     ORACLE_MAP: 0.02,
 }
 
