@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection, depth_order, pixel_bboxes
+from dsg_env.splat._torch_ref import ALPHA_MAX, ALPHA_MIN, T_MIN, Projection
 
 # numba tries TBB first; open3d (imported by the simulator and mapping) loads an older libtbb
 # (TBB_INTERFACE_VERSION 12050 < 12060) into the process, so that attempt fails with a NumbaWarning
@@ -36,6 +36,33 @@ if not {"NUMBA_THREADING_LAYER", "NUMBA_THREADING_LAYER_PRIORITY"} & set(os.envi
     nb.config.THREADING_LAYER_PRIORITY = ["omp", "workqueue", "tbb"]
 
 __all__ = ["rasterize_cpu", "warmup"]
+
+
+@nb.njit(cache=True)
+def _pixel_bboxes(means2d, radii, width, height):  # pragma: no cover - numba
+    """:func:`~dsg_env.splat._torch_ref.pixel_bboxes` (the same float64 operations, in one pass)."""
+    C, N = radii.shape[0], radii.shape[1]
+    box = np.zeros((C, N, 4), np.int64)
+    for c in range(C):
+        for g in range(N):
+            rx, ry = radii[c, g, 0], radii[c, g, 1]
+            if rx <= 0 or ry <= 0:
+                continue
+            mx, my = np.float64(means2d[c, g, 0]), np.float64(means2d[c, g, 1])
+            box[c, g, 0] = int(min(max(math.ceil(mx - rx - 0.5), 0.0), width))
+            box[c, g, 1] = int(min(max(math.floor(mx + rx - 0.5) + 1, 0.0), width))
+            box[c, g, 2] = int(min(max(math.ceil(my - ry - 0.5), 0.0), height))
+            box[c, g, 3] = int(min(max(math.floor(my + ry - 0.5) + 1, 0.0), height))
+    return box
+
+
+def _depth_orders(depths: np.ndarray, radii: np.ndarray) -> list[np.ndarray]:
+    """:func:`~dsg_env.splat._torch_ref.depth_order` on numpy arrays (the same stable sort)."""
+    out = []
+    for c in range(depths.shape[0]):
+        ids = np.flatnonzero((radii[c, :, 0] > 0) & (radii[c, :, 1] > 0))
+        out.append(ids[np.argsort(depths[c, ids], kind="stable")])
+    return out
 
 
 @nb.njit(cache=True)
@@ -321,11 +348,12 @@ def rasterize_cpu(
     C = colors.shape[0]
     ntx = (width + tile_size - 1) // tile_size
     nty = (height + tile_size - 1) // tile_size
-    boxes = pixel_bboxes(proj.means2d, proj.radii, width, height).numpy()
-    orders = depth_order(proj.depths, proj.radii)
+    radii = proj.radii.detach().numpy()
+    boxes = _pixel_bboxes(_np(proj.means2d), radii, width, height)
+    orders = _depth_orders(_np(proj.depths), radii)
     cam_start = np.zeros(C + 1, np.int64)
     cam_start[1:] = np.cumsum([len(o) for o in orders])
-    order_flat = torch.cat(orders).numpy() if C else np.zeros(0, np.int64)
+    order_flat = np.concatenate(orders).astype(np.int64) if C else np.zeros(0, np.int64)
     offsets, ids = _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty)
     alpha_min = ALPHA_MIN if truncate else 0.0
     t_min = T_MIN if truncate else 0.0
