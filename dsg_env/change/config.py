@@ -24,6 +24,10 @@ class CurrentViewConfig:
         opposite: the observed surface lies *behind* where the object was.)
       - ``trust_matched``: an object associated with a detection in this frame is Stable: the
         detector sees it where the map has it.
+
+    Departure (depth, not in the paper's Eq. 5-6; off by default): an Uncertain object whose mask shows
+    the observed surface *behind* its rendered depth by more than ``vacated_margin`` on more than
+    ``vacated_fraction`` of its valid pixels has left its place: Missing without the optimal view.
     """
 
     tau_high: float = 0.9  # paper: tau_high
@@ -37,12 +41,23 @@ class CurrentViewConfig:
     trust_matched: bool = True
     vanished_fraction: float = 0.5  # optimised mask under this fraction of the historical one: "vanished"
     mask_threshold: float = 0.3  # a pixel is in the rendered object mask m_hat when its composited weight >= this
+    # Off by default (None: the paper's Eq. 5-6). Why it exists: on Dyn-THOR small (oracle, 160x120) 3 of the 4
+    # relocated objects dual-view kept have a flat colour close to the surface now seen behind them (a box on a
+    # shelf: rendered vs current mean RGB 0.49 vs 0.39, lambda 0.60-0.84, lambda* 0.75-0.88: SSIM is blind to a
+    # colour shift on textureless regions) while the observed depth lies 9-16 cm behind the rendered box on
+    # 66-89% of its mask. Why it is off: judged on every unmatched object it culled 8 of 86 stable objects with
+    # oracle-noisy perception (F1 49.8); unmatched stable objects reach 0.70 behind with oracle perception too.
+    vacated_fraction: float | None = None
+    vacated_margin: float = 0.05  # metres
 
     def validate(self) -> CurrentViewConfig:
         for name in ("tau_high", "tau_low", "min_in_frustum", "min_mask_fraction", "max_occluded",
                      "vanished_fraction", "mask_threshold"):
             _config.check_range(self, name, 0.0, 1.0)
         _config.check_range(self, "occlusion_margin", 0.0)
+        _config.check_range(self, "vacated_margin", 0.0)
+        if self.vacated_fraction is not None:
+            _config.check_range(self, "vacated_fraction", 0.0, 1.0)
         _config.check_below(self, "tau_low", "tau_high")  # Eq. 6: Missing at <= tau_low, Stable at >= tau_high
         return self
 

@@ -24,6 +24,7 @@ class ViewCheck:
     state: NodeState | str | None  # a NodeState (stable / missing), UNCERTAIN, or None
     reason: str
     mask_pixels: int = 0
+    behind: float | None = None  # fraction of the mask's valid pixels observed behind the rendered depth
 
 
 def classify(lam: float, cfg: CurrentViewConfig) -> NodeState | str:
@@ -75,23 +76,30 @@ def current_view_check(
         if in_frustum.get(oid, 0.0) < cfg.min_in_frustum:
             out[oid] = ViewCheck(oid, None, None, f"only {in_frustum.get(oid, 0.0):.0%} in frustum", n)
             continue
+        trusted = cfg.trust_matched and oid in matched
+        valid = m & (depth > 0)
+        nearer = float((depth[valid] < rdepth[valid] - cfg.occlusion_margin).mean()) if valid.any() else 0.0
+        behind = float((depth[valid] > rdepth[valid] + cfg.vacated_margin).mean()) if valid.any() else None
         if n < cfg.min_mask_fraction * H * W:
             ref = (reference_pixels or {}).get(oid, 0)
             if ref >= cfg.min_mask_fraction * H * W and n < cfg.vanished_fraction * ref and oid not in matched:
                 out[oid] = ViewCheck(oid, None, UNCERTAIN, f"vanished from the optimised render ({n} px, "
                                      f"historically {ref} px)", n)
             else:
-                out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n)
+                out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n, behind)
             continue
-        if cfg.trust_matched and oid in matched:
+        if trusted:
             out[oid] = ViewCheck(oid, None, NodeState.STABLE, "associated with a detection in this frame", n)
             continue
-        valid = m & (depth > 0)
-        if valid.any():
-            nearer = (depth[valid] < rdepth[valid] - cfg.occlusion_margin).mean()
-            if nearer > cfg.max_occluded:
-                out[oid] = ViewCheck(oid, None, None, f"occluded on {nearer:.0%} of its mask", n)
-                continue
+        if nearer > cfg.max_occluded:
+            out[oid] = ViewCheck(oid, None, None, f"occluded on {nearer:.0%} of its mask", n)
+            continue
         lam = masked_rgb_ssim(render.rgb.detach(), obs, m)  # Eq. 5
-        out[oid] = ViewCheck(oid, lam, classify(lam, cfg), "current view", n)  # Eq. 6
+        state = classify(lam, cfg)  # Eq. 6
+        if (state == UNCERTAIN and cfg.vacated_fraction is not None and behind is not None
+                and behind > cfg.vacated_fraction):
+            out[oid] = ViewCheck(oid, lam, NodeState.MISSING, f"vacated: uncertain, observed surface behind it on "
+                                 f"{behind:.0%} of its mask", n, behind)
+            continue
+        out[oid] = ViewCheck(oid, lam, state, "current view", n, behind)
     return out

@@ -89,3 +89,36 @@ def test_object_occluded_by_an_unmapped_occluder_is_not_removed():
     box = next(o for o in d.map.objects_by_id if d.map.objects_by_id[o].label == "Box")
     c = reps[0].change.checks.get(box)
     assert c is None or c.state != NodeState.MISSING
+
+
+def _flat_render(depth_value: float, size: int = 40):
+    """A render of one object (id 7) on a 16x16 square: flat brown, at ``depth_value`` metres."""
+    from dsg_env.mapping.render import MapRender
+
+    rgb = torch.full((size, size, 3), 0.5)
+    rgb[..., 2] = 0.3
+    obj = torch.zeros((size, size, 1))
+    obj[12:28, 12:28, 0] = 1.0
+    alpha = torch.ones((size, size))
+    return MapRender(rgb=rgb, depth=alpha * depth_value, alpha=alpha, objects=obj, object_ids=[7], backend="torch")
+
+
+def test_vacated_depth_settles_an_uncertain_verdict_only():
+    # the object's flat colour matches what is now seen at its place but for a faint texture (lambda in the
+    # Uncertain band); the observed surface lies 30 cm behind where the object was rendered: it has left
+    from dsg_env.change.current_view import current_view_check
+
+    r = _flat_render(1.0)
+    flat = (r.rgb.numpy() * 255).round().astype(np.uint8)
+    checker = ((np.indices((40, 40)).sum(0) % 2) * 2 - 1)[..., None] * 6
+    textured = np.clip(flat.astype(int) + checker, 0, 255).astype(np.uint8)
+    far, same = np.full((40, 40), 1.3, np.float32), np.full((40, 40), 1.0, np.float32)
+    cfg = CurrentViewConfig(vacated_fraction=0.7)
+    c = current_view_check(r, textured, far, {7: 1.0}, set(), cfg)[7]
+    assert CurrentViewConfig().tau_low < c.score < CurrentViewConfig().tau_high
+    assert c.state == NodeState.MISSING and c.reason.startswith("vacated") and c.behind == pytest.approx(1.0)
+    assert current_view_check(r, textured, same, {7: 1.0}, set(), cfg)[7].state == UNCERTAIN  # still in place
+    assert current_view_check(r, textured, far, {7: 1.0}, {7}, cfg)[7].state == NodeState.STABLE  # detected there
+    assert current_view_check(r, flat, far, {7: 1.0}, set(), cfg)[7].state == NodeState.STABLE  # lambda >= tau_high
+    paper = CurrentViewConfig(vacated_fraction=None)  # Eq. 5-6 alone: the optimal view decides
+    assert current_view_check(r, textured, far, {7: 1.0}, set(), paper)[7].state == UNCERTAIN

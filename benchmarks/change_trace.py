@@ -1,0 +1,192 @@
+"""Trace each relocated object's old map instance through a revisit's keyframes.
+
+For every Dyn-THOR sequence: run one method (default ``dsg``), and for every stage-2 keyframe print, per
+relocated object whose stage-1 instance is still in the map, how much of its old place the frame sees
+(ground-truth pixels of the object in the stage-1 frame at the same pose: both stages share one
+trajectory), and what change detection said (skipped and why / stable / uncertain -> lambda* / missing).
+It ends with one class per relocated object (why its old instance survived, or when it was culled) and,
+for stable objects, every cull.
+
+    PYTHONPATH=$PWD python benchmarks/change_trace.py --data /work/bench/small --stride 2 [--sequences a,b]
+        [--method dsg] [--set change.current.tau_low=0.3 ...] [--quiet]
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from dsg_env import config as _config
+from dsg_env.bench.runner import BenchConfig, evaluate_graph, relocation_audit
+from dsg_env.data.dynthor.read import DynThorDataset
+from dsg_env.graph.state import NodeState
+from dsg_env.mapping.semantic_map import resize_frame
+from dsg_env.pipeline import DSG, METHODS, DSGConfig
+
+
+def owner(o_source_ids: dict, inst: dict) -> str | None:
+    if not o_source_ids:
+        return None
+    sid = max(o_source_ids.items(), key=lambda kv: kv[1])[0]
+    if isinstance(sid, str) and not sid.lstrip("-").isdigit():
+        return sid
+    return inst.get(int(sid))
+
+
+def classify(events: list[dict], culled: bool) -> str:
+    """One label for an old instance's history over the revisit."""
+    if culled:
+        return "culled"
+    seen = [e for e in events if e["gt_px"] > 0]
+    if not seen:
+        return "never in view (no keyframe sees the old place)"
+    judged = [e for e in seen if e["state"] is not None]
+    if not judged:
+        reasons = Counter(e["reason"].split(" (")[0].split(" on ")[0] for e in seen)
+        return "in view but always skipped: " + ", ".join(f"{k} x{v}" for k, v in reasons.most_common())
+    if any(e["reason"].startswith("associated") for e in judged):
+        return "re-associated with a detection (trusted Stable)"
+    if any(e["state"] == "uncertain" for e in judged):
+        return "uncertain, optimal view said consistent (lambda* >= tau_low)"
+    return "judged Stable by the current view (lambda >= tau_high)"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--stride", type=int, default=2)
+    ap.add_argument("--sequences", default=None)
+    ap.add_argument("--method", default="dsg")
+    ap.add_argument("--perception", default="oracle")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--cache", default=None, help="folder of stage-1 map pickles (reused across runs)")
+    a = ap.parse_args()
+    ds = DynThorDataset(a.data)
+    names = a.sequences.split(",") if a.sequences else None
+    classes: Counter = Counter()
+    stable_culls = []
+    stable_behind: list[float] = []  # the depth-vacated fraction of unmatched stable objects' checks
+    stable_behind_small: list[float] = []  # ... of those with a mask under 31 px
+    totals = Counter()
+    for seq in ds:
+        if names and seq.name not in names:
+            continue
+        cfg = DSGConfig(method=a.method, perception=a.perception)
+        cfg.map.width, cfg.map.height = 160, 120
+        if a.set:
+            cfg = _config.override(cfg, a.set)
+        dsg = None
+        # stage 1 does not depend on the change settings: every mask-association method shares it
+        key = "dsg" if METHODS[a.method].association == "mask" else a.method
+        cache = Path(a.cache) / f"{seq.name}_{key}_{a.perception}_{a.stride}.pkl" if a.cache else None
+        if cache is not None and cache.is_file():
+            dsg = DSG(cfg)
+            state = pickle.loads(cache.read_bytes())
+            state.pop("config"), state.pop("spec")
+            vars(dsg).update(state)
+            dsg.map.config = dsg.config.map  # the revisit runs with this run's map settings (--set map.*)
+        if dsg is None:
+            dsg = DSG(cfg)
+            dsg.run_stage(seq.frames(0, stride=a.stride), graph=False)
+            if cache is not None:
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                cache.write_bytes(pickle.dumps({k: v for k, v in vars(dsg).items() if k != "detector"}))
+        inst = seq.instance_ids
+        rev_inst = {v: k for k, v in inst.items()}
+        moved = {r["objectId"] for r in seq.relocations}
+        old = {}  # gt id -> map obj id (stage-1 instances of relocated objects)
+        for oid, o in dsg.map.objects_by_id.items():
+            g = owner(dict(o.source_ids), inst)
+            if g in moved:
+                old.setdefault(g, []).append(oid)
+        events: dict[tuple[str, int], list[dict]] = {(g, oid): [] for g, ids in old.items() for oid in ids}
+        W, H = dsg.config.map.width, dsg.config.map.height
+        last_check: dict = {}
+
+        def on_update(frame, rep, seq=seq):
+            f1 = resize_frame(seq.frame(0, frame.index), W, H)  # stage-1 frame at the same pose
+            f2 = resize_frame(frame, W, H)
+            if rep.change is not None:
+                for o, c in rep.change.checks.items():
+                    ob = dsg.map.objects_by_id.get(o)
+                    g0 = owner(dict(ob.source_ids), inst) if ob is not None else None
+                    if c.behind is not None and g0 is not None and g0 not in moved and ob.stage_created == 0 \
+                            and not c.reason.startswith("associated"):
+                        (stable_behind if c.mask_pixels >= 31 else stable_behind_small).append(round(c.behind, 2))
+                    if c.state is not None and str(c.state) == "missing":
+                        last_check[o] = (frame.index, c)
+            for (g, oid), ev in events.items():
+                iid = rev_inst.get(g)
+                px_mask = f1.instance == iid
+                gt_px = int(px_mask.sum())
+                now = Counter(f2.instance[px_mask].tolist()).most_common(1)
+                now_s = inst.get(now[0][0], "none").split("|")[0] if now else "-"
+                c = rep.change.checks.get(oid) if rep.change is not None else None
+                alive = oid in dsg.map.objects_by_id
+                e = {"kf": frame.index, "gt_px": gt_px, "now": now_s, "alive": alive,
+                     "state": None if c is None or c.state is None else str(c.state),
+                     "reason": "not visible to the map" if c is None else c.reason,
+                     "score": None if c is None else c.score, "mask": 0 if c is None else c.mask_pixels,
+                     "behind": None if c is None else c.behind,
+                     "lam_star": (rep.change.optimal.get(oid) if rep.change is not None else None)}
+                if alive or (rep.removed and oid in rep.removed):
+                    ev.append(e)
+
+        dsg.run_stage(seq.frames(1, stride=a.stride), graph=False, on_update=on_update)
+        nodes, _, _ = evaluate_graph(dsg.scene_graph(relations=False), dsg.points_by_node(), seq, BenchConfig())
+        au = relocation_audit(dsg, seq) or {}
+        for k in ("tp", "n_pred", "n_gt", "n_missing", "n_residual"):
+            totals[k] += nodes[k]
+        for k in ("relocated", "relocated_mapped", "stable_mapped", "relocated_culled", "stable_culled"):
+            totals[k] += au.get(k, 0)
+        print(f"  nodes: tp {nodes['tp']} pred {nodes['n_pred']} gt {nodes['n_gt']} residual {nodes['n_residual']}"
+              f"/{nodes['n_missing']}; audit {({k: v for k, v in au.items() if k != 'stable_culled_ids'})}")
+        culled_ids = {r["obj_id"] for r in dsg.map.removed} | {
+            o for o, ob in dsg.map.objects_by_id.items() if ob.state == NodeState.MISSING}
+        print(f"\n=== {seq.name} ({seq.kind}): {len(moved)} relocated, {len(old)} with an old map instance")
+        for (g, oid), ev in events.items():
+            culled = oid in culled_ids
+            cls = classify(ev, culled)
+            classes[cls.split(":")[0]] += 1
+            rel = next(r for r in seq.relocations if r["objectId"] == g)
+            print(f"  {g} (obj {oid}) -> {rel['toReceptacle'].split('|')[0]}; "
+                  f"vis {rel.get('visibility')}: {cls}")
+            if not a.quiet:
+                for e in ev:
+                    if e["gt_px"] == 0 and e["state"] is None and e["reason"] == "not visible to the map":
+                        continue
+                    lam = "" if e["score"] is None else f" lam={e['score']:.2f}"
+                    lam += "" if e["behind"] is None else f" behind={e['behind']:.2f}"
+                    ls = "" if e["lam_star"] is None else f" lam*={e['lam_star']:.2f}"
+                    print(f"    kf {e['kf']:3d} gt_px {e['gt_px']:4d} now={e['now']:<14s} mask {e['mask']:4d} "
+                          f"{e['state']}{lam}{ls} [{e['reason']}]")
+        for r in dsg.map.removed:
+            g = owner(r.get("source_ids"), inst)
+            if g not in moved:
+                stable_culls.append((seq.name, g, r["reason"], r.get("stage_created")))
+                kc = last_check.get(r["obj_id"])
+                print(f"  STABLE CULL: {g} obj {r['obj_id']} ({r['reason']}, created stage {r.get('stage_created')}) "
+                      f"at kf {kc[0] if kc else '?'}: {kc[1] if kc else ''}")
+    print("\n=== classes of the relocated objects' old instances")
+    for k, v in classes.most_common():
+        print(f"  {v:3d}  {k}")
+    t = totals
+    for name, xs in (("mask >= 31 px", stable_behind), ("mask < 31 px", stable_behind_small)):
+        if xs:
+            q = np.quantile(xs, [0.5, 0.9, 0.95, 0.99, 1.0])
+            print(f"unmatched stable checks, {name}: {len(xs)}, behind fraction quantiles 50/90/95/99/100%: "
+                  f"{np.round(q, 2).tolist()}; sorted top: {sorted(xs)[-8:]}")
+    print(f"totals: {dict(t)}; stable culls {len(stable_culls)}")
+    p, r = t["tp"] / max(1, t["n_pred"]), t["tp"] / max(1, t["n_gt"])
+    print(f"micro P {100 * p:.1f} R {100 * r:.1f} F1 {200 * p * r / max(p + r, 1e-9):.1f} "
+          f"MRR {100 * t['n_residual'] / max(1, t['n_missing']):.1f}; stable culled {t['stable_culled']}"
+          f"/{t['stable_mapped']}")
+
+
+if __name__ == "__main__":
+    main()
