@@ -108,7 +108,8 @@ def main() -> None:
         W, H = dsg.config.map.width, dsg.config.map.height
         last_check: dict = {}
 
-        def on_update(frame, rep, seq=seq):
+        def on_update(frame, rep, seq=seq, W=W, H=H, events=events, rev_inst=rev_inst, inst=inst, dsg=dsg,  # noqa: N803
+                      moved=moved, last_check=last_check):
             f1 = resize_frame(seq.frame(0, frame.index), W, H)  # stage-1 frame at the same pose
             f2 = resize_frame(frame, W, H)
             if rep.change is not None:
