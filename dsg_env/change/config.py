@@ -45,8 +45,10 @@ class CurrentViewConfig:
     # relocated objects dual-view kept have a flat colour close to the surface now seen behind them (a box on a
     # shelf: rendered vs current mean RGB 0.49 vs 0.39, lambda 0.60-0.84, lambda* 0.75-0.88: SSIM is blind to a
     # colour shift on textureless regions) while the observed depth lies 9-16 cm behind the rendered box on
-    # 66-89% of its mask. Why it is off: judged on every unmatched object it culled 8 of 86 stable objects with
-    # oracle-noisy perception (F1 49.8); unmatched stable objects reach 0.70 behind with oracle perception too.
+    # 66-89% of its mask. On: oracle small MRR 33.3 -> 16.7, F1 84.8 -> 85.6, stable culled 1 -> 1 of 91. Why it
+    # is off: with oracle-noisy perception it culled 8 of 28 stable objects of the kitchen (1 of 28 without); noisy
+    # masks leave Uncertain stable objects with 71-98% of their mask behind. (Judged on every unmatched object, not
+    # only Uncertain ones, it culled 8 of 86 stable objects on the noisy small split.)
     vacated_fraction: float | None = None
     vacated_margin: float = 0.05  # metres
 
