@@ -14,8 +14,8 @@
    goal flag, ``(distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
    bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
-5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose and
-   goal as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
+5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose,
+   the goal and the path cue ``goal_path`` (when the space has it) as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
 6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
@@ -68,12 +68,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         use_graph: run the message passing and pooling of items 1-3 (False: the graph reaches the
             head only through the goal summary). Measured reason: see ``agents.ppo.POLICY_DEFAULTS``.
         use_pose: append ``pose`` when the space has it.
+        use_path: append ``goal_path`` (the object-search tasks' path cue to the graph's goal nodes,
+            ``tasks.object_search.GOAL_PATH_COLUMNS``) when the space has it. Measured reason: see
+            ``agents.ppo.POLICY_DEFAULTS``.
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
                  use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
-                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True):
+                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True, use_path: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
@@ -106,6 +109,9 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             self.max_range = float(max_range)
             self.near_range = float(near_range)
             out += SUMMARY_DIM
+        self.has_path = bool(use_path) and "goal_path" in sp
+        if self.has_path:
+            out += int(sp["goal_path"].shape[0])
         self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
@@ -173,6 +179,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         parts.append(obs["goal"].float().reshape(B, -1))
         if self.goal_summary:
             parts.append(self.goal_features(obs))
+        if self.has_path:
+            parts.append(obs["goal_path"].float())
         if self.has_pose:
             parts.append(obs["pose"].float())
         if self.has_depth:

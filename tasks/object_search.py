@@ -50,12 +50,39 @@ import hashlib
 from collections import OrderedDict
 
 import numpy as np
+from gymnasium import spaces
 
 from dsg_env.envs.dynamic_scene import DynamicSceneEnv, EnvConfig
 from dsg_env.envs.navigation import box_distance_xy
 from dsg_env.geometry import yaw_pitch_pose
+from dsg_env.graph.state import NodeState
 
-__all__ = ["MovedObjectSearchEnv", "ObjectSearchEnv", "spl"]
+__all__ = ["GOAL_PATH_COLUMNS", "PATH_CUE_RANGE", "MovedObjectSearchEnv", "ObjectSearchEnv", "path_direction", "spl"]
+
+#: columns of ``obs["goal_path"]`` (``path_cue=True``).
+GOAL_PATH_COLUMNS = ("distance", "bearing_cos", "bearing_sin", "present", "last_action_failed")
+#: distance (m) at which ``obs["goal_path"]``'s distance column saturates at 1.
+PATH_CUE_RANGE = 10.0
+
+
+def path_direction(nav, dist: np.ndarray, xy: np.ndarray, boxes=()) -> np.ndarray | None:
+    """World ``[2]`` unit direction of the next step down the distance field ``dist`` (of the grid
+    ``nav``, 4-connected: headings in multiples of 90 degrees keep an agent on the grid) from ``xy``; at a goal node (``dist`` 0) the direction to the nearest
+    box centre of ``boxes`` (what the agent must face to see it); None when no goal is reachable."""
+    k = nav.nearest(xy)
+    if not np.isfinite(dist[k]):
+        return None
+    if dist[k] > 1e-9:
+        row = nav.adj4.getrow(k)
+        m = row.indices[int(np.argmin(dist[row.indices] + row.data))]
+        v = nav.xy[m] - np.asarray(xy, np.float64)[:2]
+    elif len(boxes):
+        c = np.array([b.center[:2] for b in boxes], np.float64)
+        v = c[int(np.argmin(np.linalg.norm(c - xy, axis=1)))] - np.asarray(xy, np.float64)[:2]
+    else:
+        return None
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-9 else None
 
 
 def spl(success: bool, shortest: float, taken: float) -> float:
@@ -110,8 +137,19 @@ class ObjectSearchEnv(DynamicSceneEnv):
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
                  success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
                  failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
-                 step_penalty: float = 0.01, failed_action_penalty: float = 0.05, **overrides):
+                 step_penalty: float = 0.01, failed_action_penalty: float = 0.05, heading_shaping: float = 0.5,
+                 path_cue: bool = True, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
+        if heading_shaping < 0:
+            raise ValueError(f"heading_shaping must be >= 0, got {heading_shaping}")
+        self.heading_shaping = float(heading_shaping)
+        self.path_cue = bool(path_cue)
+        if self.path_cue:
+            self.observation_space = spaces.Dict({**self.observation_space.spaces, "goal_path": spaces.Box(
+                np.array([0, -1, -1, 0, 0], np.float32), np.ones(len(GOAL_PATH_COLUMNS), np.float32), dtype=np.float32)})
+        self._cue_key: tuple | None = None
+        self._cue_dist: np.ndarray | None = None
+        self._cue_boxes: list = []
         if success_distance <= 0:
             raise ValueError(f"success_distance must be positive, got {success_distance}")
         self.success_distance = float(success_distance)
@@ -205,13 +243,16 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.goal_index = self.categories.index(cat_name)
         self.goal_nodes = goals
         self._dist = self.nav.distances_to(goals, diagonal=True)
+        self._dist4 = self.nav.distances_to(goals, diagonal=False)
         self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
-        self._d_prev = self.shortest_path_length
+        self._phi_prev = self.potential()
         self.success = False
+        self._cue_key = None
 
     def _update_distances(self) -> None:
         self.goal_nodes = self._goal_nodes(self.goal_category)
         self._dist = self.nav.distances_to(self.goal_nodes, diagonal=True)
+        self._dist4 = self.nav.distances_to(self.goal_nodes, diagonal=False)
 
     def _on_event(self, relocations) -> None:
         self._update_distances()  # the target may have moved; l stays the one of the start
@@ -219,6 +260,59 @@ class ObjectSearchEnv(DynamicSceneEnv):
     def distance_to_goal(self) -> float:
         """Geodesic distance (m) from the agent's nearest grid node to a success position."""
         return float(self._dist[self.nav.nearest(self.sim.agent_xy)])
+
+    def heading_error(self) -> float:
+        """``(1 - cos a) / 2`` in [0, 1] for the angle ``a`` between the agent's heading and the next step
+        of its shortest 4-connected path to a success position (at one: the direction to the nearest target
+        instance); 0 where no success position is reachable."""
+        v = path_direction(self.nav, self._dist4, self.sim.agent_xy, [o.aabb for o in self.target_objects()])
+        if v is None:
+            return 0.0
+        yaw = np.deg2rad(self.sim.agent_yaw)
+        return 0.5 * (1.0 - float(v[0] * np.cos(yaw) + v[1] * np.sin(yaw)))
+
+    def potential(self) -> float:
+        """The shaping potential ``-(d + heading_shaping * heading_error)`` (Ng et al. 1999): ``d`` the
+        geodesic distance to a success position (:meth:`distance_to_goal`); nan where none is reachable
+        (a step from or to such a state gets no shaping)."""
+        d = self.distance_to_goal()
+        if not np.isfinite(d):
+            return float("nan")
+        return -(d + self.heading_shaping * self.heading_error())
+
+    def _path_cue(self) -> np.ndarray:
+        """``obs["goal_path"]`` (:data:`GOAL_PATH_COLUMNS`): the shortest path on the room's static grid
+        ``nav`` to a node within ``success_distance`` of a live (not ``missing``) node of the goal
+        label in the graph the agent sees: its length / :data:`PATH_CUE_RANGE` (clipped to 1), the
+        bearing (cos, sin, from the heading) of its next step (at its end: of the nearest such
+        node's box centre), 1 when there is such a path; and 1 when the last action failed. Reads
+        the graph, never the simulator's objects: without a graph (``graph_source="none"``) only
+        the last column is set."""
+        out = np.zeros(len(GOAL_PATH_COLUMNS), np.float32)
+        out[4] = 0.0 if self.last_action_success else 1.0
+        boxes = [n.box for n in self._graph.nodes(label=self.goal_category)
+                 if n.state != NodeState.MISSING and n.box is not None]
+        cells = self.nav.nodes_near_boxes(boxes, self.success_distance) if boxes else np.zeros(0, np.int64)
+        key = (id(self.nav), cells.tobytes())
+        if key != self._cue_key:  # the graph's goal nodes change only on a graph update (graph_every)
+            self._cue_key, self._cue_boxes = key, boxes
+            self._cue_dist = self.nav.distances_to(cells, diagonal=False)
+        xy = self.sim.agent_xy
+        v = path_direction(self.nav, self._cue_dist, xy, self._cue_boxes)
+        if v is None:
+            return out
+        yaw = np.deg2rad(self.sim.agent_yaw)
+        c, s = np.cos(yaw), np.sin(yaw)
+        out[0] = min(float(self._cue_dist[self.nav.nearest(xy)]) / PATH_CUE_RANGE, 1.0)
+        out[1], out[2] = v[0] * c + v[1] * s, -v[0] * s + v[1] * c
+        out[3] = 1.0
+        return out
+
+    def _obs(self) -> dict:
+        obs = super()._obs()
+        if self.path_cue:
+            obs["goal_path"] = self._path_cue()
+        return obs
 
     def is_success(self) -> bool:
         """The RoboTHOR rule in the current state (see the module docstring)."""
@@ -229,10 +323,11 @@ class ObjectSearchEnv(DynamicSceneEnv):
     def _task_step(self, action_name: str) -> tuple[float, bool, dict]:
         reward = 0.0
         d = self.distance_to_goal()
-        if self.reward_shaping:
-            prev = self._d_prev if np.isfinite(self._d_prev) else d
-            reward += self.shaping_scale * ((prev - d) if np.isfinite(d) else 0.0) - self.step_penalty
-        self._d_prev = d
+        phi = self.potential()
+        if self.reward_shaping:  # F = phi(s') - phi(s): potential-based (Ng et al. 1999), undiscounted
+            gain = phi - self._phi_prev
+            reward += self.shaping_scale * (gain if np.isfinite(gain) else 0.0) - self.step_penalty
+        self._phi_prev = phi
         if action_name != "Stop" and not self.last_action_success:
             reward -= self.failed_action_penalty
         terminated = False

@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 import tasks
 from dsg_env.envs import ACTIONS
 from tasks.change_query import answer_scores, graph_answer
-from tasks.object_search import spl
+from tasks.object_search import path_direction, spl
 
 STOP = ACTIONS.index("Stop")
 CHEAP = {"graph_source": "oracle", "width": 48, "height": 48}
@@ -162,13 +162,15 @@ def test_default_reward_is_the_training_recipe():
     base = env.unwrapped
     assert (base.reward_shaping, base.success_reward, base.failed_stop_penalty, base.step_penalty,
             base.failed_action_penalty) == (True, 2.5, 1.0, 0.01, 0.05)
+    assert (base.heading_shaping, base.path_cue) == (0.5, True)
     env.reset(seed=2)
-    d0 = base.distance_to_goal()
+    phi0 = base.potential()
     far = int(np.argmax(base._dist))
     base.sim.step("Teleport", position=base.nav.xy[far], yaw_deg=0.0, horizon=-30.0)
-    _, r, term, _, info = env.step(STOP)  # a failed Stop: progress term, step penalty and the penalty
+    _, r, term, _, info = env.step(STOP)  # a failed Stop: potential difference, step penalty and the penalty
     assert term and not info["success"]
-    assert r == pytest.approx((d0 - base.distance_to_goal()) - 0.01 - 1.0)
+    assert r == pytest.approx((base.potential() - phi0) - 0.01 - 1.0)
+    assert base.potential() == pytest.approx(-(base.distance_to_goal() + 0.5 * base.heading_error()))
     with pytest.raises(ValueError, match="failed_stop_penalty"):
         gym.make("DSG/ObjectSearch-Kitchen-v0", failed_stop_penalty=-1.0, **CHEAP)
 
@@ -207,7 +209,7 @@ def test_spl_formula():
 
 
 def test_reward_shaping_rewards_progress():
-    env = gym.make("DSG/ObjectSearch-Kitchen-v0", reward_shaping=True, **CHEAP)
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", reward_shaping=True, heading_shaping=0.0, **CHEAP)
     env.reset(seed=3)
     base = env.unwrapped
     node = base.nav.nearest(base.sim.agent_xy)
@@ -219,6 +221,65 @@ def test_reward_shaping_rewards_progress():
     _, r, _, _, _ = env.step(ACTIONS.index("MoveAhead"))
     assert r == pytest.approx((d0 - base.distance_to_goal()) - 0.01)
     assert r > 0
+
+
+def _shaping(env, action):
+    """The shaping term of one step (the reward plus the step penalty; no Stop, no failed action)."""
+    _, r, _, _, info = env.step(ACTIONS.index(action))
+    assert info["last_action_success"]
+    return r + env.unwrapped.step_penalty
+
+
+def test_shaping_is_potential_based_and_credits_a_turn_toward_the_path():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
+    env.reset(seed=3)
+    base = env.unwrapped
+    # a loop back to the same state (12 turns of 30 degrees, then a step out and back) sums to 0
+    loop = ["RotateLeft"] * 12
+    node = base.nav.nearest(base.sim.agent_xy)
+    assert base.nav.neighbors4[node]
+    m = base.nav.neighbors4[node][0]
+    dxy = base.nav.xy[m] - base.nav.xy[node]
+    base.sim.step("Teleport", yaw_deg=float(np.rad2deg(np.arctan2(dxy[1], dxy[0]))))
+    base._phi_prev = base.potential()
+    loop += ["MoveAhead"] + ["RotateLeft"] * 6 + ["MoveAhead"] + ["RotateLeft"] * 6
+    terms = [_shaping(env, a) for a in loop]
+    assert np.allclose(base.sim.agent_xy, base.nav.xy[node], atol=1e-6)
+    assert sum(terms) == pytest.approx(0.0, abs=1e-9)
+    assert max(abs(t) for t in terms) > 0.01  # the terms themselves are not all zero
+    # facing away from the next step of the path, a turn back toward it earns the heading term
+    v = path_direction(base.nav, base._dist4, base.sim.agent_xy, [o.aabb for o in base.target_objects()])
+    away = float(np.rad2deg(np.arctan2(-v[1], -v[0])))
+    base.sim.step("Teleport", yaw_deg=away)
+    base._phi_prev = base.potential()
+    assert base.heading_error() == pytest.approx(1.0, abs=1e-6)
+    gain = _shaping(env, "RotateLeft")
+    assert gain == pytest.approx(0.5 * (1 - np.cos(np.deg2rad(30))) / 2, abs=1e-6)
+    with pytest.raises(ValueError, match="heading_shaping"):
+        gym.make("DSG/ObjectSearch-Kitchen-v0", heading_shaping=-1.0, **CHEAP)
+
+
+def test_path_cue_leads_to_the_goal_with_the_graph_and_is_empty_without():
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP)
+    obs, _ = env.reset(seed=4)
+    assert env.observation_space["goal_path"].contains(obs["goal_path"])
+    # follow the cue: turn toward its bearing, MoveAhead, Stop at its end (a policy on the cue alone)
+    for _ in range(60):
+        d, c, s, present, failed = obs["goal_path"]
+        assert present == 1.0 and failed == 0.0
+        ang = np.rad2deg(np.arctan2(s, c))
+        a = "RotateLeft" if ang > 15 else "RotateRight" if ang < -15 else "Stop" if d == 0 else "MoveAhead"
+        obs, _, term, _, info = env.step(ACTIONS.index(a))
+        if a == "Stop":
+            break
+    assert term and info["success"]
+    none = gym.make("DSG/ObjectSearch-Kitchen-v0", **{**CHEAP, "graph_source": "none"})
+    obs, _ = none.reset(seed=4)
+    assert not obs["goal_path"].any()
+    none.unwrapped.sim.step("Teleport", horizon=float(none.unwrapped.sim.config.max_horizon))
+    obs, *_ = none.step(ACTIONS.index("LookDown"))  # fails at the pitch limit: the last column says so
+    assert obs["goal_path"].tolist() == [0, 0, 0, 0, 1]
+    assert "goal_path" not in gym.make("DSG/ObjectSearch-Kitchen-v0", path_cue=False, **CHEAP).observation_space.spaces
 
 
 def test_gymnasium_conventions_change_query_answers_through_step_in_a_vector_env():
