@@ -73,8 +73,8 @@ def path_direction(nav, dist: np.ndarray, xy: np.ndarray, boxes=()) -> np.ndarra
     if not np.isfinite(dist[k]):
         return None
     if dist[k] > 1e-9:
-        row = nav.adj4.getrow(k)
-        m = row.indices[int(np.argmin(dist[row.indices] + row.data))]
+        nb = nav.neighbors4[k]
+        m = nb[int(np.argmin(dist[nb]))] if nb else k  # every 4-neighbour is one grid step away
         v = nav.xy[m] - np.asarray(xy, np.float64)[:2]
     elif len(boxes):
         c = np.array([b.center[:2] for b in boxes], np.float64)
@@ -244,6 +244,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.goal_nodes = goals
         self._dist = self.nav.distances_to(goals, diagonal=True)
         self._dist4 = self.nav.distances_to(goals, diagonal=False)
+        self._target_boxes = [o.aabb for o in self.target_objects()]  # sim.objects() is ~10 ms: once, not per step
         self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
         self._phi_prev = self.potential()
         self.success = False
@@ -253,6 +254,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.goal_nodes = self._goal_nodes(self.goal_category)
         self._dist = self.nav.distances_to(self.goal_nodes, diagonal=True)
         self._dist4 = self.nav.distances_to(self.goal_nodes, diagonal=False)
+        self._target_boxes = [o.aabb for o in self.target_objects()]
 
     def _on_event(self, relocations) -> None:
         self._update_distances()  # the target may have moved; l stays the one of the start
@@ -265,7 +267,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         """``(1 - cos a) / 2`` in [0, 1] for the angle ``a`` between the agent's heading and the next step
         of its shortest 4-connected path to a success position (at one: the direction to the nearest target
         instance); 0 where no success position is reachable."""
-        v = path_direction(self.nav, self._dist4, self.sim.agent_xy, [o.aabb for o in self.target_objects()])
+        v = path_direction(self.nav, self._dist4, self.sim.agent_xy, self._target_boxes)
         if v is None:
             return 0.0
         yaw = np.deg2rad(self.sim.agent_yaw)
