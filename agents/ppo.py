@@ -71,9 +71,13 @@ PPO_DEFAULTS: dict = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learnin
 #: without depth 447 ms, without message passing 139 ms, the goal summary + goal + pose alone 5 ms;
 #: PPO with the full extractor trained at 12.8 env steps/s (load 8.6) and had not learnt by 2k steps,
 #: the summary network at 26-50 steps/s learnt (see PPO_DEFAULTS). The graph reaches the policy
-#: through the goal summary (the nearest goal-flagged node's egocentric distance, bearing, height);
+#: through the goal summary (the nearest goal-flagged node's egocentric distance, bearing, height)
+#: and the object-search tasks' ``goal_path`` cue (``use_path``: the path on the static grid to the
+#: graph's goal nodes; with the summary alone PPO stayed a biased random walk, 0.20 held-out success
+#: at 30k and 50k steps, and a scripted policy on the summary pushed into furniture in 5 of its 6
+#: failures out of 12; on the cue 11 of 12 succeeded: ``tasks.object_search.ObjectSearchEnv``);
 #: ``use_graph=True`` / ``use_depth=True`` give the message passing and the depth CNN back.
-POLICY_DEFAULTS: dict = {"goal_summary": True, "use_graph": False, "use_depth": False}
+POLICY_DEFAULTS: dict = {"goal_summary": True, "use_graph": False, "use_depth": False, "use_path": True}
 
 #: truncation of training episodes (evaluation keeps the task's 500). Measured reason: shortest paths
 #: in the kitchens are 0-4 m (<= 20 steps); a 500-step episode of a policy that has not learnt to

@@ -11,16 +11,26 @@ types with a single instance in the room, so that the old location is a wrong an
 ## Action Space / Observation Space
 
 Those of :class:`~dsg_env.envs.DynamicSceneEnv` (``Discrete(6)``, ``Dict`` with RGB-D, pose, goal
-and the padded scene graph).
+and the padded scene graph), plus ``goal_path`` (``path_cue=True``, the default; columns
+:data:`GOAL_PATH_COLUMNS`): the shortest path on the room's static navigation grid (the one the
+planner uses; furniture does not move) to a position within ``success_distance`` of a live node of
+the goal label *in the graph the agent sees* (never the simulator's objects): its length, the
+bearing of its next step from the agent's heading (at its end: of the node's box), whether there is
+one, and whether the last action failed (a blocked ``MoveAhead``). Without a graph
+(``graph_source="none"``) only the last column is set; with a stale or noisy graph the path leads
+where the graph says.
 
 ## Rewards
 
 The defaults are the training recipe (``dsg agents train`` uses them as they are): ``success_reward``
 (2.5) when ``Stop`` succeeds, ``-failed_stop_penalty`` (1.0) when it fails, and each step
-``shaping_scale * (d_prev - d_now) - step_penalty`` (``reward_shaping=True``), where ``d`` is the
-geodesic distance (m, 8-connected reachable grid) from the agent's nearest grid node to the nearest
-node within ``success_distance`` of a target instance: a potential-based term, so the optimal policy
-does not change; ``-failed_action_penalty`` (0.05) when an action changes nothing (the simulator
+``shaping_scale * (phi_now - phi_prev) - step_penalty`` (``reward_shaping=True``) with the potential
+``phi = -(d + heading_shaping * (1 - cos a) / 2)``: ``d`` the geodesic distance (m, 8-connected
+reachable grid) from the agent's nearest grid node to the nearest node within ``success_distance``
+of a target instance, ``a`` the angle between the agent's heading and the next step of its
+4-connected shortest path there (at a success position: the direction to the target). A
+potential-based term (Ng et al. 1999), so the optimal policy does not change (undiscounted: the
+env does not know the agent's gamma; a loop back to the same state sums to 0); ``-failed_action_penalty`` (0.05) when an action changes nothing (the simulator
 reports it failed: a blocked ``MoveAhead``, ``LookUp``/``LookDown`` at the pitch limit). ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
 RoboTHOR reward. Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
 of scripted policies under the old and the new reward, and ``ObjectSearchEnv`` says what each
@@ -130,6 +140,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
             apart from a turn); the run with it and the goal summary: see README "Train an agent".
         shaping_scale: weight of the progress term (per metre).
         step_penalty: subtracted each step when shaping.
+        heading_shaping: weight of the heading term of the shaping potential (0: position only).
+            Measured reason: with the position alone a turn toward the goal earned nothing until the
+            next ``MoveAhead``; the 30k-step PPO policy was a biased random walk (MoveAhead 0.27,
+            RotateLeft 0.30, RotateRight 0.32 along its own trajectories). 0.5: turning from facing
+            away to facing the path is worth 0.5, two grid steps of progress (see README "Train an
+            agent" for the run with it).
+        path_cue: add ``obs["goal_path"]`` (see Observation Space). Measured reason: a scripted
+            policy on the goal summary alone (turn toward the nearest goal node's bearing, MoveAhead,
+            Stop within 0.9 m and 20 degrees) succeeded in 6 of 12 episodes (seeds 500-511, 150
+            steps); 5 of the 6 failures pushed into furniture 130-145 times (the straight-line
+            bearing leads into it). The same policy on the cue (turn toward its bearing, MoveAhead,
+            Stop at its end): 11 of 12, SPL 0.79, no blocked moves.
     """
 
     has_goal = True  # node_feats' goal column marks the target category's nodes

@@ -162,6 +162,13 @@ def test_extractor_without_message_passing_reads_the_graph_through_the_goal_summ
     assert torch.allclose(base, feats(other), atol=1e-6)
     empty = dict(obs, node_mask=np.zeros_like(m))  # graph_source="none": the summary is zeros
     assert not torch.allclose(base, feats(empty))
+    # the task's path cue reaches the head too (use_path, on by default), and only when asked for
+    assert space["goal_path"].shape == (5,)
+    turned = dict(obs, goal_path=obs["goal_path"] * np.array([1, -1, -1, 1, 1], np.float32))
+    assert turned["goal_path"][3] == 1.0 and not torch.allclose(base, feats(turned))
+    blind = SceneGraphExtractor(space, features_dim=32, feature_names=names, use_graph=False, use_depth=False,
+                                use_path=False)
+    assert torch.allclose(_extract(blind, space, obs), _extract(blind, space, turned))
 
 
 def test_ppo_learns_saves_and_loads(tmp_path):
