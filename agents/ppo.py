@@ -20,11 +20,11 @@ come from SB3's ``make_vec_env`` (``SubprocVecEnv`` with 2 spawned workers by de
 evaluation on held-out episode seeds is :class:`TaskEvalCallback` (an ``EvalCallback``),
 checkpoints SB3's ``CheckpointCallback``. Training envs drop ``rgb`` (the extractor reads depth) and
 leave the SceneGraph out of ``info`` (cheap to ship between processes). The reward is the task's
-default (shaping, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
+default (shaping with the heading term, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
 ``tasks.object_search``); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
 the penalty and the episode goes on: far fewer resets), a failed-Stop penalty of
 :data:`TRAIN_FAILED_STOP_PENALTY` and a truncation at :data:`TRAIN_MAX_STEPS`; evaluation keeps the
-task's rules. The extractor adds the goal summary (:data:`POLICY_DEFAULTS`).
+task's rules. The extractor adds the goal summary and the task's ``goal_path`` cue (:data:`POLICY_DEFAULTS`).
 """
 
 from __future__ import annotations
