@@ -20,11 +20,11 @@ come from SB3's ``make_vec_env`` (``SubprocVecEnv`` with 2 spawned workers by de
 evaluation on held-out episode seeds is :class:`TaskEvalCallback` (an ``EvalCallback``),
 checkpoints SB3's ``CheckpointCallback``. Training envs drop ``rgb`` (the extractor reads depth) and
 leave the SceneGraph out of ``info`` (cheap to ship between processes). The reward is the task's
-default (shaping, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
+default (shaping with the heading term, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
 ``tasks.object_search``); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
 the penalty and the episode goes on: far fewer resets), a failed-Stop penalty of
 :data:`TRAIN_FAILED_STOP_PENALTY` and a truncation at :data:`TRAIN_MAX_STEPS`; evaluation keeps the
-task's rules. The extractor adds the goal summary (:data:`POLICY_DEFAULTS`).
+task's rules. The extractor adds the goal summary and the task's ``goal_path`` cue (:data:`POLICY_DEFAULTS`).
 """
 
 from __future__ import annotations
@@ -71,9 +71,13 @@ PPO_DEFAULTS: dict = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learnin
 #: without depth 447 ms, without message passing 139 ms, the goal summary + goal + pose alone 5 ms;
 #: PPO with the full extractor trained at 12.8 env steps/s (load 8.6) and had not learnt by 2k steps,
 #: the summary network at 26-50 steps/s learnt (see PPO_DEFAULTS). The graph reaches the policy
-#: through the goal summary (the nearest goal-flagged node's egocentric distance, bearing, height);
+#: through the goal summary (the nearest goal-flagged node's egocentric distance, bearing, height)
+#: and the object-search tasks' ``goal_path`` cue (``use_path``: the path on the static grid to the
+#: graph's goal nodes; with the summary alone PPO stayed a biased random walk, 0.20 held-out success
+#: at 30k and 50k steps, and a scripted policy on the summary pushed into furniture in 5 of its 6
+#: failures out of 12; on the cue 11 of 12 succeeded: ``tasks.object_search.ObjectSearchEnv``);
 #: ``use_graph=True`` / ``use_depth=True`` give the message passing and the depth CNN back.
-POLICY_DEFAULTS: dict = {"goal_summary": True, "use_graph": False, "use_depth": False}
+POLICY_DEFAULTS: dict = {"goal_summary": True, "use_graph": False, "use_depth": False, "use_path": True}
 
 #: truncation of training episodes (evaluation keeps the task's 500). Measured reason: shortest paths
 #: in the kitchens are 0-4 m (<= 20 steps); a 500-step episode of a policy that has not learnt to
