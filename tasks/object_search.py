@@ -172,6 +172,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._cue_key: tuple | None = None
         self._cue_dist: np.ndarray | None = None
         self._cue_boxes: list = []
+        self._cue_graph: tuple | None = None  # (graph, goal) the cue last read (held: no id reuse)
         if success_distance <= 0:
             raise ValueError(f"success_distance must be positive, got {success_distance}")
         self.success_distance = float(success_distance)
@@ -270,7 +271,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
         self._phi_prev = self.potential()
         self.success = False
-        self._cue_key = None
+        self._cue_key = self._cue_graph = None
 
     def _update_distances(self) -> None:
         self.goal_nodes = self._goal_nodes(self.goal_category)
@@ -314,13 +315,19 @@ class ObjectSearchEnv(DynamicSceneEnv):
         the last column is set."""
         out = np.zeros(len(GOAL_PATH_COLUMNS), np.float32)
         out[4] = 0.0 if self.last_action_success else 1.0
-        boxes = [n.box for n in self._graph.nodes(label=self.goal_category)
-                 if n.state != NodeState.MISSING and n.box is not None]
-        cells = self.nav.nodes_near_boxes(boxes, self.success_distance) if boxes else np.zeros(0, np.int64)
-        key = (id(self.nav), cells.tobytes())
-        if key != self._cue_key:  # the graph's goal nodes change only on a graph update (graph_every)
-            self._cue_key, self._cue_boxes = key, boxes
-            self._cue_dist = self.nav.distances_to(cells, diagonal=False)
+        seen = (self._graph, self.goal_category)
+        # the same graph object as last step (a source that never edits its graph in place): same goal
+        # cells, skip reading the graph (its nodes and box distances were ~0.6 ms of an oracle step)
+        if not (self.source.fresh_graphs and self._cue_graph is not None and self._cue_graph[0] is seen[0]
+                and self._cue_graph[1] == seen[1]):
+            boxes = [n.box for n in self._graph.nodes(label=self.goal_category)
+                     if n.state != NodeState.MISSING and n.box is not None]
+            cells = self.nav.nodes_near_boxes(boxes, self.success_distance) if boxes else np.zeros(0, np.int64)
+            key = (id(self.nav), cells.tobytes())
+            if key != self._cue_key:  # the graph's goal nodes change only on a graph update (graph_every)
+                self._cue_key, self._cue_boxes = key, boxes
+                self._cue_dist = self.nav.distances_to(cells, diagonal=False)
+            self._cue_graph = seen
         xy = self.sim.agent_xy
         v = path_direction(self.nav, self._cue_dist, xy, self._cue_boxes)
         if v is None:

@@ -72,6 +72,7 @@ class NavGrid:
                     rows8.append(k)
                     cols8.append(m)
                     w8.append(self.g * np.sqrt(2.0))
+        self._nearest_memo: tuple = (None, -1)  # (last query xy, its node)
         self.neighbors4: list[list[int]] = [[] for _ in range(n)]
         for r, c in zip(rows4, cols4):
             self.neighbors4[r].append(c)
@@ -83,8 +84,13 @@ class NavGrid:
 
     def nearest(self, xy) -> int:
         """Index of the grid node nearest to world ``xy`` ``[2]``."""
-        d = np.linalg.norm(self.xy - np.asarray(xy, dtype=np.float64)[:2], axis=1)
-        return int(np.argmin(d))
+        q = (float(xy[0]), float(xy[1]))
+        if q == self._nearest_memo[0]:  # a step asks for the agent's node several times (~0.1 ms each)
+            return self._nearest_memo[1]
+        d = np.linalg.norm(self.xy - np.asarray(q, dtype=np.float64), axis=1)
+        k = int(np.argmin(d))
+        self._nearest_memo = (q, k)
+        return k
 
     def nodes_near_boxes(self, boxes: Iterable[AABB], radius: float) -> np.ndarray:
         """Indices of grid nodes within ``radius`` (horizontal) of any of ``boxes``."""

@@ -42,6 +42,7 @@ def test_relocated_kettle_is_removed_and_reappears(kettle_relocation):
         assert {"viewpoint_search", "refine", "rerender"} <= set(decided[0].change.seconds)
 
 
+@pytest.mark.slow  # ~28 s; the default suite keeps the MRR comparison below, which runs the same ablation
 def test_noremove_ablation_keeps_the_old_instance_flagged_missing(kettle_relocation):
     k = kettle_relocation
     d, _ = run_stages(DSGConfig(method="dsg-noremove", map=MapConfig(width=160, height=120)),
