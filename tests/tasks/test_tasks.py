@@ -282,6 +282,17 @@ def test_path_cue_leads_to_the_goal_with_the_graph_and_is_empty_without():
     assert "goal_path" not in gym.make("DSG/ObjectSearch-Kitchen-v0", path_cue=False, **CHEAP).observation_space.spaces
 
 
+def test_path_cue_kept_between_graph_updates_equals_a_fresh_one():
+    # the cue skips re-reading a graph it has read; after every step (a relocation event at step 2,
+    # graph updates every 3 steps) it must equal the cue computed from scratch
+    env = gym.make("DSG/MovedObjectSearch-Kitchen-v0", **{**CHEAP, "events": (2,), "graph_every": 3}).unwrapped
+    obs, _ = env.reset(seed=6)
+    for t, a in enumerate([1, 0, 0, 2, 0, 1, 0, 0]):
+        env._cue_key = env._cue_graph = None
+        np.testing.assert_array_equal(obs["goal_path"], env._path_cue(), err_msg=f"step {t}")
+        obs, *_ = env.step(a)
+
+
 def test_gymnasium_conventions_change_query_answers_through_step_in_a_vector_env():
     # A scripted policy (it reads the moved ids from info: an oracle) answers with the answer actions
     # only, through step(), in a gymnasium vector env.
