@@ -42,6 +42,17 @@ def masked_rgb_ssim(a: torch.Tensor, b: torch.Tensor, mask: np.ndarray | torch.T
     return float(ssim(a.float(), b.float(), mask=m))  # mean over RGB of the masked per-channel SSIM
 
 
+def _depth_fractions(m: np.ndarray, depth: np.ndarray, rdepth: np.ndarray,
+                     cfg: CurrentViewConfig) -> tuple[float, float | None]:
+    """Fractions of the mask's valid pixels whose observed depth lies nearer than the rendered one by
+    ``occlusion_margin`` (occluded) and behind it by ``vacated_margin`` (None without valid pixels)."""
+    valid = m & (depth > 0)
+    if not valid.any():
+        return 0.0, None
+    d, r = depth[valid], rdepth[valid]
+    return float((d < r - cfg.occlusion_margin).mean()), float((d > r + cfg.vacated_margin).mean())
+
+
 def current_view_check(
     render: MapRender,
     rgb: np.ndarray,
@@ -76,21 +87,19 @@ def current_view_check(
         if in_frustum.get(oid, 0.0) < cfg.min_in_frustum:
             out[oid] = ViewCheck(oid, None, None, f"only {in_frustum.get(oid, 0.0):.0%} in frustum", n)
             continue
-        trusted = cfg.trust_matched and oid in matched
-        valid = m & (depth > 0)
-        nearer = float((depth[valid] < rdepth[valid] - cfg.occlusion_margin).mean()) if valid.any() else 0.0
-        behind = float((depth[valid] > rdepth[valid] + cfg.vacated_margin).mean()) if valid.any() else None
         if n < cfg.min_mask_fraction * H * W:
             ref = (reference_pixels or {}).get(oid, 0)
             if ref >= cfg.min_mask_fraction * H * W and n < cfg.vanished_fraction * ref and oid not in matched:
                 out[oid] = ViewCheck(oid, None, UNCERTAIN, f"vanished from the optimised render ({n} px, "
                                      f"historically {ref} px)", n)
             else:
+                _, behind = _depth_fractions(m, depth, rdepth, cfg)
                 out[oid] = ViewCheck(oid, None, None, f"rendered mask too small ({n} px)", n, behind)
             continue
-        if trusted:
+        if cfg.trust_matched and oid in matched:
             out[oid] = ViewCheck(oid, None, NodeState.STABLE, "associated with a detection in this frame", n)
             continue
+        nearer, behind = _depth_fractions(m, depth, rdepth, cfg)
         if nearer > cfg.max_occluded:
             out[oid] = ViewCheck(oid, None, None, f"occluded on {nearer:.0%} of its mask", n)
             continue
