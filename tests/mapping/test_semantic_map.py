@@ -143,10 +143,11 @@ def test_fitting_only_drawn_gaussians_changes_nothing(box_scene, monkeypatch):
         maps.append(m)
     assert max(undrawn) > 0  # the culled fit did skip Gaussians
     # the same map up to float32 rounding (vectorised kernels round an element by its position in the
-    # tensor, so a shorter tensor may differ in the last bit); objects, ids and states exactly
+    # tensor, so a shorter tensor may differ in the last bit, and a few Adam steps grow that: 6e-5 in one colour
+    # logit of 1644 on an AMD EPYC, 1e-5 on the machine it was written on); objects, ids and states exactly
     a, b = (map_state(m) for m in maps)
     assert a.pop("config")["optim"]["cull_undrawn"] is False and b.pop("config")["optim"]["cull_undrawn"] is True
-    assert_same_state(a, b, rtol=1e-5)
+    assert_same_state(a, b, rtol=2e-4)
 
 
 def map_state(m) -> dict:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import gzip
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -58,6 +59,25 @@ def _comparable(md: dict) -> dict:
     return {k: v for k, v in md.items() if k not in ("currentTime", "errorCode")}
 
 
+def _same(a, b, path: str = "") -> str | None:
+    """The first path where ``a`` and ``b`` differ (None: equal). Floats may differ in the last bits: numpy's
+    SIMD dot products round by the CPU they run on (the recording's machine and an AMD EPYC differed in the
+    17th digit of ``distance``); everything else (keys, types, strings, list order) must be equal."""
+    if isinstance(a, float) and isinstance(b, float):
+        return None if math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-12) else f"{path}: {a!r} != {b!r}"
+    if type(a) is not type(b):
+        return f"{path}: {type(a).__name__} != {type(b).__name__}"
+    if isinstance(a, dict):
+        if sorted(a) != sorted(b):
+            return f"{path}: keys {sorted(a)} != {sorted(b)}"
+        return next((d for k in a if (d := _same(a[k], b[k], f"{path}/{k}"))), None)
+    if isinstance(a, list):
+        if len(a) != len(b):
+            return f"{path}: {len(a)} items != {len(b)}"
+        return next((d for i, (x, y) in enumerate(zip(a, b)) if (d := _same(x, y, f"{path}[{i}]"))), None)
+    return None if a == b else f"{path}: {a!r} != {b!r}"
+
+
 def test_facade_metadata_cached_equals_the_recording():
     """Every event's metadata equals the recorded one, and events share nothing mutable."""
     with gzip.open(RECORD, "rt") as f:
@@ -67,7 +87,8 @@ def test_facade_metadata_cached_equals_the_recording():
         assert len(now) == len(before)
         for k, (md, ref) in enumerate(zip(now, before)):
             got = json.loads(json.dumps(_comparable(md)))  # tuples -> lists, as recorded
-            assert got == ref, f"event {k} ({ref['lastAction']}, late={late}) differs"
+            diff = _same(got, ref)
+            assert diff is None, f"event {k} ({ref['lastAction']}, late={late}) differs at {diff}"
     # changing one event's metadata in place leaves the next event (same scene, same pose) alone
     c = Controller(scene="FloorPlan401", width=40, height=30)
     ev = c.step(action="Pass")
