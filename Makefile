@@ -10,8 +10,11 @@ setup:
 demo: setup
 	$(VENV)/bin/dsg demo --out $(OUT)
 
+# one pytest-xdist worker per core, a test file per worker (its module fixtures built once)
+TEST_WORKERS ?= $(shell nproc 2>/dev/null || echo 2)
+
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow
