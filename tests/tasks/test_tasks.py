@@ -48,20 +48,19 @@ def _sb3_check_is_clean(env):
     assert other == []
 
 
-# Without the walkthrough map cache (issue 16) a default "dsg" reset maps the walkthrough again, and check_env
-# resets about a dozen times: one id took over 27 min on 2 cores, past CI's slow budget. Opt in to run them.
+# With the default live "dsg" source a reset of a new layout maps its walkthrough (~20-50 s on 2 cores; later
+# resets of that layout load it from the walkthrough map cache). check_env resets a few layouts: one id took
+# 97 s at load 3 (2026-12-22), so one id runs in the slow tier and the sweep over every id is opt-in (~25 min).
 _ENV_DEFAULTS = pytest.mark.skipif(not os.environ.get("DSG_TEST_ENV_DEFAULTS"),
-                                   reason="set DSG_TEST_ENV_DEFAULTS=1: check_env on the live dsg graph takes "
-                                          "~30 min an id until the walkthrough map cache lands (issue 16)")
+                                   reason="set DSG_TEST_ENV_DEFAULTS=1: check_env on the live dsg graph of every "
+                                          "id takes ~25 min on 2 cores")
 
 
 @pytest.mark.slow
-@_ENV_DEFAULTS
 def test_gymnasium_conventions_check_env_with_defaults():
-    # One id with every argument at its default (graph_source="dsg", 96x96). check_env resets about a
-    # dozen times and a "dsg" reset maps the whole walkthrough again (no map cache yet): minutes on
-    # 2 cores, so slow; the default suite runs test_gymnasium_check_env (every id, the default
-    # info_graph=True, oracle graphs); the sweep over every id with defaults is below (slow).
+    # One id with every argument at its default (graph_source="dsg", 96x96): the cold resets map their
+    # walkthroughs (slow); the default suite runs test_gymnasium_check_env (every id, the default
+    # info_graph=True, oracle graphs); the sweep over every id with defaults is below (opt-in).
     env = gym.make("DSG/ChangeQuery-Kitchen-v0")
     assert env.spec.max_episode_steps == 200 and env.unwrapped.config.graph_source == "dsg"
     check_env(env.unwrapped)
