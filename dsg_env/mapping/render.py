@@ -85,15 +85,21 @@ def render_gaussians(
     ids = store.obj_ids
     if subset is not None:
         means, quats, scales, opac, cols, ids = (t[subset] for t in (means, quats, scales, opac, cols, ids))
+    labels = None
     if object_ids:
         table = torch.tensor(object_ids, device=dev)
-        onehot = (ids[:, None] == table[None, :]).to(torch.float32)
-        feats = torch.cat([cols, onehot], dim=1)
+        hits = ids[:, None] == table[None, :]
+        if len(set(object_ids)) == len(object_ids):  # each Gaussian in at most one channel: label channels
+            labels = torch.where(hits.any(dim=1), hits.to(torch.int8).argmax(dim=1), -1)
+            feats = cols
+        else:
+            feats = torch.cat([cols, hits.to(cols.dtype)], dim=1)
     else:
         feats = cols
     Kt = torch.as_tensor(np.asarray(K), dtype=torch.float32, device=dev)[None]
     img, alpha, meta = rasterization(means, quats, scales, opac, feats, viewmat[None], Kt, int(width),
-                                     int(height), render_mode="RGB+D", backend=backend)
+                                     int(height), render_mode="RGB+D", backend=backend, labels=labels,
+                                     n_labels=len(object_ids) if labels is not None else 0)
     img = img[0]
     d = cols.shape[1]
     return MapRender(

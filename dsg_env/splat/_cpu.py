@@ -97,9 +97,10 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
-             alpha_min, t_min, out, t_final, last):  # pragma: no cover - numba
+def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
+             alpha_min, t_min, out, out_lab, t_final, last):  # pragma: no cover - numba
     K = colors.shape[2]
+    n_lab = out_lab.shape[3]
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // out.shape[0]
     for job in nb.prange(n_tiles):
@@ -113,6 +114,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
         npix = tw * (py1 - py0)
         trans = np.ones(npix)
         acc = np.zeros((npix, K))
+        acc_lab = np.zeros((npix, n_lab))
         done = np.zeros(npix, np.bool_)
         lst = np.zeros(npix, np.int32)
         col = np.empty(K)
@@ -132,6 +134,7 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
+            lg = labels[g]
             for k in range(K):
                 col[k] = colors[c, g, k]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
@@ -158,6 +161,8 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
                     w = alpha * trans[p]
                     for k in range(K):
                         acc[p, k] += col[k] * w
+                    if lg >= 0:  # its one-hot label channel: weight 1 there, 0 in the others
+                        acc_lab[p, lg] += w
                     trans[p] = next_t
                     lst[p] = j - start + 1
         for py in range(py0, py1):
@@ -165,14 +170,17 @@ def _forward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, 
                 p = (py - py0) * tw + (px - px0)
                 for k in range(K):
                     out[c, py, px, k] = acc[p, k]
+                for k in range(n_lab):
+                    out_lab[c, py, px, k] = acc_lab[p, k]
                 t_final[c, py, px] = trans[p]
                 last[c, py, px] = lst[p]
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
-def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
-              alpha_min, t_final, last, v_out, v_alpha, g_pairs):  # pragma: no cover - numba
+def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
+              alpha_min, t_final, last, v_out, v_lab, v_alpha, g_pairs):  # pragma: no cover - numba
     K = colors.shape[2]
+    n_lab = v_lab.shape[3]
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // t_final.shape[0]
     for job in nb.prange(n_tiles):
@@ -189,7 +197,10 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
         lst = np.empty(npix, np.int32)
         va = np.empty(npix)
         vo = np.empty((npix, K))
-        buf = np.zeros((npix, K))
+        vl = np.empty((npix, n_lab))
+        # sum over channels of (colour composited behind the current Gaussian) x (its output gradient): the
+        # d/d alpha term of every channel at once, so a one-hot label costs one channel, not n_lab
+        behind = np.zeros(npix)
         max_last = 0
         for py in range(py0, py1):
             for px in range(px0, px1):
@@ -201,6 +212,8 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                 va[p] = v_alpha[c, py, px]
                 for k in range(K):
                     vo[p, k] = v_out[c, py, px, k]
+                for k in range(n_lab):
+                    vl[p, k] = v_lab[c, py, px, k]
         start = offsets[job]
         gcol = np.empty(K)
         col_g = np.empty(K)
@@ -217,6 +230,7 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
             cb = np.float64(conics[c, g, 1])
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
+            lg = labels[g]
             sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
             gmx = 0.0
             gmy = 0.0
@@ -247,11 +261,14 @@ def _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height,
                     trans[p] = tp
                     fac = alpha * tp
                     v_a = tfin[p] * ra * va[p]  # d(1 - T_final)/d alpha
+                    cv = 0.0  # sum_k colour_k x v_out_k of this Gaussian
                     for k in range(K):
-                        col = col_g[k]
                         gcol[k] += fac * vo[p, k]
-                        v_a += (col * tp - buf[p, k] * ra) * vo[p, k]
-                        buf[p, k] += col * fac
+                        cv += col_g[k] * vo[p, k]
+                    if lg >= 0:
+                        cv += vl[p, lg]
+                    v_a += cv * tp - behind[p] * ra
+                    behind[p] += cv * fac
                     if o * vis <= ALPHA_MAX:
                         v_sigma = -o * vis * v_a
                         gmx += v_sigma * (ca * dx + cb * dy)
@@ -290,35 +307,38 @@ class _RasterizeToPixels(torch.autograd.Function):
     """Compositing of projected Gaussians; gradients to means2d, conics, opacities and colors."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, boxes, offsets, ids, width, height, tile_size,
-                ntx, alpha_min, t_min):
+    def forward(ctx, means2d, conics, opacities, colors, labels, n_labels, boxes, offsets, ids, width, height,
+                tile_size, ntx, alpha_min, t_min):
         C, _, K = colors.shape
         out = np.zeros((C, height, width, K), dtype=np.float64)
+        out_lab = np.zeros((C, height, width, n_labels), dtype=np.float64)
         t_final = np.ones((C, height, width), dtype=np.float64)
         last = np.zeros((C, height, width), dtype=np.int32)
-        args = (_np(means2d), _np(conics), _np(opacities), _np(colors), boxes, offsets, ids)
-        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, t_final, last)
+        args = (_np(means2d), _np(conics), _np(opacities), _np(colors), labels, boxes, offsets, ids)
+        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, out_lab, t_final, last)
         ctx.args = args
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
         ctx.t_final, ctx.last = t_final, last
         ctx.dtype = colors.dtype
-        render = torch.from_numpy(out).to(colors.dtype)
+        render = torch.from_numpy(np.concatenate([out, out_lab], axis=-1) if n_labels else out).to(colors.dtype)
         alphas = torch.from_numpy(1.0 - t_final).to(colors.dtype)
         return render, alphas
 
     @staticmethod
     def backward(ctx, v_render, v_alphas):
-        means2d, conics, opac, colors, boxes, offsets, ids = ctx.args
+        means2d, conics, opac, colors, labels, boxes, offsets, ids = ctx.args
         C, N, K = colors.shape
-        v_out = np.ascontiguousarray(v_render.detach().double().numpy())
+        v_all = v_render.detach().double().numpy()
+        v_out = np.ascontiguousarray(v_all[..., :K])
+        v_lab = np.ascontiguousarray(v_all[..., K:])
         v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
         g_pairs = np.zeros((ids.shape[0], 6 + K))
         width, height, tile_size, ntx, alpha_min = ctx.geom
-        _backward(means2d, conics, opac, colors, boxes, offsets, ids, width, height, tile_size, ntx,
-                  alpha_min, ctx.t_final, ctx.last, v_out, v_alpha, g_pairs)
+        _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
+                  alpha_min, ctx.t_final, ctx.last, v_out, v_lab, v_alpha, g_pairs)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
-                None, None, None, None, None, None, None, None, None)
+                None, None, None, None, None, None, None, None, None, None, None)
 
 
 def rasterize_cpu(
@@ -328,6 +348,8 @@ def rasterize_cpu(
     height: int,
     tile_size: int = 16,
     truncate: bool = True,
+    labels: Tensor | None = None,
+    n_labels: int = 0,
 ) -> tuple[Tensor, Tensor, dict]:
     """Composite projected Gaussians with the numba kernels (same contract as ``rasterize_pairs``).
 
@@ -338,10 +360,14 @@ def rasterize_cpu(
         height: image height H.
         tile_size: tile edge in pixels.
         truncate: False disables the 1/255 threshold and the early stop (exact gradient checks).
+        labels: ``[N]`` int, -1 or a channel in ``[0, n_labels)``: the features
+            ``one_hot(labels, n_labels)`` appended to ``colors`` without building them (a Gaussian
+            composites into its own label channel only; no gradient to them).
+        n_labels: the number of label channels.
 
     Returns:
-        ``(render [C, H, W, K], alphas [C, H, W, 1], info)`` without background; ``info`` holds
-        ``tile_offsets`` and ``n_isects`` (number of tile-Gaussian pairs).
+        ``(render [C, H, W, K + n_labels], alphas [C, H, W, 1], info)`` without background; ``info``
+        holds ``tile_offsets`` and ``n_isects`` (number of tile-Gaussian pairs).
     """
     if tile_size < 1:
         raise ValueError(f"tile_size must be >= 1, got {tile_size}")
@@ -357,9 +383,11 @@ def rasterize_cpu(
     offsets, ids = _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty)
     alpha_min = ALPHA_MIN if truncate else 0.0
     t_min = T_MIN if truncate else 0.0
+    N = colors.shape[1]
+    lab = np.full(N, -1, np.int32) if labels is None else labels.detach().numpy().astype(np.int32)
     render, alphas = _RasterizeToPixels.apply(
-        proj.means2d, proj.conics, proj.opacities, colors, boxes, offsets, ids, width, height,
-        tile_size, ntx, alpha_min, t_min,
+        proj.means2d, proj.conics, proj.opacities, colors, lab, int(n_labels) if labels is not None else 0,
+        boxes, offsets, ids, width, height, tile_size, ntx, alpha_min, t_min,
     )
     info = {"tile_offsets": offsets, "n_isects": int(ids.shape[0]), "tile_size": tile_size}
     return render, alphas[..., None], info

@@ -107,6 +107,8 @@ def rasterization(
     backend: str = "auto",
     tile_size: int = 16,
     truncate: bool = True,
+    labels: Tensor | None = None,
+    n_labels: int = 0,
 ) -> tuple[Tensor, Tensor, dict]:
     """Render 3D Gaussians into C pinhole cameras, differentiably (gsplat ``rasterization`` contract).
 
@@ -131,6 +133,13 @@ def rasterization(
         channel): they are composited like RGB. ``render_mode`` adds depth: ``"D"`` accumulated
         depth ``sum_i w_i z_i``, ``"ED"`` expected depth ``D / alpha``; ``"RGB+D"``/``"RGB+ED"``
         append it as the last channel. Backgrounds never apply to the depth channel.
+
+    Note:
+        ``labels`` (``[N]`` int, -1 for none) with ``n_labels = M`` adds M one-hot channels after
+        ``colors``: a Gaussian composites its weight into channel ``labels[i]`` (what
+        ``one_hot(labels, M)`` features would give, so M object masks cost one channel, not M, in the
+        cpu kernels; the other backends composite the one-hots). No gradient flows to labels, no
+        background applies to them; RGB render modes only.
 
     Example:
         >>> import torch
@@ -166,9 +175,11 @@ def rasterization(
         tile_size: tile edge in pixels (cpu and gsplat backends).
         truncate: False disables the footprint, the 1/255 threshold and the early stop so that the
             render is a smooth function (finite-difference checks); not supported by gsplat.
+        labels: ``[N]`` integer label channel of each Gaussian (-1: none), or None.
+        n_labels: the number M of label channels (``labels`` < M).
 
     Returns:
-        ``render_colors [C, H, W, X]`` (X = D, 1 or D + 1), ``render_alphas [C, H, W, 1]`` and
+        ``render_colors [C, H, W, X]`` (X = D + M, 1 or D + M + 1), ``render_alphas [C, H, W, 1]`` and
         ``meta`` with ``backend``, ``means2d [C, N, 2]``, ``radii [C, N]`` (int, 0 if culled),
         ``radii_xy [C, N, 2]``, ``depths [C, N]``, ``conics [C, N, 3]``, ``width``, ``height``,
         ``n_cameras``, ``render_mode`` (and ``n_isects``, ``tile_size`` for cpu).
@@ -177,6 +188,19 @@ def rasterization(
                   render_mode, eps2d)
     used = resolve_backend(backend, means.device)
     C, N = viewmats.shape[0], means.shape[0]
+    if labels is not None:
+        assert labels.shape == (N,) and not labels.dtype.is_floating_point, (
+            f"labels must be [N] = [{N}] integers, got {tuple(labels.shape)} {labels.dtype}")
+        assert render_mode in ("RGB", "RGB+D", "RGB+ED"), f"labels need an RGB render mode, got {render_mode!r}"
+        assert int(n_labels) >= 0, f"n_labels must be >= 0, got {n_labels}"
+        if N and bool(labels.max() >= int(n_labels)):
+            raise ValueError(f"labels has entries >= n_labels={n_labels}")
+        if used != "cpu":  # the other backends composite dense one-hot features
+            onehot = (labels[:, None] == torch.arange(int(n_labels), device=labels.device)).to(colors.dtype)
+            colors = torch.cat([colors, onehot if colors.dim() == 2 else onehot[None].expand(C, N, -1)], dim=-1)
+            if backgrounds is not None:
+                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(C, int(n_labels))], dim=-1)
+            labels = None
     if used == "gsplat":
         if not truncate:
             raise ValueError("truncate=False is only supported by the 'torch' and 'cpu' backends")
@@ -209,8 +233,13 @@ def rasterization(
     else:
         from dsg_env.splat._cpu import rasterize_cpu
 
-        render, alphas, info = rasterize_cpu(proj, feats, width, height, tile_size, truncate)
+        render, alphas, info = rasterize_cpu(proj, feats, width, height, tile_size, truncate, labels, n_labels)
         meta.update(n_isects=info["n_isects"], tile_size=tile_size)
+        if labels is not None:  # the kernels append the label channels: put them after the colours, before depth
+            D, K = colors.shape[-1], feats.shape[-1]
+            render = torch.cat([render[..., :D], render[..., K:], render[..., D:K]], dim=-1)
+            if backgrounds is not None:
+                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(C, int(n_labels))], dim=-1)
 
     has_depth = render_mode != "RGB"
     if render_mode in ("ED", "RGB+ED"):

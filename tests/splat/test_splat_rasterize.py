@@ -108,6 +108,44 @@ def test_one_hot_channels_match_reference(n_cams):
         assert _rel(g1[k], g0[k]) <= 1e-9, (k, _rel(g1[k], g0[k]))
 
 
+@pytest.mark.parametrize("n_cams", [1, 2])
+def test_label_channels_are_the_one_hot_features(n_cams):
+    # labels=[N] (-1: none) with n_labels=M render what one_hot(labels, M) appended to colors renders, after the
+    # colours and before depth, with no background on them: the cpu kernels' label channels against the torch
+    # reference compositing dense one-hots, values and every gradient
+    scene = random_scene(n=300, n_cams=n_cams, width=40, height=30, seed=13, d=3)
+    labels = torch.arange(300) % 7 - 1  # -1 and 0..5
+    bg = torch.tensor([[0.2, 0.5, 0.9]] * n_cams, dtype=DT)
+    outs = {}
+    for backend, lab in (("torch", False), ("cpu", True), ("cpu", False)):
+        t = scene_tensors(scene, requires_grad=True)
+        cols = t["colors"]
+        if lab:
+            kw = {"labels": labels, "n_labels": 6}
+        else:
+            t["colors"] = torch.cat([t["colors"], torch.nn.functional.one_hot(labels + 1, 7)[:, 1:].to(DT)], dim=1)
+            kw = {}
+        render, alphas, _ = _render(t, scene, render_mode="RGB+ED", backend=backend,
+                                    backgrounds=torch.cat([bg, torch.zeros(n_cams, 6 * (not lab), dtype=DT)], 1), **kw)
+        assert render.shape == (n_cams, 30, 40, 3 + 6 + 1)
+        g = torch.Generator().manual_seed(3)
+        ((render * torch.randn(render.shape, generator=g, dtype=DT)).sum()
+         + (alphas * torch.randn(alphas.shape, generator=g, dtype=DT)).sum()).backward()
+        grads = {k: v.grad for k, v in t.items() if v.requires_grad and k != "colors"}
+        outs[(backend, lab)] = (render.detach(), alphas.detach(), grads, cols.grad)
+    ref = outs[("torch", False)]
+    assert float(ref[0][..., 3:9].amax()) > 0.5  # the label channels are drawn
+    for key in (("cpu", True), ("cpu", False)):
+        r, a, g, gc = outs[key]
+        assert _rel(r, ref[0]) <= 1e-9 and _rel(a, ref[1]) <= 1e-9 and _rel(gc, ref[3]) <= 1e-9, key
+        for k in ref[2]:
+            assert float(ref[2][k].abs().max()) > 0, k
+            assert _rel(g[k], ref[2][k]) <= 1e-9, (key, k, _rel(g[k], ref[2][k]))
+    t = scene_tensors(scene)
+    with pytest.raises(ValueError, match="n_labels=6"):
+        _render(t, scene, backend="cpu", labels=labels + 1, n_labels=6)
+
+
 @pytest.mark.parametrize("backend", CPU_BACKENDS)
 @pytest.mark.parametrize("n_cams", [1, 2])
 def test_gradcheck_every_parameter(backend, n_cams):
