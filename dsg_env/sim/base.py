@@ -238,6 +238,11 @@ class EmbodiedSimulator(Protocol):
     def render_pose(self, T_wc: np.ndarray, want_rgb: bool = True) -> Frame:
         """Render a yaw-pitch camera pose without moving the agent (same size and intrinsics)."""
 
+    def instance_in_view(self, T_wc: np.ndarray, instance_id: int, box=None) -> bool:
+        """Whether :meth:`render_pose` of ``T_wc`` shows a pixel of ``instance_id``; ``box``: the
+        instance's world AABB, which a backend may use to render less (the answer is the same)."""
+        return bool(np.any(self.render_pose(T_wc, want_rgb=False).instance == int(instance_id)))
+
     @abc.abstractmethod
     def objects(self) -> list[SimObject]:
         """Ground truth of every enabled object (structural surfaces included, flagged)."""

@@ -262,6 +262,23 @@ class Renderer:
         out_rgb = None if rgb is None else rgb.reshape(H, W, 3)
         return out_rgb, depth.reshape(H, W), inst.reshape(H, W)
 
+    def render_pixels(self, cs: CompiledScene, T_wc: np.ndarray, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Planar depth and instance of the flat pixel indices ``pixels`` (row-major) of the view
+        :meth:`render` would give (the same rays; no noise, no shading): ``(depth [n], instance [n])``.
+        Casting only the pixels a question needs (a box's projection) costs a fraction of a frame."""
+        c = self.config
+        T = np.asarray(T_wc, dtype=np.float32)
+        idx = np.asarray(pixels, np.int64)
+        rays = np.empty((len(idx), 6), np.float32)
+        rays[:, :3] = T[:3, 3]
+        rays[:, 3:] = self._rotate_dirs(T[:3, :3])[idx]
+        ans = cs.raycaster.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=int(c.nthreads))
+        th, prim = ans["t_hit"].numpy(), ans["primitive_ids"].numpy()
+        depth = np.empty(len(idx), np.float32)
+        inst = np.empty(len(idx), np.int32)
+        _post_kernel(th, prim, np.float32(c.far), cs.n_triangles, cs.instance, np.empty(len(idx), np.int64), depth, inst)
+        return depth, inst
+
     def _rotate_dirs(self, R: np.ndarray) -> np.ndarray:
         """Camera ray directions in the world frame (``dirs_c @ R^T``), into a reused buffer.
 

@@ -9,6 +9,7 @@ heading; a move whose swept disc would touch furniture or a wall fails with
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -40,6 +41,11 @@ class BuiltinConfig(SimConfig):
             version); a step that returns to a cached pose (failed move, rotating back) copies the
             stored frame instead of ray casting. Outputs are identical; 0 turns it off. Not used with
             depth noise/dropout (each render draws fresh noise).
+        scene_cache: how many generated layouts to keep, keyed by (room kind, generation seed): a
+            reset of a layout seen before copies the stored room (and reuses its occupancy grid and
+            compiled geometry) instead of generating it again; the same room, bit for bit. 0 turns
+            it off. Measured reason: generation was ~0.08 s of a ~0.28 s oracle env reset, and a
+            kitchen training run resets the same 30 layouts thousands of times.
     """
 
     agent_radius: float = 0.2
@@ -48,11 +54,14 @@ class BuiltinConfig(SimConfig):
     depth_dropout: float = 0.0
     nthreads: int = 0
     render_cache: int = 16
+    scene_cache: int = 32
 
     def validate(self) -> BuiltinConfig:
         super().validate()
         if int(self.render_cache) < 0:
             raise ValueError(f"render_cache must be >= 0, got {self.render_cache}")
+        if int(self.scene_cache) < 0:
+            raise ValueError(f"scene_cache must be >= 0, got {self.scene_cache}")
         return self
 
     def render_config(self) -> RenderConfig:
@@ -174,6 +183,8 @@ class BuiltinSimulator(EmbodiedSimulator):
         self.last_relocations: list[reloc.Relocation] = []
         self._cache: OrderedDict[tuple, tuple] = OrderedDict()
         self._cache_cs: CompiledScene | None = None
+        # (kind, gen_seed) -> [pristine Scene, occupancy, owner, clearance, reachable, CompiledScene | None]
+        self._scenes: OrderedDict[tuple, list] = OrderedDict()
         self.render_cache_hits = 0
         self.render_cache_misses = 0
         if scene is not None:
@@ -200,21 +211,36 @@ class BuiltinSimulator(EmbodiedSimulator):
             raise
 
     def _load(self, scene: str, seed: int | None, kind: str, gen_seed: int) -> Frame:
-        self.scene = generate(kind, gen_seed)
+        key, size = (str(kind), int(gen_seed)), int(self.config.scene_cache)
+        hit = self._scenes.get(key) if size > 0 else None
+        self.scene = generate(kind, gen_seed) if hit is None else copy.deepcopy(hit[0])
         self.scene_name = str(scene)
         self.seed = seed
         self._noise_rng = np.random.default_rng(gen_seed)
         self._step_count = 0
         self.last_relocations = []
         self._compiled_version = -1
-        self._rebuild_occupancy()
-        self._reachable = self._compute_reachable()
+        if hit is None:
+            self._rebuild_occupancy()
+            self._reachable = self._compute_reachable()
+            if size > 0:
+                hit = self._scenes[key] = [copy.deepcopy(self.scene), self._occ, self._owner, self._clear,
+                                           self._reachable, None]
+                while len(self._scenes) > size:
+                    self._scenes.popitem(last=False)
+        else:  # these arrays are replaced, never written in place, so the copies may share them
+            self._scenes.move_to_end(key)
+            self._occ, self._owner, self._clear, self._reachable = hit[1:5]
+            if hit[5] is not None:  # the geometry compiled for this layout as generated
+                self._compiled, self._compiled_scene_obj, self._compiled_version = hit[5], self.scene, self.scene.version
         start = self._choose_start(np.random.default_rng(gen_seed))
         self.agent_xy = start
         toward = np.rad2deg(np.arctan2(self.scene.depth / 2 - start[1], self.scene.width / 2 - start[0]))
         self.agent_yaw = float(round(toward / 90.0) * 90.0) % 360.0
         self.horizon = 0.0
         self._render()
+        if hit is not None and hit[5] is None and self._compiled_version == hit[0].version:
+            hit[5] = self._compiled
         return self._frame
 
     @property
@@ -340,6 +366,30 @@ class BuiltinSimulator(EmbodiedSimulator):
         ids = {o.instance_id: o.object_id for o in self.scene.objects if o.enabled}
         return Frame(rgb=rgb, depth=depth, K=self.renderer.K.copy(), T_wc=np.asarray(T_wc, np.float64), index=0,
                      instance=inst, instance_ids=ids, meta={"scene": self.scene_name, "kind": self.scene.kind})
+
+    def instance_in_view(self, T_wc: np.ndarray, instance_id: int, box: AABB | None = None) -> bool:
+        """Whether a render of pose ``T_wc`` (:meth:`render_pose`) has a pixel of ``instance_id``.
+        With the instance's ``box`` (its world AABB: its mesh lies in it) only the pixels whose rays
+        pass through the box's projection are cast; the answer is the full render's."""
+        cs = self._compiled_scene()
+        H, W = int(self.config.height), int(self.config.width)
+        cols, rows = np.arange(W) + 0.5, np.arange(H) + 0.5
+        sel_c, sel_r = np.arange(W), np.arange(H)
+        T = np.asarray(T_wc, np.float64)
+        if box is not None:
+            lo, hi = np.asarray(box.min, np.float64), np.asarray(box.max, np.float64)
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            pc = (corners - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV)
+            if (pc[:, 2] > 1e-3).all():  # in front: its pixels lie in the bounding rectangle of its projection
+                K = self.renderer.K
+                u, v = K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]
+                sel_c = np.flatnonzero((cols >= u.min() - 1.0) & (cols <= u.max() + 1.0))  # a pixel of slack
+                sel_r = np.flatnonzero((rows >= v.min() - 1.0) & (rows <= v.max() + 1.0))
+        if not len(sel_c) or not len(sel_r):
+            return False
+        pixels = (sel_r[:, None] * W + sel_c[None, :]).ravel()
+        _, inst = self.renderer.render_pixels(cs, T, pixels)
+        return bool(np.any(inst == int(instance_id)))
 
     def _render_arrays(self, cs: CompiledScene, T_wc, want_rgb: bool):
         c = self.config
