@@ -107,6 +107,67 @@ def spl(success: bool, shortest: float, taken: float) -> float:
 #: Goal-node sets kept per env (rendering the candidate views is ~0.1 s of a reset; a training run resets the
 #: same layouts again and again).
 GOAL_CACHE_SIZE = 64
+#: Candidate-view verdicts kept per env (:class:`_ViewKeys`; 16-byte keys, a bool each). Measured reason: the
+#: whole-room goal key above misses on almost every training reset (the relocation moves objects anew each
+#: episode), and the candidate views were ~0.08 s of a ~0.28 s oracle reset; most views see none of the moved
+#: objects, so their verdicts repeat across episodes of a layout (benchmarks/env_throughput.py --train-mix).
+VIEW_CACHE_SIZE = 200_000
+#: metres of slack of the view-frustum test (float32 vertices and rays; only makes the test keep more objects).
+_FRUSTUM_SLACK = 1e-3
+
+
+class _ViewKeys:
+    """Keys of the candidate views of one goal-node search. Whether a render from camera ``T``
+    shows instance ``i`` depends only on the objects that a pixel ray through ``i``'s box can meet
+    before it reaches the box: those whose box is not wholly outside the pyramid of rays through
+    ``i``'s box (its bounding rectangle in the image, clipped to the image) or wholly farther
+    (planar depth) than ``i``'s box. A key is the pose, ``i``, the renderer's settings and the
+    id, pose and box of ``i`` and of each such object. An object's mesh lies in its box (the
+    built-in simulator's boxes are its mesh bounds) and is fixed per layout and object id, so (id,
+    pose, box) fix its triangles. Built-in simulator only (``goal_view_cache``)."""
+
+    def __init__(self, env, objects):
+        sim = env.sim
+        f = sim.frame()
+        K, (H, W) = f.K, f.depth.shape[:2]
+        # half-widths of the image in units of planar depth, to the image border (not the pixel centres)
+        self.tx = max(K[0, 2], W - K[0, 2]) / K[0, 0]
+        self.ty = max(K[1, 2], H - K[1, 2]) / K[1, 1]
+        lo = np.array([o.aabb.min for o in objects], np.float64).reshape(-1, 3)
+        hi = np.array([o.aabb.max for o in objects], np.float64).reshape(-1, 3)
+        sel = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 0], [0, 1, 1], [1, 0, 0], [1, 0, 1], [1, 1, 0], [1, 1, 1]], bool)
+        self.corners = np.where(sel[None], hi[:, None], lo[:, None])  # [M, 8, 3]
+        self.index = {int(o.instance_id): k for k, o in enumerate(objects)}
+        self.sigs = [np.concatenate([[o.instance_id, o.yaw_deg], o.position, o.aabb.min, o.aabb.max])
+                     .astype(np.float64).tobytes() + o.object_id.encode() + b"\0" for o in objects]
+        self.base = repr((env.scene_name, repr(sim.config), K.tolist(), (H, W))).encode()
+
+    def relevant(self, T: np.ndarray, instance_id: int) -> np.ndarray:
+        """Indices of the objects a ray of camera ``T`` through the box of ``instance_id`` can meet
+        before that box (the box's own index among them)."""
+        T = np.asarray(T, np.float64)
+        pc = (self.corners - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV: x right, y down, z forward)
+        e = _FRUSTUM_SLACK
+        u0, u1, v0, v1, zmax = -self.tx, self.tx, -self.ty, self.ty, np.inf
+        tc = pc[self.index[int(instance_id)]]
+        if (tc[:, 2] > e).all():  # wholly in front: the rays through it span its projected rectangle
+            u, v = tc[:, 0] / tc[:, 2], tc[:, 1] / tc[:, 2]
+            u0, u1 = max(u0, float(u.min())), min(u1, float(u.max()))
+            v0, v1 = max(v0, float(v.min())), min(v1, float(v.max()))
+            zmax = float(tc[:, 2].max())
+        x, y, z = pc[..., 0], pc[..., 1], pc[..., 2]
+        out = ((x - u1 * z > e).all(1) | (u0 * z - x > e).all(1) | (y - v1 * z > e).all(1)
+               | (v0 * z - y > e).all(1) | (z < -e).all(1) | (z > zmax + e).all(1))
+        return np.flatnonzero(~out)
+
+    def key(self, T: np.ndarray, instance_id: int) -> bytes:
+        h = hashlib.blake2b(self.base, digest_size=16)
+        h.update(np.asarray(T, np.float64).tobytes())
+        h.update(int(instance_id).to_bytes(8, "little", signed=True))
+        h.update(self.sigs[self.index[int(instance_id)]])
+        for i in self.relevant(T, instance_id):
+            h.update(self.sigs[i])
+        return h.digest()
 
 
 class ObjectSearchEnv(DynamicSceneEnv):
@@ -152,6 +213,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
             steps); 5 of the 6 failures pushed into furniture 130-145 times (the straight-line
             bearing leads into it). The same policy on the cue (turn toward its bearing, MoveAhead,
             Stop at its end): 11 of 12, SPL 0.79, no blocked moves.
+        goal_view_cache: keep the verdict of each candidate view of the success positions, keyed by
+            the pose and the objects in its view (:class:`_ViewKeys`), and cast only the pixels of a
+            view that can show the instance (``BuiltinSimulator.instance_in_view``); the same goal
+            nodes as without it, built-in simulator only. Measured reason: see :data:`VIEW_CACHE_SIZE`.
     """
 
     has_goal = True  # node_feats' goal column marks the target category's nodes
@@ -160,7 +225,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
                  success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
                  failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
                  step_penalty: float = 0.01, failed_action_penalty: float = 0.05, heading_shaping: float = 0.5,
-                 path_cue: bool = True, **overrides):
+                 path_cue: bool = True, goal_view_cache: bool = True, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if heading_shaping < 0:
             raise ValueError(f"heading_shaping must be >= 0, got {heading_shaping}")
@@ -188,33 +253,40 @@ class ObjectSearchEnv(DynamicSceneEnv):
             raise ValueError(f"failed_action_penalty must be >= 0, got {failed_action_penalty}")
         self.failed_action_penalty = float(failed_action_penalty)
         self._goal_cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self.goal_view_cache = bool(goal_view_cache) and self.config.simulator == "builtin"
+        self._view_cache: OrderedDict[bytes, bool] = OrderedDict()
 
     # -- goal --------------------------------------------------------------------------------
-    def _candidate_categories(self) -> list[str]:
-        """Target categories to draw from (pickupable types present), sorted."""
-        return sorted({o.object_type for o in self.sim.objects() if not o.structural and o.pickupable})
+    def _candidate_categories(self, objects=None) -> list[str]:
+        """Target categories to draw from (pickupable types present), sorted; ``objects``: ``sim.objects()``."""
+        objs = self.sim.objects() if objects is None else objects
+        return sorted({o.object_type for o in objs if not o.structural and o.pickupable})
 
-    def target_objects(self):
-        """Ground-truth instances of the goal category now."""
-        return [o for o in self.sim.objects() if not o.structural and o.object_type == self.goal_category]
+    def target_objects(self, objects=None):
+        """Ground-truth instances of the goal category now (``objects``: ``sim.objects()`` of now, if at hand)."""
+        objs = self.sim.objects() if objects is None else objects
+        return [o for o in objs if not o.structural and o.object_type == self.goal_category]
 
-    def _goal_nodes(self, category: str) -> np.ndarray:
+    def _goal_nodes(self, category: str, objects=None) -> np.ndarray:
         """Grid nodes from which an instance of ``category`` satisfies the success rule.
 
         A node within ``success_distance`` of an instance's box counts when a camera there, turned
         to the instance (nearest 30-degree heading and pitch), sees it: at least one pixel of its
         instance id and within the simulator's visibility distance (objects inside low shelves,
-        basins or behind furniture are not seen from everywhere).
+        basins or behind furniture are not seen from everywhere). ``objects``: ``sim.objects()`` of
+        now, when the caller has it.
         """
         sim = self.sim
-        key = self._goal_key(category)
+        objs = list(sim.objects()) if objects is None else list(objects)
+        key = self._goal_key(category, objs)
         if key in self._goal_cache:  # the same room in the same state (a reset of a layout seen before)
             self._goal_cache.move_to_end(key)
             return self._goal_cache[key].copy()
         z = sim.config.agent_height + sim.config.camera_height
         vis = sim.config.visibility_distance
+        views = _ViewKeys(self, objs) if self.goal_view_cache else None
         ok = set()
-        for o in sim.objects():
+        for o in objs:
             if o.structural or o.object_type != category:
                 continue
             c = o.aabb.center
@@ -229,8 +301,19 @@ class ObjectSearchEnv(DynamicSceneEnv):
                 yaw = round(float(np.rad2deg(np.arctan2(dxy[1], dxy[0]))) / 30.0) * 30.0
                 pitch = float(np.clip(round(np.rad2deg(np.arctan2(z - c[2], max(np.linalg.norm(dxy), 1e-3))) / 30.0)
                                       * 30.0, sim.config.min_horizon, sim.config.max_horizon))
-                f = sim.render_pose(yaw_pitch_pose([xy[0], xy[1], z], yaw, pitch), want_rgb=False)
-                if np.any(f.instance == o.instance_id):
+                T = yaw_pitch_pose([xy[0], xy[1], z], yaw, pitch)
+                vkey = views.key(T, o.instance_id) if views is not None else None
+                seen = self._view_cache.get(vkey) if vkey is not None else None
+                if seen is None:
+                    seen = (sim.instance_in_view(T, o.instance_id, o.aabb) if views is not None  # the same verdict
+                            else bool(np.any(sim.render_pose(T, want_rgb=False).instance == o.instance_id)))
+                    if vkey is not None:
+                        self._view_cache[vkey] = seen
+                        while len(self._view_cache) > VIEW_CACHE_SIZE:
+                            self._view_cache.popitem(last=False)
+                else:
+                    self._view_cache.move_to_end(vkey)
+                if seen:
                     ok.add(int(k))
         out = np.array(sorted(ok), dtype=np.int64)
         self._goal_cache[key] = out
@@ -238,12 +321,12 @@ class ObjectSearchEnv(DynamicSceneEnv):
             self._goal_cache.popitem(last=False)
         return out.copy()
 
-    def _goal_key(self, category: str) -> bytes:
+    def _goal_key(self, category: str, objects) -> bytes:
         """Everything the goal nodes depend on: the room, every object's box (occluders too), the grid, the rule."""
         h = hashlib.blake2b(digest_size=16)
         h.update(repr((self.scene_name, category, self.success_distance, repr(self.sim.config))).encode())
         h.update(np.ascontiguousarray(self.nav.xy, dtype=np.float64).tobytes())
-        for o in sorted(self.sim.objects(), key=lambda o: o.object_id):
+        for o in sorted(objects, key=lambda o: o.object_id):
             h.update(f"{o.object_id}\0{o.instance_id}\0".encode())
             h.update(np.concatenate([o.aabb.min, o.aabb.max]).astype(np.float64).tobytes())
         return h.digest()
@@ -251,13 +334,14 @@ class ObjectSearchEnv(DynamicSceneEnv):
     def _task_reset(self) -> None:
         # draw categories in a random order until one can be seen from a success position
         # (only categories the goal space has: an AI2-THOR scene may hold types the catalogue lacks)
-        order = [c for c in self._candidate_categories() if c in self.categories]
+        objs = self.sim.objects()  # ~2 ms a call; nothing below changes the scene or the frame
+        order = [c for c in self._candidate_categories(objs) if c in self.categories]
         order = [order[i] for i in self.np_random.permutation(len(order))]
-        rest = sorted({o.object_type for o in self.sim.objects() if not o.structural and o.object_type
+        rest = sorted({o.object_type for o in objs if not o.structural and o.object_type
                        in self.categories} - set(order))
         order += [rest[i] for i in self.np_random.permutation(len(rest))]  # fallback: any category
         for cat_name in order:
-            goals = self._goal_nodes(cat_name)
+            goals = self._goal_nodes(cat_name, objs)
             if len(goals):
                 break
         else:
@@ -267,17 +351,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self.goal_nodes = goals
         self._dist = self.nav.distances_to(goals, diagonal=True)
         self._dist4 = self.nav.distances_to(goals, diagonal=False)
-        self._target_boxes = [o.aabb for o in self.target_objects()]  # sim.objects() is ~10 ms: once, not per step
+        self._target_boxes = [o.aabb for o in self.target_objects(objs)]  # once, not per step
         self.shortest_path_length = float(self._dist[self.nav.nearest(self.sim.agent_xy)])
         self._phi_prev = self.potential()
         self.success = False
         self._cue_key = self._cue_graph = None
 
     def _update_distances(self) -> None:
-        self.goal_nodes = self._goal_nodes(self.goal_category)
+        objs = self.sim.objects()
+        self.goal_nodes = self._goal_nodes(self.goal_category, objs)
         self._dist = self.nav.distances_to(self.goal_nodes, diagonal=True)
         self._dist4 = self.nav.distances_to(self.goal_nodes, diagonal=False)
-        self._target_boxes = [o.aabb for o in self.target_objects()]
+        self._target_boxes = [o.aabb for o in self.target_objects(objs)]
 
     def _on_event(self, relocations) -> None:
         self._update_distances()  # the target may have moved; l stays the one of the start
@@ -386,8 +471,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
 class MovedObjectSearchEnv(ObjectSearchEnv):
     """Find a category whose instance was just relocated (see the module docstring)."""
 
-    def _candidate_categories(self) -> list[str]:
-        objs = [o for o in self.sim.objects() if not o.structural]
+    def _candidate_categories(self, objects=None) -> list[str]:
+        objs = [o for o in (self.sim.objects() if objects is None else objects) if not o.structural]
         moved = sorted({o.object_type for o in objs if o.object_id in set(self.moved_ids)})
         counts = {t: sum(o.object_type == t for o in objs) for t in moved}
         unique = [t for t in moved if counts[t] == 1]

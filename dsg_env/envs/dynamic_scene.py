@@ -58,6 +58,7 @@ and their room-kind variants); importing ``tasks`` registers them.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, fields, replace
 
 import gymnasium as gym
@@ -85,6 +86,10 @@ STOP = ACTIONS.index("Stop")
 #: Every object category of the built-in catalogue (sorted): the goal index and the node one-hot.
 CATEGORIES: tuple[str, ...] = tuple(sorted(cat.CATALOGUE))
 
+
+#: navigation grids kept per env (:meth:`DynamicSceneEnv._nav_grid`). Measured reason: building one was ~12 ms
+#: of a ~0.28 s oracle reset, and a kitchen run draws among 30 layouts (FLOORPLANS_PER_KIND).
+NAV_CACHE_SIZE = 64
 
 #: the simulator config fields the env sets itself (``EnvConfig.simulator_settings`` cannot)
 ENV_SIM_FIELDS: tuple[str, ...] = ("width", "height", "fov", "rotate_step", "horizon_step")
@@ -247,6 +252,7 @@ class DynamicSceneEnv(gym.Env):
         })
         self.goal_index = 0
         self.nav: NavGrid | None = None
+        self._nav_cache: OrderedDict[tuple, NavGrid] = OrderedDict()
         self.step_count = 0
         self._frame: Frame | None = None
         self._needs_reset = False
@@ -340,8 +346,22 @@ class DynamicSceneEnv(gym.Env):
     def _load_layout(self, scene: str, layout: int | None) -> None:
         self.scene_name = scene
         self.sim.reset(scene, layout)
-        self.nav = NavGrid(self.sim.reachable_positions(), self.grid_size)
+        self.nav = self._nav_grid(self.sim.reachable_positions())
         self._layout_start = np.array(self.sim.agent_xy, np.float64)
+
+    def _nav_grid(self, positions: np.ndarray) -> NavGrid:
+        """The :class:`NavGrid` of ``positions``, kept per env keyed by the positions themselves
+        (:data:`NAV_CACHE_SIZE`; a NavGrid never changes once built)."""
+        p = np.ascontiguousarray(positions, dtype=np.float64)
+        key = (float(self.grid_size), p.shape, p.tobytes())
+        nav = self._nav_cache.get(key)
+        if nav is None:
+            nav = self._nav_cache[key] = NavGrid(p, self.grid_size)
+            while len(self._nav_cache) > NAV_CACHE_SIZE:
+                self._nav_cache.popitem(last=False)
+        else:
+            self._nav_cache.move_to_end(key)
+        return nav
 
     def _start_source(self) -> None:
         """The walkthrough (rendered only if the source needs it and has no cached map) into the source."""

@@ -15,7 +15,8 @@ from dsg_env.sim.builtin.simulator import BuiltinSimulator
 from dsg_env.sim.thor import ThorSimulator
 
 THOR = {"simulator": "ai2thor", "scene": "FloorPlan1", "width": 64, "height": 48, "graph_source": "oracle"}
-PROTOCOL = set(EmbodiedSimulator.__abstractmethods__) | set(EmbodiedSimulator.__annotations__) | {"close"}
+PROTOCOL = set(EmbodiedSimulator.__abstractmethods__) | set(EmbodiedSimulator.__annotations__) | {"close",
+                                                                                                "instance_in_view"}
 
 
 class _Recorder:
@@ -80,7 +81,7 @@ def test_env_and_tasks_call_only_protocol_members():
         env.render()
         env.graph_accuracy()
         used |= rec.used
-    assert {"teleport", "relocate", "render_pose", "agent_xy", "camera_pose", "room_info"} <= used
+    assert {"teleport", "relocate", "instance_in_view", "agent_xy", "camera_pose", "room_info"} <= used
     assert used <= PROTOCOL, sorted(used - PROTOCOL)
 
 

@@ -406,3 +406,63 @@ def test_goal_nodes_of_a_room_seen_before_come_from_the_cache_and_equal_a_fresh_
     monkeypatch.setattr(object_search, "GOAL_CACHE_SIZE", 1)
     env.reset(seed=5)
     assert len(env._goal_cache) == 1  # bounded
+
+
+def _episodes(env, seeds, steps=4):
+    """Observations and rewards of a few resets (each with a few fixed actions) of ``env``."""
+    out = []
+    for s in seeds:
+        obs, info = env.reset(seed=s)
+        out.append((obs, info["goal_category"], env.unwrapped.goal_nodes.tolist()))
+        for a in (0, 1, 0, STOP)[:steps]:
+            obs, r, term, trunc, _ = env.step(a)
+            out.append((obs, r, term, trunc))
+    return out
+
+
+def test_layout_scene_nav_and_goal_view_caches_give_the_uncached_episodes():
+    # one layout, relocated anew each episode: the scene, nav-grid and view caches are hit, and the
+    # episodes are those of an env that builds everything afresh
+    kw = {**CHEAP, "scene": "FloorPlan1", "failed_stop_ends": False}
+    cached = gym.make("DSG/ObjectSearch-Kitchen-v0", **kw)
+    fresh = gym.make("DSG/ObjectSearch-Kitchen-v0", goal_view_cache=False, simulator_settings={"scene_cache": 0}, **kw)
+    seeds = [3, 4, 5, 3, 6]
+    a, b = _episodes(cached, seeds), _episodes(fresh, seeds)
+    base = cached.unwrapped
+    base._goal_cache.clear()  # the next search goes through the view cache alone
+    a += _episodes(cached, [4], 0)
+    b += _episodes(fresh, [4], 0)
+    for x, y in zip(a, b, strict=True):
+        for k in x[0]:
+            np.testing.assert_array_equal(x[0][k], y[0][k], err_msg=k)
+        assert x[1:] == y[1:]
+    assert len(base._view_cache) > 0 and not fresh.unwrapped._view_cache
+    assert len(base.sim._scenes) == 1 and not fresh.unwrapped.sim._scenes and len(base._nav_cache) == 1
+    cached.close()
+    fresh.close()
+
+
+def test_view_keys_keep_every_object_a_ray_to_the_target_can_meet():
+    from dsg_env.geometry import yaw_pitch_pose
+    from tasks.object_search import _ViewKeys
+
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", scene="FloorPlan1", **CHEAP).unwrapped
+    env.reset(seed=0)
+    objs = env.sim.objects()
+    vk = _ViewKeys(env, objs)
+    target = next(o for o in objs if o.pickupable)
+    xy = env.nav.xy[env.nav.nodes_near_boxes([target.aabb], 1.0)[0]]
+    d = target.aabb.center[:2] - xy
+    T = yaw_pitch_pose([xy[0], xy[1], env.sim.config.camera_z], float(np.rad2deg(np.arctan2(d[1], d[0]))), 30.0)
+    rel = set(vk.relevant(T, target.instance_id).tolist())
+    f = env.sim.render_pose(T, want_rgb=False)
+    ids = {o.instance_id: k for k, o in enumerate(objs)}
+    # every object seen around the target's own pixels, no deeper than the target, is kept; not all objects are
+    mine = f.instance == target.instance_id
+    assert mine.any()
+    rows, cols = np.nonzero(mine)
+    box = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+    near = f.instance[box][f.depth[box] <= f.depth[mine].max()]
+    assert {ids[int(i)] for i in np.unique(near) if int(i) in ids} <= rel
+    assert ids[target.instance_id] in rel and len(rel) < len(objs)
+    assert vk.key(T, target.instance_id) == _ViewKeys(env, objs).key(T, target.instance_id)
