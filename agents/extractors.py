@@ -31,9 +31,13 @@ from torch import nn
 
 from dsg_env.graph import vocab
 
-__all__ = ["SceneGraphExtractor"]
+__all__ = ["READABLE_KEYS", "SceneGraphExtractor"]
 
 _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask")
+#: the graph keys the extractor reads without the message passing (``use_graph=False``).
+_NODE_KEYS = ("node_feats", "node_mask")
+#: every observation key the extractor can read.
+READABLE_KEYS = (*_GRAPH_KEYS, "goal", "goal_path", "pose", "depth")
 #: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
 GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
 #: width of the goal summary (:meth:`SceneGraphExtractor.goal_features`).
@@ -79,14 +83,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
                  near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True, use_path: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
-        missing = [k for k in (*_GRAPH_KEYS, "goal") if k not in sp]
+        missing = [k for k in (*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal") if k not in sp]
         if missing:
             raise KeyError(f"SceneGraphExtractor needs observation keys {missing}; got {list(sp)}")
         if not isinstance(sp["goal"], spaces.Discrete):
             raise TypeError(f"observation 'goal' must be Discrete, got {sp['goal']}")
         self.n_goal = int(sp["goal"].n)
         feat_dim = int(sp["node_feats"].shape[-1])
-        self.n_edge_types = int(sp["edge_type"].high.max()) + 1 if sp["edge_type"].high.size else len(vocab.PREDICATES)
+        et = sp.get("edge_type")  # absent when use_graph=False dropped the edge arrays
+        self.n_edge_types = int(et.high.max()) + 1 if et is not None and et.high.size else len(vocab.PREDICATES)
         self.rounds = int(rounds)
         self.use_graph = bool(use_graph)
         out = self.n_goal
@@ -129,6 +134,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             self.cnn_out = nn.Sequential(nn.Linear(n, hidden), nn.ReLU())
             out += hidden
         self.head = nn.Sequential(nn.Linear(out, features_dim), nn.ReLU())
+
+    @staticmethod
+    def keys_read(use_graph: bool = True, use_depth: bool = True, use_pose: bool = True, use_path: bool = True,
+                  **_) -> tuple[str, ...]:
+        """The observation keys an extractor with these settings reads (when the space has them); the
+        rest of :data:`READABLE_KEYS` (and ``rgb``) can be dropped before the policy sees them."""
+        keys = [*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal"]
+        keys += [k for k, on in (("goal_path", use_path), ("pose", use_pose), ("depth", use_depth)) if on]
+        return tuple(keys)
 
     def graph_features(self, obs: dict) -> torch.Tensor:
         """``[B, 3 hidden]`` pooled graph features (mean, max, goal attention)."""

@@ -18,7 +18,7 @@ Logs go to ``log_dir`` as TensorBoard event files when ``tensorboard`` is instal
 (``progress.csv``) always; training shows SB3's progress bar (``progress_bar=True``). Vector envs
 come from SB3's ``make_vec_env`` (``SubprocVecEnv`` with 2 spawned workers by default); periodic
 evaluation on held-out episode seeds is :class:`TaskEvalCallback` (an ``EvalCallback``),
-checkpoints SB3's ``CheckpointCallback``. Training envs drop ``rgb`` (the extractor reads depth) and
+checkpoints SB3's ``CheckpointCallback``. Training envs drop the observation keys the policy does not read (``rgb``, and with :data:`POLICY_DEFAULTS` ``depth`` and the edge arrays: :func:`unused_keys`) and
 leave the SceneGraph out of ``info`` (cheap to ship between processes). The reward is the task's
 default (shaping with the heading term, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
 ``tasks.object_search``); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
@@ -44,13 +44,13 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import tasks
-from agents.extractors import SceneGraphExtractor
+from agents.extractors import READABLE_KEYS, SceneGraphExtractor
 from dsg_env.envs.wrappers import DropKeys
 
 gym.register_envs(tasks)  # the parent process makes ids too (evaluation), not only the workers
 
 __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "load_policy", "make_ppo",
-           "make_vec_env", "save_model", "train"]
+           "make_vec_env", "save_model", "train", "unused_keys"]
 
 #: PPO hyperparameters of the training recipe (``dsg agents train`` flags override them).
 #: ``n_steps`` is per env (2 envs: 256 steps a rollout, 4 minibatches of 64, 10 epochs). Measured
@@ -100,19 +100,35 @@ def _make_task_env(task: str, **env_kwargs) -> gym.Env:
     return gym.make(task, **env_kwargs)
 
 
-def make_vec_env(task: str, n_envs: int = 1, seed: int = 0, vec: str = "dummy", drop_rgb: bool = True,
+def _drop_keys(env: gym.Env, keys: tuple[str, ...] = ("rgb",)) -> gym.Env:
+    """:class:`DropKeys` of those of ``keys`` the env's observation has (top level: picklable)."""
+    present = tuple(k for k in keys if k in env.observation_space.spaces)
+    return DropKeys(env, present) if present else env
+
+
+def unused_keys(features_extractor_kwargs: dict | None = None) -> tuple[str, ...]:
+    """``rgb`` and the observation keys :class:`SceneGraphExtractor` with :data:`POLICY_DEFAULTS`
+    updated by ``features_extractor_kwargs`` does not read (:meth:`SceneGraphExtractor.keys_read`)."""
+    read = SceneGraphExtractor.keys_read(**{**POLICY_DEFAULTS, **(features_extractor_kwargs or {})})
+    return ("rgb", *(k for k in READABLE_KEYS if k not in read))
+
+
+def make_vec_env(task: str, n_envs: int = 1, seed: int = 0, vec: str = "dummy", drop_keys: tuple[str, ...] = ("rgb",),
                  **env_kwargs):
     """SB3's ``make_vec_env``: ``n_envs`` monitored copies of ``task`` (seeds ``seed + i``) in a
-    ``DummyVecEnv`` or a ``SubprocVecEnv`` (``vec="subproc"``, spawned workers); ``rgb`` dropped
-    (the extractor reads depth) and the SceneGraph left out of ``info`` (cheap to ship)."""
+    ``DummyVecEnv`` or a ``SubprocVecEnv`` (``vec="subproc"``, spawned workers); the observation
+    keys ``drop_keys`` dropped (default ``rgb``: the extractor never reads it; :func:`train` drops
+    every key the policy does not read, :func:`unused_keys`) and the SceneGraph left out of
+    ``info`` (cheap to ship)."""
     if vec not in ("dummy", "subproc"):
         raise ValueError(f"vec must be 'dummy' or 'subproc', got {vec!r}")
     env_kwargs.setdefault("info_graph", False)
     cls, cls_kw = (SubprocVecEnv, {"start_method": "spawn"}) if vec == "subproc" else (DummyVecEnv, None)
+    keys = tuple(drop_keys or ())
     return env_util.make_vec_env(functools.partial(_make_task_env, task), n_envs=int(n_envs), seed=int(seed),
                                  env_kwargs=env_kwargs, vec_env_cls=cls, vec_env_kwargs=cls_kw,
-                                 wrapper_class=DropKeys if drop_rgb else None,
-                                 wrapper_kwargs={"keys": ("rgb",)} if drop_rgb else None)
+                                 wrapper_class=_drop_keys if keys else None,
+                                 wrapper_kwargs={"keys": keys} if keys else None)
 
 
 def make_ppo(env, seed: int = 0, features_dim: int = 256, log_dir: str | None = None, torch_threads: int | None = 1,
@@ -200,13 +216,15 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
         train_kwargs.setdefault("failed_stop_penalty", TRAIN_FAILED_STOP_PENALTY)
     if train_max_steps is not None and "max_steps" not in env_kwargs:
         train_kwargs.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
-    venv = make_vec_env(task, n_envs, seed, vec, graph_source=graph_source, **train_kwargs)
+    # keys the policy never reads stay in the workers (not shipped, stored or converted: the same updates)
+    drop = unused_keys((ppo_kwargs or {}).get("policy_kwargs", {}).get("features_extractor_kwargs"))
+    venv = make_vec_env(task, n_envs, seed, vec, drop, graph_source=graph_source, **train_kwargs)
     model = make_ppo(venv, seed=seed, log_dir=log_dir, device=device, torch_threads=torch_threads,
                      **(ppo_kwargs or {}))
     cbs = list(callbacks)
     per_call = max(int(n_envs), 1)  # callbacks count vec-env steps (n_envs env steps each)
     if eval_every > 0:
-        eval_env = make_vec_env(task, 1, EVAL_SEED, "dummy", graph_source=graph_source, **env_kwargs)
+        eval_env = make_vec_env(task, 1, EVAL_SEED, "dummy", drop, graph_source=graph_source, **env_kwargs)
         cbs.append(TaskEvalCallback(eval_env, n_eval_episodes=int(eval_episodes),
                                     eval_freq=max(int(eval_every) // per_call, 1),
                                     best_model_save_path=None if log_dir is None else str(Path(log_dir) / "best"),

@@ -14,6 +14,19 @@ beside the table (the machine is shared: compare ratios, not seconds, across run
 Part 2 (planner): :class:`agents.planner.GraphPlannerAgent` on ``--task`` (default
 ``DSG/MovedObjectSearch-v0``) over ``--episodes`` seeds per source (the same seeds for every
 source); success, SPL, episode length and node F1 / MRR of the graph at the episode end.
+
+``--train-mix`` (instead of parts 1 and 2): the env as ``dsg agents train`` runs it, aggregate
+steps/s of ``--train-envs`` (2) ``SubprocVecEnv`` workers built by ``agents.ppo.make_vec_env`` with
+the training options (``failed_stop_ends=False``, the training Stop penalty, the keys the policy
+does not read dropped), resets included, under the training's episode lengths: uniformly random
+actions (Stop included) with episodes truncated at ``--episode-steps`` (default 35, about the mean
+training-episode length of the 100k recipe, ``results/agents_learning/progress_cli_pathcue100k.csv``)
+for ``--mix-steps`` steps per round, oracle source. The wall steps/s and the CPU seconds per 1000
+steps (main process + workers) are printed; with ``--ref PATH`` (another checkout, e.g. ``main``)
+the same measurement of that tree runs in alternate rounds (``--rounds``) in the same run, and the
+table gives the ratio (the machine is shared: compare the ratio and the CPU seconds).
+
+    .venv/bin/python benchmarks/env_throughput.py --train-mix --ref /path/to/main --rounds 2
 """
 
 from __future__ import annotations
@@ -34,7 +47,8 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# DSG_BENCH_ROOT: the tree to measure (--train-mix --ref runs this script on another checkout)
+sys.path.insert(0, os.environ.get("DSG_BENCH_ROOT") or str(Path(__file__).resolve().parents[1]))
 
 import tasks  # noqa: E402,F401
 from agents.evaluate import evaluate_sources, format_table  # noqa: E402
@@ -71,6 +85,82 @@ def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: 
             "cache": status, "steps": n, "steps_per_s": n / dt}
 
 
+#: target of issue 17: env steps/s aggregate with 2 processes during training (oracle source)
+TRAIN_TARGET = 300.0
+
+
+def _cpu_of(pids) -> float:
+    """CPU seconds (user + system) of the processes ``pids`` so far (Linux ``/proc``; nan elsewhere)."""
+    try:
+        tick = os.sysconf("SC_CLK_TCK")
+        return sum(sum(int(x) for x in Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[11:13]) / tick
+                   for p in pids)
+    except (OSError, ValueError):
+        return float("nan")
+
+
+def train_mix(steps: int, episode_steps: int, n_envs: int = 2, seed: int = 0, source: str = "oracle") -> dict:
+    """Steps/s of the training envs (see the module docstring) of the tree first on ``sys.path``."""
+    import agents.ppo as ppo
+
+    kw = {"graph_source": source, "failed_stop_ends": False, "failed_stop_penalty": ppo.TRAIN_FAILED_STOP_PENALTY,
+          "max_steps": int(episode_steps), "max_episode_steps": int(episode_steps)}
+    drop = {"drop_keys": ppo.unused_keys()} if hasattr(ppo, "unused_keys") else {}  # a reference may predate it
+    venv = ppo.make_vec_env("DSG/ObjectSearch-Kitchen-v0", n_envs, seed, "subproc", **drop, **kw)
+    rng = np.random.default_rng(seed)
+    pids = [pr.pid for pr in venv.processes]
+    venv.reset()
+    c0, w0 = time.process_time(), _cpu_of(pids)
+    t0 = time.perf_counter()
+    n = episodes = 0
+    while n < steps:
+        _, _, dones, _ = venv.step(rng.integers(0, 6, size=n_envs))
+        n += n_envs
+        episodes += int(np.sum(dones))
+    dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + _cpu_of(pids) - w0
+    venv.close()
+    return {"steps": n, "episodes": episodes, "wall_s": dt, "steps_per_s": n / dt, "cpu_s_per_1000": 1000 * cpu / n}
+
+
+def train_mix_table(args) -> list[dict]:
+    """Alternate rounds of ``args.ref`` (this script run in a subprocess with that tree first on the
+    path) and this tree; prints the table."""
+    import subprocess
+
+    rows = []
+    load0 = os.getloadavg()
+    for r in range(int(args.rounds)):
+        for tree in ([args.ref] if args.ref else []) + [None]:
+            cmd = [sys.executable, __file__, "--train-mix", "--mix-steps", str(args.mix_steps), "--episode-steps",
+                   str(args.episode_steps), "--train-envs", str(args.train_envs), "--seed", str(args.seed + r),
+                   "--json-only"]
+            root = Path(tree).resolve() if tree is not None else Path(__file__).resolve().parents[1]
+            env = {**os.environ, "DSG_BENCH_ROOT": str(root)}  # each round a fresh process: caches start cold
+            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+            res = json.loads(out.stdout.strip().splitlines()[-1])
+            res.update(tree="this" if tree is None else str(tree), round=r)
+            rows.append(res)
+            print(f"  round {r} {res['tree']}: {res['steps_per_s']:.1f} steps/s, {res['cpu_s_per_1000']:.1f} CPU s "
+                  f"per 1000 steps, {res['episodes']} episodes", flush=True)
+    load1 = os.getloadavg()
+    print(f"\nTraining-env throughput, DSG/ObjectSearch-Kitchen-v0 oracle, {args.train_envs} subprocess envs, random "
+          f"actions, episodes truncated at {args.episode_steps} steps, {args.mix_steps} steps a round (load average "
+          f"{load0[0]:.2f} at start, {load1[0]:.2f} at end, {os.cpu_count()} CPUs)")
+    head = f"{'tree':<40} {'steps/s':>8} {'CPU s/1000 steps':>16} {'vs ref':>7} {'target':>7} {'ok':>3}"
+    print(head)
+    print("-" * len(head))
+    trees = list(dict.fromkeys(r["tree"] for r in rows))
+    mean = {t: float(np.mean([r["steps_per_s"] for r in rows if r["tree"] == t])) for t in trees}
+    cpu = {t: float(np.mean([r["cpu_s_per_1000"] for r in rows if r["tree"] == t])) for t in trees}
+    ref = next((t for t in trees if t != "this"), None)
+    for t in trees:
+        ratio = mean[t] / mean[ref] if ref else float("nan")
+        print(f"{t[-40:]:<40} {mean[t]:>8.1f} {cpu[t]:>16.1f} {ratio:>7.2f} {TRAIN_TARGET:>7.0f} "
+              f"{'yes' if mean[t] >= TRAIN_TARGET else 'NO':>3}")
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sources", default="oracle,stale,none,dsg,dsg-single,dynamicgsg")
@@ -87,9 +177,25 @@ def main(argv=None) -> int:
     p.add_argument("--cache-dir", default=None,
                    help="walkthrough map cache folder (default: a fresh temporary folder, so the first reset is cold)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-mix", action="store_true", help="only the training-env throughput (module docstring)")
+    p.add_argument("--mix-steps", type=int, default=2000, help="--train-mix: env steps per round (all envs)")
+    p.add_argument("--episode-steps", type=int, default=35, help="--train-mix: episode truncation")
+    p.add_argument("--train-envs", type=int, default=2, help="--train-mix: subprocess envs")
+    p.add_argument("--rounds", type=int, default=2, help="--train-mix: rounds (each tree once a round)")
+    p.add_argument("--ref", default=None, help="--train-mix: a reference checkout measured in alternate rounds")
+    p.add_argument("--json-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     results: dict = {"argv": sys.argv[1:]}
+    if args.train_mix:
+        if args.json_only:
+            print(json.dumps(train_mix(args.mix_steps, args.episode_steps, args.train_envs, args.seed)))
+            return 0
+        results["train_mix"] = train_mix_table(args)
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(results, indent=2, default=float))
+        return 0
     if not args.skip_throughput:
         import tempfile
 

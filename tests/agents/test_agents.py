@@ -313,3 +313,21 @@ def test_sb3_model_loads_weights_only(tmp_path, capsys):
         main(["agents", "eval", "--help"])
     help_text = " ".join(capsys.readouterr().out.split())
     assert "runs pickled code: load only files you trust" in help_text
+
+
+def test_training_envs_drop_only_the_keys_the_policy_does_not_read():
+    from agents.extractors import READABLE_KEYS, SceneGraphExtractor
+    from agents.ppo import POLICY_DEFAULTS, make_vec_env, unused_keys
+
+    drop = unused_keys()
+    read = SceneGraphExtractor.keys_read(**POLICY_DEFAULTS)
+    assert set(drop) == {"rgb"} | (set(READABLE_KEYS) - set(read)) and "depth" in drop and "goal_path" not in drop
+    assert set(unused_keys({"use_graph": True, "use_depth": True})) == {"rgb"}
+    venv = make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", drop, graph_source="oracle", scene="FloorPlan1",
+                        **CHEAP)
+    space = venv.observation_space
+    assert not set(drop) & set(space.spaces) and set(read) <= set(space.spaces)
+    SceneGraphExtractor(space, **POLICY_DEFAULTS)  # builds without the dropped edge arrays
+    with pytest.raises(KeyError, match="edge_index"):
+        SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_graph": True})
+    venv.close()
