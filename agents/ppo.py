@@ -21,7 +21,7 @@ evaluation on held-out episode seeds is :class:`TaskEvalCallback` (an ``EvalCall
 checkpoints SB3's ``CheckpointCallback``. Training envs drop the observation keys the policy does not read (``rgb``, and with :data:`POLICY_DEFAULTS` ``depth`` and the edge arrays: :func:`unused_keys`) and
 leave the SceneGraph out of ``info`` (cheap to ship between processes). The reward is the task's
 default (shaping with the heading term, success reward 2.5, failed-Stop penalty 1.0: the recipe, see
-``tasks.object_search``); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
+``tasks.object_search``); the built-in simulator of training envs on a source that reads no colours skips shading the agent's frames (``frame_rgb=False``: the same depth, episodes and updates); training envs alone set ``failed_stop_ends=False`` (a failed Stop costs
 the penalty and the episode goes on: far fewer resets), a failed-Stop penalty of
 :data:`TRAIN_FAILED_STOP_PENALTY` and a truncation at :data:`TRAIN_MAX_STEPS`; evaluation keeps the
 task's rules. The extractor adds the goal summary and the task's ``goal_path`` cue (:data:`POLICY_DEFAULTS`).
@@ -45,6 +45,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 import tasks
 from agents.extractors import READABLE_KEYS, SceneGraphExtractor
+from dsg_env.envs.graph_sources import DSG_SOURCES
 from dsg_env.envs.wrappers import DropKeys
 
 gym.register_envs(tasks)  # the parent process makes ids too (evaluation), not only the workers
@@ -218,6 +219,9 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
         train_kwargs.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
     # keys the policy never reads stay in the workers (not shipped, stored or converted: the same updates)
     drop = unused_keys((ppo_kwargs or {}).get("policy_kwargs", {}).get("features_extractor_kwargs"))
+    if "rgb" in drop and graph_source not in DSG_SOURCES and env_kwargs.get("simulator", "builtin") == "builtin":
+        # nothing reads the agent's colours: the built-in simulator skips shading them (the same depth and episodes)
+        train_kwargs["simulator_settings"] = {"frame_rgb": False, **dict(env_kwargs.get("simulator_settings") or {})}
     venv = make_vec_env(task, n_envs, seed, vec, drop, graph_source=graph_source, **train_kwargs)
     model = make_ppo(venv, seed=seed, log_dir=log_dir, device=device, torch_threads=torch_threads,
                      **(ppo_kwargs or {}))

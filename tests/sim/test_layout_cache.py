@@ -43,3 +43,17 @@ def test_instance_in_view_is_the_full_render():
                 assert sim.instance_in_view(T, o.instance_id) == full  # no box: every pixel
                 n += full
     assert n > 0
+
+
+def test_frames_without_rgb_have_the_same_depth_and_instances():
+    a = BuiltinSimulator(BuiltinConfig(width=48, height=32))
+    b = BuiltinSimulator(BuiltinConfig(width=48, height=32, frame_rgb=False))
+    for sim in (a, b):
+        sim.reset("FloorPlan3")
+    for act in ("RotateLeft", "MoveAhead", "LookDown"):
+        fa, fb = a.step(act).frame, b.step(act).frame
+        np.testing.assert_array_equal(fa.depth, fb.depth)
+        np.testing.assert_array_equal(fa.instance, fb.instance)
+        assert fa.rgb.any() and not fb.rgb.any()
+    T = a.camera_pose()
+    np.testing.assert_array_equal(a.render_pose(T).rgb, b.render_pose(T).rgb)  # asked for: still shaded

@@ -46,6 +46,10 @@ class BuiltinConfig(SimConfig):
             compiled geometry) instead of generating it again; the same room, bit for bit. 0 turns
             it off. Measured reason: generation was ~0.08 s of a ~0.28 s oracle env reset, and a
             kitchen training run resets the same 30 layouts thousands of times.
+        frame_rgb: shade the agent's frames (``reset``, ``step``); False leaves their ``rgb`` black
+            (depth and instances are the same; ``render_pose`` still shades when asked). For a
+            consumer that never reads the agent's colours (PPO on the oracle graph: shading was
+            ~0.5 ms of a ~3 ms env step, ``agents.ppo.train`` turns it off there).
     """
 
     agent_radius: float = 0.2
@@ -55,6 +59,7 @@ class BuiltinConfig(SimConfig):
     nthreads: int = 0
     render_cache: int = 16
     scene_cache: int = 32
+    frame_rgb: bool = True
 
     def validate(self) -> BuiltinConfig:
         super().validate()
@@ -146,6 +151,11 @@ def _unity_yaw(rotation) -> float:
     return (90.0 - y) % 360.0
 
 
+def _mesh_memo(scene: Scene) -> dict:
+    """A ``copy.deepcopy`` memo that keeps the objects' meshes shared (they never change after generation)."""
+    return {id(o.mesh): o.mesh for o in scene.objects}
+
+
 def instances_in(frame: Frame) -> set[int]:
     """Instance ids (> 0) covering at least one pixel of ``frame`` (empty without an instance image)."""
     if frame.instance is None:
@@ -213,7 +223,8 @@ class BuiltinSimulator(EmbodiedSimulator):
     def _load(self, scene: str, seed: int | None, kind: str, gen_seed: int) -> Frame:
         key, size = (str(kind), int(gen_seed)), int(self.config.scene_cache)
         hit = self._scenes.get(key) if size > 0 else None
-        self.scene = generate(kind, gen_seed) if hit is None else copy.deepcopy(hit[0])
+        # meshes are written only while a room is generated: the copies share them
+        self.scene = generate(kind, gen_seed) if hit is None else copy.deepcopy(hit[0], _mesh_memo(hit[0]))
         self.scene_name = str(scene)
         self.seed = seed
         self._noise_rng = np.random.default_rng(gen_seed)
@@ -224,7 +235,7 @@ class BuiltinSimulator(EmbodiedSimulator):
             self._rebuild_occupancy()
             self._reachable = self._compute_reachable()
             if size > 0:
-                hit = self._scenes[key] = [copy.deepcopy(self.scene), self._occ, self._owner, self._clear,
+                hit = self._scenes[key] = [copy.deepcopy(self.scene, _mesh_memo(self.scene)), self._occ, self._owner, self._clear,
                                            self._reachable, None]
                 while len(self._scenes) > size:
                     self._scenes.popitem(last=False)
@@ -413,7 +424,7 @@ class BuiltinSimulator(EmbodiedSimulator):
         return tuple(None if a is None else a.copy() for a in hit)  # callers may write into frames
 
     def _render(self) -> Frame:
-        f = self.render_pose(self.camera_pose())
+        f = self.render_pose(self.camera_pose(), want_rgb=bool(self.config.frame_rgb))
         f.index = self._step_count
         f.meta.update({"agent_position": self.agent_position().tolist(), "agent_yaw_deg": self.agent_yaw,
                        "horizon_deg": self.horizon})
