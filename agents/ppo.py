@@ -51,7 +51,8 @@ from dsg_env.envs.wrappers import DropKeys
 gym.register_envs(tasks)  # the parent process makes ids too (evaluation), not only the workers
 
 __all__ = ["PPO_DEFAULTS", "PPOAgent", "TaskEvalCallback", "evaluate_model", "load_policy", "make_ppo",
-           "make_vec_env", "save_model", "train", "unused_keys"]
+           "make_vec_env", "save_model", "train", "training_env_kwargs",
+           "unused_keys"]
 
 #: PPO hyperparameters of the training recipe (``dsg agents train`` flags override them).
 #: ``n_steps`` is per env (2 envs: 256 steps a rollout, 4 minibatches of 64, 10 epochs). Measured
@@ -192,6 +193,27 @@ class TaskEvalCallback(EvalCallback):
             self.logger.record("eval/spl", float(np.mean(self._spl)))
 
 
+def training_env_kwargs(task: str, graph_source: str = "oracle", train_max_steps: int | None = TRAIN_MAX_STEPS,
+                        features_extractor_kwargs: dict | None = None, **env_kwargs) -> tuple[dict, tuple[str, ...]]:
+    """``(env kwargs, dropped keys)`` of :func:`train`'s training envs: object-search envs get
+    ``failed_stop_ends=False`` and :data:`TRAIN_FAILED_STOP_PENALTY` unless ``env_kwargs`` says
+    otherwise, ``train_max_steps`` truncates (unless ``env_kwargs`` sets ``max_steps``), the keys
+    the policy does not read are dropped (:func:`unused_keys`), and when nothing reads the agent's
+    colours (``rgb`` dropped, a source other than the DSG family, the built-in simulator) its frames
+    are not shaded (``frame_rgb=False``: the same depth, episodes and updates)."""
+    kw = dict(env_kwargs)
+    if "ObjectSearch" in task:  # a failed Stop goes on in training only (see ObjectSearchEnv.failed_stop_ends)
+        kw.setdefault("failed_stop_ends", False)
+        kw.setdefault("failed_stop_penalty", TRAIN_FAILED_STOP_PENALTY)
+    if train_max_steps is not None and "max_steps" not in env_kwargs:
+        kw.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
+    # keys the policy never reads stay in the workers (not shipped, stored or converted: the same updates)
+    drop = unused_keys(features_extractor_kwargs)
+    if "rgb" in drop and graph_source not in DSG_SOURCES and env_kwargs.get("simulator", "builtin") == "builtin":
+        kw["simulator_settings"] = {"frame_rgb": False, **dict(env_kwargs.get("simulator_settings") or {})}
+    return kw, drop
+
+
 def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs: int = 2, seed: int = 0,
           log_dir: str | None = None, vec: str = "subproc", progress: bool = True, ppo_kwargs: dict | None = None,
           eval_every: int = 0, eval_episodes: int = 10, checkpoint_every: int = 0, device: str = "cpu",
@@ -211,17 +233,8 @@ def train(task: str, total_timesteps: int, graph_source: str = "oracle", n_envs:
 
     Saves ``model.zip`` (and the weights-only copy, :func:`save_model`) into ``log_dir`` when given.
     """
-    train_kwargs = dict(env_kwargs)
-    if "ObjectSearch" in task:  # a failed Stop goes on in training only (see ObjectSearchEnv.failed_stop_ends)
-        train_kwargs.setdefault("failed_stop_ends", False)
-        train_kwargs.setdefault("failed_stop_penalty", TRAIN_FAILED_STOP_PENALTY)
-    if train_max_steps is not None and "max_steps" not in env_kwargs:
-        train_kwargs.update(max_steps=int(train_max_steps), max_episode_steps=int(train_max_steps))
-    # keys the policy never reads stay in the workers (not shipped, stored or converted: the same updates)
-    drop = unused_keys((ppo_kwargs or {}).get("policy_kwargs", {}).get("features_extractor_kwargs"))
-    if "rgb" in drop and graph_source not in DSG_SOURCES and env_kwargs.get("simulator", "builtin") == "builtin":
-        # nothing reads the agent's colours: the built-in simulator skips shading them (the same depth and episodes)
-        train_kwargs["simulator_settings"] = {"frame_rgb": False, **dict(env_kwargs.get("simulator_settings") or {})}
+    train_kwargs, drop = training_env_kwargs(task, graph_source, train_max_steps, (ppo_kwargs or {}).get(
+        "policy_kwargs", {}).get("features_extractor_kwargs"), **env_kwargs)
     venv = make_vec_env(task, n_envs, seed, vec, drop, graph_source=graph_source, **train_kwargs)
     model = make_ppo(venv, seed=seed, log_dir=log_dir, device=device, torch_threads=torch_threads,
                      **(ppo_kwargs or {}))

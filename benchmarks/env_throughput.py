@@ -17,8 +17,8 @@ source); success, SPL, episode length and node F1 / MRR of the graph at the epis
 
 ``--train-mix`` (instead of parts 1 and 2): the env as ``dsg agents train`` runs it, aggregate
 steps/s of ``--train-envs`` (2) ``SubprocVecEnv`` workers built by ``agents.ppo.make_vec_env`` with
-the training options (``failed_stop_ends=False``, the training Stop penalty, the keys the policy
-does not read dropped), resets included, under the training's episode lengths: uniformly random
+the training options (``agents.ppo.training_env_kwargs``: ``failed_stop_ends=False``, the training
+Stop penalty, the keys the policy does not read dropped, no shading), resets included, under the training's episode lengths: uniformly random
 actions (Stop included) with episodes truncated at ``--episode-steps`` (default 35, about the mean
 training-episode length of the 100k recipe, ``results/agents_learning/progress_cli_pathcue100k.csv``)
 for ``--mix-steps`` steps per round, oracle source. The wall steps/s and the CPU seconds per 1000
@@ -103,10 +103,14 @@ def train_mix(steps: int, episode_steps: int, n_envs: int = 2, seed: int = 0, so
     """Steps/s of the training envs (see the module docstring) of the tree first on ``sys.path``."""
     import agents.ppo as ppo
 
-    kw = {"graph_source": source, "failed_stop_ends": False, "failed_stop_penalty": ppo.TRAIN_FAILED_STOP_PENALTY,
-          "max_steps": int(episode_steps), "max_episode_steps": int(episode_steps)}
-    drop = {"drop_keys": ppo.unused_keys()} if hasattr(ppo, "unused_keys") else {}  # a reference may predate it
-    venv = ppo.make_vec_env("DSG/ObjectSearch-Kitchen-v0", n_envs, seed, "subproc", **drop, **kw)
+    task = "DSG/ObjectSearch-Kitchen-v0"
+    if hasattr(ppo, "training_env_kwargs"):  # train()'s own options
+        kw, drop = ppo.training_env_kwargs(task, source, int(episode_steps))
+        venv = ppo.make_vec_env(task, n_envs, seed, "subproc", drop, graph_source=source, **kw)
+    else:  # a reference tree that predates it: the options train() passed there
+        kw = {"failed_stop_ends": False, "failed_stop_penalty": ppo.TRAIN_FAILED_STOP_PENALTY,
+              "max_steps": int(episode_steps), "max_episode_steps": int(episode_steps)}
+        venv = ppo.make_vec_env(task, n_envs, seed, "subproc", graph_source=source, **kw)
     rng = np.random.default_rng(seed)
     pids = [pr.pid for pr in venv.processes]
     venv.reset()

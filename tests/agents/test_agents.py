@@ -331,3 +331,16 @@ def test_training_envs_drop_only_the_keys_the_policy_does_not_read():
     with pytest.raises(KeyError, match="edge_index"):
         SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_graph": True})
     venv.close()
+
+
+def test_training_env_kwargs_skip_shading_only_where_nothing_reads_colours():
+    from agents.ppo import TRAIN_FAILED_STOP_PENALTY, training_env_kwargs
+
+    kw, drop = training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "oracle", 40, simulator_settings={"render_cache": 4})
+    assert kw["simulator_settings"] == {"frame_rgb": False, "render_cache": 4} and "rgb" in drop
+    assert kw["failed_stop_ends"] is False and kw["failed_stop_penalty"] == TRAIN_FAILED_STOP_PENALTY
+    assert kw["max_steps"] == kw["max_episode_steps"] == 40
+    assert "simulator_settings" not in training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "dsg")[0]
+    assert "simulator_settings" not in training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "oracle",
+                                                           simulator="ai2thor")[0]
+    assert training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "oracle", 40, max_steps=9)[0]["max_steps"] == 9
