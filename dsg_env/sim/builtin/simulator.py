@@ -9,6 +9,7 @@ heading; a move whose swept disc would touch furniture or a wall fails with
 
 from __future__ import annotations
 
+import copy
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, replace
@@ -40,6 +41,15 @@ class BuiltinConfig(SimConfig):
             version); a step that returns to a cached pose (failed move, rotating back) copies the
             stored frame instead of ray casting. Outputs are identical; 0 turns it off. Not used with
             depth noise/dropout (each render draws fresh noise).
+        scene_cache: how many generated layouts to keep, keyed by (room kind, generation seed): a
+            reset of a layout seen before copies the stored room (and reuses its occupancy grid and
+            compiled geometry) instead of generating it again; the same room, bit for bit. 0 turns
+            it off. Measured reason: generation was ~0.08 s of a ~0.28 s oracle env reset, and a
+            kitchen training run resets the same 30 layouts thousands of times.
+        frame_rgb: shade the agent's frames (``reset``, ``step``); False leaves their ``rgb`` black
+            (depth and instances are the same; ``render_pose`` still shades when asked). For a
+            consumer that never reads the agent's colours (PPO on the oracle graph: shading was
+            ~0.5 ms of a ~3 ms env step, ``agents.ppo.train`` turns it off there).
     """
 
     agent_radius: float = 0.2
@@ -48,11 +58,15 @@ class BuiltinConfig(SimConfig):
     depth_dropout: float = 0.0
     nthreads: int = 0
     render_cache: int = 16
+    scene_cache: int = 32
+    frame_rgb: bool = True
 
     def validate(self) -> BuiltinConfig:
         super().validate()
         if int(self.render_cache) < 0:
             raise ValueError(f"render_cache must be >= 0, got {self.render_cache}")
+        if int(self.scene_cache) < 0:
+            raise ValueError(f"scene_cache must be >= 0, got {self.scene_cache}")
         return self
 
     def render_config(self) -> RenderConfig:
@@ -137,6 +151,11 @@ def _unity_yaw(rotation) -> float:
     return (90.0 - y) % 360.0
 
 
+def _mesh_memo(scene: Scene) -> dict:
+    """A ``copy.deepcopy`` memo that keeps the objects' meshes shared (they never change after generation)."""
+    return {id(o.mesh): o.mesh for o in scene.objects}
+
+
 def instances_in(frame: Frame) -> set[int]:
     """Instance ids (> 0) covering at least one pixel of ``frame`` (empty without an instance image)."""
     if frame.instance is None:
@@ -174,6 +193,8 @@ class BuiltinSimulator(EmbodiedSimulator):
         self.last_relocations: list[reloc.Relocation] = []
         self._cache: OrderedDict[tuple, tuple] = OrderedDict()
         self._cache_cs: CompiledScene | None = None
+        # (kind, gen_seed) -> [pristine Scene, occupancy, owner, clearance, reachable, CompiledScene | None]
+        self._scenes: OrderedDict[tuple, list] = OrderedDict()
         self.render_cache_hits = 0
         self.render_cache_misses = 0
         if scene is not None:
@@ -200,21 +221,37 @@ class BuiltinSimulator(EmbodiedSimulator):
             raise
 
     def _load(self, scene: str, seed: int | None, kind: str, gen_seed: int) -> Frame:
-        self.scene = generate(kind, gen_seed)
+        key, size = (str(kind), int(gen_seed)), int(self.config.scene_cache)
+        hit = self._scenes.get(key) if size > 0 else None
+        # meshes are written only while a room is generated: the copies share them
+        self.scene = generate(kind, gen_seed) if hit is None else copy.deepcopy(hit[0], _mesh_memo(hit[0]))
         self.scene_name = str(scene)
         self.seed = seed
         self._noise_rng = np.random.default_rng(gen_seed)
         self._step_count = 0
         self.last_relocations = []
         self._compiled_version = -1
-        self._rebuild_occupancy()
-        self._reachable = self._compute_reachable()
+        if hit is None:
+            self._rebuild_occupancy()
+            self._reachable = self._compute_reachable()
+            if size > 0:
+                hit = self._scenes[key] = [copy.deepcopy(self.scene, _mesh_memo(self.scene)), self._occ, self._owner, self._clear,
+                                           self._reachable, None]
+                while len(self._scenes) > size:
+                    self._scenes.popitem(last=False)
+        else:  # these arrays are replaced, never written in place, so the copies may share them
+            self._scenes.move_to_end(key)
+            self._occ, self._owner, self._clear, self._reachable = hit[1:5]
+            if hit[5] is not None:  # the geometry compiled for this layout as generated
+                self._compiled, self._compiled_scene_obj, self._compiled_version = hit[5], self.scene, self.scene.version
         start = self._choose_start(np.random.default_rng(gen_seed))
         self.agent_xy = start
         toward = np.rad2deg(np.arctan2(self.scene.depth / 2 - start[1], self.scene.width / 2 - start[0]))
         self.agent_yaw = float(round(toward / 90.0) * 90.0) % 360.0
         self.horizon = 0.0
         self._render()
+        if hit is not None and hit[5] is None and self._compiled_version == hit[0].version:
+            hit[5] = self._compiled
         return self._frame
 
     @property
@@ -341,6 +378,30 @@ class BuiltinSimulator(EmbodiedSimulator):
         return Frame(rgb=rgb, depth=depth, K=self.renderer.K.copy(), T_wc=np.asarray(T_wc, np.float64), index=0,
                      instance=inst, instance_ids=ids, meta={"scene": self.scene_name, "kind": self.scene.kind})
 
+    def instance_in_view(self, T_wc: np.ndarray, instance_id: int, box: AABB | None = None) -> bool:
+        """Whether a render of pose ``T_wc`` (:meth:`render_pose`) has a pixel of ``instance_id``.
+        With the instance's ``box`` (its world AABB: its mesh lies in it) only the pixels whose rays
+        pass through the box's projection are cast; the answer is the full render's."""
+        cs = self._compiled_scene()
+        H, W = int(self.config.height), int(self.config.width)
+        cols, rows = np.arange(W) + 0.5, np.arange(H) + 0.5
+        sel_c, sel_r = np.arange(W), np.arange(H)
+        T = np.asarray(T_wc, np.float64)
+        if box is not None:
+            lo, hi = np.asarray(box.min, np.float64), np.asarray(box.max, np.float64)
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+            pc = (corners - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV)
+            if (pc[:, 2] > 1e-3).all():  # in front: its pixels lie in the bounding rectangle of its projection
+                K = self.renderer.K
+                u, v = K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]
+                sel_c = np.flatnonzero((cols >= u.min() - 1.0) & (cols <= u.max() + 1.0))  # a pixel of slack
+                sel_r = np.flatnonzero((rows >= v.min() - 1.0) & (rows <= v.max() + 1.0))
+        if not len(sel_c) or not len(sel_r):
+            return False
+        pixels = (sel_r[:, None] * W + sel_c[None, :]).ravel()
+        _, inst = self.renderer.render_pixels(cs, T, pixels)
+        return bool(np.any(inst == int(instance_id)))
+
     def _render_arrays(self, cs: CompiledScene, T_wc, want_rgb: bool):
         c = self.config
         size = int(c.render_cache)
@@ -363,7 +424,7 @@ class BuiltinSimulator(EmbodiedSimulator):
         return tuple(None if a is None else a.copy() for a in hit)  # callers may write into frames
 
     def _render(self) -> Frame:
-        f = self.render_pose(self.camera_pose())
+        f = self.render_pose(self.camera_pose(), want_rgb=bool(self.config.frame_rgb))
         f.index = self._step_count
         f.meta.update({"agent_position": self.agent_position().tolist(), "agent_yaw_deg": self.agent_yaw,
                        "horizon_deg": self.horizon})
