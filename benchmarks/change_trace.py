@@ -72,6 +72,8 @@ def main() -> None:
     stable_culls = []
     stable_behind: list[float] = []  # the depth-vacated fraction of unmatched stable objects' checks
     stable_behind_small: list[float] = []  # ... of those with a mask under 31 px
+    stable_vacated: list[float] = []  # the own-depth evidence (ViewCheck.vacated) of unmatched stable objects
+    stable_vacated_small: list[float] = []  # ... of those under the size guard
     totals = Counter()
     for seq in ds:
         if names and seq.name not in names:
@@ -119,6 +121,10 @@ def main() -> None:
                     if c.behind is not None and g0 is not None and g0 not in moved and ob.stage_created == 0 \
                             and not c.reason.startswith("associated"):
                         (stable_behind if c.mask_pixels >= 31 else stable_behind_small).append(round(c.behind, 2))
+                    if c.vacated is not None and g0 is not None and g0 not in moved and ob.stage_created == 0 \
+                            and not c.reason.startswith("associated"):
+                        xs = stable_vacated if c.state is not None else stable_vacated_small
+                        xs.append((round(c.vacated, 2), seq.name, g0.split("|")[0], o, frame.index, c.mask_pixels))
                     if c.state is not None and str(c.state) == "missing":
                         last_check[o] = (frame.index, c)
             for (g, oid), ev in events.items():
@@ -134,6 +140,7 @@ def main() -> None:
                      "reason": "not visible to the map" if c is None else c.reason,
                      "score": None if c is None else c.score, "mask": 0 if c is None else c.mask_pixels,
                      "behind": None if c is None else c.behind,
+                     "vacated": None if c is None else c.vacated,
                      "lam_star": (rep.change.optimal.get(oid) if rep.change is not None else None)}
                 if alive or (rep.removed and oid in rep.removed):
                     ev.append(e)
@@ -163,6 +170,7 @@ def main() -> None:
                         continue
                     lam = "" if e["score"] is None else f" lam={e['score']:.2f}"
                     lam += "" if e["behind"] is None else f" behind={e['behind']:.2f}"
+                    lam += "" if e["vacated"] is None else f" vacated={e['vacated']:.2f}"
                     ls = "" if e["lam_star"] is None else f" lam*={e['lam_star']:.2f}"
                     print(f"    kf {e['kf']:3d} gt_px {e['gt_px']:4d} now={e['now']:<14s} mask {e['mask']:4d} "
                           f"{e['state']}{lam}{ls} [{e['reason']}]")
@@ -182,6 +190,12 @@ def main() -> None:
             q = np.quantile(xs, [0.5, 0.9, 0.95, 0.99, 1.0])
             print(f"unmatched stable checks, {name}: {len(xs)}, behind fraction quantiles 50/90/95/99/100%: "
                   f"{np.round(q, 2).tolist()}; sorted top: {sorted(xs)[-8:]}")
+    for name, xs in (("judged", stable_vacated), ("under the size guard", stable_vacated_small)):
+        if xs:
+            v = [x[0] for x in xs]
+            q = np.quantile(v, [0.5, 0.9, 0.95, 0.99, 1.0])
+            print(f"unmatched stable checks ({name}) with own-depth evidence: {len(v)}, vacated fraction quantiles "
+                  f"50/90/95/99/100%: {np.round(q, 2).tolist()}; top: {sorted(xs)[-6:]}")
     print(f"totals: {dict(t)}; stable culls {len(stable_culls)}")
     p, r = t["tp"] / max(1, t["n_pred"]), t["tp"] / max(1, t["n_gt"])
     print(f"micro P {100 * p:.1f} R {100 * r:.1f} F1 {200 * p * r / max(p + r, 1e-9):.1f} "

@@ -25,9 +25,10 @@ class CurrentViewConfig:
       - ``trust_matched``: an object associated with a detection in this frame is Stable: the
         detector sees it where the map has it.
 
-    Departure (depth, not in the paper's Eq. 5-6; off by default): an Uncertain object whose mask shows
-    the observed surface *behind* its rendered depth by more than ``vacated_margin`` on more than
-    ``vacated_fraction`` of its valid pixels has left its place: Missing without the optimal view.
+    Departure (depth, not in the paper's Eq. 5-6): an Uncertain object (by Eq. 6, or vanished from the
+    optimised render) whose own surface, rendered from the historical map, has the observed surface *behind*
+    it on more than ``vacated_fraction`` of its footprint has left its place: Missing without the optimal
+    view (:func:`dsg_env.change.current_view.depth_evidence`). An occluder shows the opposite (nearer).
     """
 
     tau_high: float = 0.9  # paper: tau_high
@@ -41,20 +42,28 @@ class CurrentViewConfig:
     trust_matched: bool = True
     vanished_fraction: float = 0.5  # optimised mask under this fraction of the historical one: "vanished"
     mask_threshold: float = 0.3  # a pixel is in the rendered object mask m_hat when its composited weight >= this
-    # Off by default (None: the paper's Eq. 5-6). Why it exists: on Dyn-THOR small (oracle, 160x120) 3 of the 4
-    # relocated objects dual-view kept have a flat colour close to the surface now seen behind them (a box on a
-    # shelf: rendered vs current mean RGB 0.49 vs 0.39, lambda 0.60-0.84, lambda* 0.75-0.88: SSIM is blind to a
-    # colour shift on textureless regions) while the observed depth lies 9-16 cm behind the rendered box on
-    # 66-89% of its mask. On: oracle small MRR 33.3 -> 16.7, F1 84.8 -> 85.6, stable culled 1 -> 1 of 91. Why it
-    # is off: with oracle-noisy perception it culled 8 of 28 stable objects of the kitchen (1 of 28 without); noisy
-    # masks leave Uncertain stable objects with 71-98% of their mask behind. (Judged on every unmatched object, not
-    # only Uncertain ones, it culled 8 of 86 stable objects on the noisy small split.)
-    vacated_fraction: float | None = None
-    vacated_margin: float = 0.05  # metres
+    # Departure (None: the paper's Eq. 5-6 alone). Why: tracing every relocated object's old instance
+    # (benchmarks/change_trace.py, Dyn-THOR small, oracle) shows the ones dual-view keeps are flat-coloured objects
+    # on a similar surface (a box on a shelf: lambda 0.60-0.84, lambda* 0.75-0.88: SSIM is blind to a colour shift
+    # on textureless regions) while the observed depth lies 9-16 cm behind where the object was. The evidence
+    # (``depth_evidence``) compares the observed depth with the object's OWN surface (its historical Gaussians
+    # rendered alone, over their opaque body within the historical footprint), with a margin of ``vacated_margin``
+    # plus the Gaussians' own extent. Measured on the tuning split (seeds 40:48 --seed 13, stride 2), on the
+    # checks of Uncertain unmatched stable objects vs the relocated ones' old instances: oracle, stable max 0.53
+    # (29 checks), old instances 0.86-1.00 at their judged views; oracle-noisy, stable 99th percentile 0.64, max
+    # 0.92 (one object mixing a relocated bottle's detections), old instances 0.43-0.98. 0.8 ("consistently
+    # behind") sits in the oracle gap and above all but that one noisy stable check. An earlier version against
+    # the full render's depth (a blend with the background where optimisation erased the object, no extent
+    # margin) culled 8 of 28 stable objects of a noisy kitchen at 0.7. Masks under the size guard stay unjudged:
+    # there stable objects reach 0.85 (oracle) and old instances 0.42-0.71.
+    vacated_fraction: float | None = 0.8
+    vacated_margin: float = 0.05  # metres: depth noise and surface blur, on top of the Gaussians' own extent
+    vacated_core: float = 0.5  # own opacity from which a footprint pixel is the object's body (not its rim)
+    vacated_min_pixels: int = 10  # fewer judged pixels: no depth evidence
 
     def validate(self) -> CurrentViewConfig:
         for name in ("tau_high", "tau_low", "min_in_frustum", "min_mask_fraction", "max_occluded",
-                     "vanished_fraction", "mask_threshold"):
+                     "vanished_fraction", "mask_threshold", "vacated_core"):
             _config.check_range(self, name, 0.0, 1.0)
         _config.check_range(self, "occlusion_margin", 0.0)
         _config.check_range(self, "vacated_margin", 0.0)

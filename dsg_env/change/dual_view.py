@@ -6,12 +6,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
 
 from dsg_env.change.config import ChangeConfig
-from dsg_env.change.current_view import ViewCheck, current_view_check, masked_rgb_ssim
+from dsg_env.change.current_view import ViewCheck, current_view_check, depth_evidence, masked_rgb_ssim
 from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.change.viewpoint_search import ViewpointResult, render_mask_of, search_viewpoint
 from dsg_env.mapping.gaussians import GaussianStore
+from dsg_env.mapping.render import render_gaussians
 from dsg_env.mapping.semantic_map import SemanticGaussianMap
 
 __all__ = ["ChangeReport", "current_view_stage", "dual_view_update", "optimal_view_stage"]
@@ -41,12 +43,30 @@ def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int],
     r = m.render(kf.K, kf.T_wc, W, H, object_ids=vis)
     frac = {o: m.in_frustum_fraction(o, kf.K, kf.T_wc, W, H) for o in vis}
     ref = None
+    # the depth evidence's reference: where the historical map had the object (the optimised map when there
+    # is none, the single-view ablation): its visible footprint and the object's own rendered surface
+    ref_store, footprints = m.store, dict(zip(vis, r.object_masks(cfg.current.mask_threshold), strict=True))
     if historical is not None:
         in_hist = [o for o in vis if bool((historical.obj_ids == o).any())]
+        ref_store, footprints = historical, {}
         if in_hist:
             rh = m.render(kf.K, kf.T_wc, W, H, object_ids=in_hist, store=historical)
-            ref = dict(zip(in_hist, (int(x.sum()) for x in rh.object_masks(cfg.current.mask_threshold)), strict=True))
-    return current_view_check(r, kf.rgb, kf.depth, frac, matched, cfg.current, reference_pixels=ref)
+            footprints = dict(zip(in_hist, rh.object_masks(cfg.current.mask_threshold), strict=True))
+            ref = {o: int(x.sum()) for o, x in footprints.items()}
+
+    def evidence(oid: int) -> float | None:
+        if oid not in footprints or not footprints[oid].any():
+            return None
+        sel = ref_store.obj_ids == oid
+        with torch.no_grad():  # the object alone; its colour channel carries each Gaussian's largest scale
+            own = render_gaussians(ref_store, kf.K, W, H, T_wc=kf.T_wc, subset=sel, backend=m.config.backend,
+                                   colors=ref_store.scales.max(dim=1).values[:, None].expand(-1, 3))
+        a = own.alpha.cpu().numpy()
+        extent = np.where(a > 1e-3, own.rgb[..., 0].cpu().numpy() / np.maximum(a, 1e-3), 0.0)
+        return depth_evidence(own, footprints[oid], kf.depth, cfg.current, extent)
+
+    return current_view_check(r, kf.rgb, kf.depth, frac, matched, cfg.current, reference_pixels=ref,
+                              evidence=evidence)
 
 
 def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,

@@ -103,22 +103,68 @@ def _flat_render(depth_value: float, size: int = 40):
     return MapRender(rgb=rgb, depth=alpha * depth_value, alpha=alpha, objects=obj, object_ids=[7], backend="torch")
 
 
+def _own_render(depth_value: float, size: int = 40):
+    """The object's own render (only its Gaussians): opaque on the 16x16 square at ``depth_value``, a faint
+    rim of its blurred Gaussians (opacity 0.3) around it, nothing elsewhere."""
+    from dsg_env.mapping.render import MapRender
+
+    alpha = torch.zeros((size, size))
+    alpha[10:30, 10:30] = 0.3
+    alpha[12:28, 12:28] = 1.0
+    return MapRender(rgb=torch.zeros((size, size, 3)), depth=alpha * depth_value, alpha=alpha,
+                     objects=alpha[..., None], object_ids=[7], backend="torch")
+
+
+def test_depth_evidence_tells_a_vacated_place_from_an_occluder_and_an_object_in_place():
+    from dsg_env.change.current_view import depth_evidence
+
+    cfg = CurrentViewConfig()
+    own = _own_render(1.0)
+    footprint = np.zeros((40, 40), bool)
+    footprint[10:30, 10:30] = True
+    wall = np.full((40, 40), 1.12, np.float32)  # the shelf's back wall, 12 cm behind the box's front
+    assert depth_evidence(own, footprint, wall, cfg) == pytest.approx(1.0)  # vacated
+    occluder = np.full((40, 40), 0.6, np.float32)
+    assert depth_evidence(own, footprint, occluder, cfg) == 0.0  # something in front: not evidence of absence
+    in_place = np.full((40, 40), 1.0, np.float32) + np.random.default_rng(0).normal(0, 0.01, (40, 40))
+    assert depth_evidence(own, footprint, in_place.astype(np.float32), cfg) == 0.0  # depth noise is no motion
+    # only the body counts: the rim (own opacity 0.3) sees the wall behind even while the box is there
+    rim = in_place.astype(np.float32).copy()
+    rim[10:12] = 1.12
+    assert depth_evidence(own, footprint, rim, cfg) == 0.0
+    # a half-occluded vacated place: half the body shows the wall
+    half = wall.copy()
+    half[:, :20] = 0.6
+    assert depth_evidence(own, footprint, half, cfg) == pytest.approx(0.5)
+    # too few judged pixels (invalid depth): no evidence either way
+    holes = wall.copy()
+    holes[12:28, 12:28] = 0.0
+    holes[12, 12:20] = 1.12  # 8 body pixels left
+    assert depth_evidence(own, footprint, holes, cfg) is None
+
+
 def test_vacated_depth_settles_an_uncertain_verdict_only():
     # the object's flat colour matches what is now seen at its place but for a faint texture (lambda in the
-    # Uncertain band); the observed surface lies 30 cm behind where the object was rendered: it has left
-    from dsg_env.change.current_view import current_view_check
+    # Uncertain band); the observed surface lies 30 cm behind the object's own surface: it has left
+    from dsg_env.change.current_view import current_view_check, depth_evidence
 
     r = _flat_render(1.0)
     flat = (r.rgb.numpy() * 255).round().astype(np.uint8)
     checker = ((np.indices((40, 40)).sum(0) % 2) * 2 - 1)[..., None] * 6
     textured = np.clip(flat.astype(int) + checker, 0, 255).astype(np.uint8)
     far, same = np.full((40, 40), 1.3, np.float32), np.full((40, 40), 1.0, np.float32)
-    cfg = CurrentViewConfig(vacated_fraction=0.7)
-    c = current_view_check(r, textured, far, {7: 1.0}, set(), cfg)[7]
+    cfg = CurrentViewConfig(vacated_fraction=0.5)
+    fp = r.object_masks(cfg.mask_threshold)[0]
+
+    def check(depth, matched=(), rgb=textured, c=cfg):
+        ev = lambda o: depth_evidence(_own_render(1.0), fp, depth, c)  # noqa: E731
+        return current_view_check(r, rgb, depth, {7: 1.0}, set(matched), c, evidence=ev)[7]
+
+    c = check(far)
     assert CurrentViewConfig().tau_low < c.score < CurrentViewConfig().tau_high
-    assert c.state == NodeState.MISSING and c.reason.startswith("vacated") and c.behind == pytest.approx(1.0)
-    assert current_view_check(r, textured, same, {7: 1.0}, set(), cfg)[7].state == UNCERTAIN  # still in place
-    assert current_view_check(r, textured, far, {7: 1.0}, {7}, cfg)[7].state == NodeState.STABLE  # detected there
-    assert current_view_check(r, flat, far, {7: 1.0}, set(), cfg)[7].state == NodeState.STABLE  # lambda >= tau_high
+    assert c.state == NodeState.MISSING and c.reason.startswith("vacated") and c.vacated == pytest.approx(1.0)
+    assert check(same).state == UNCERTAIN  # still in place: the optimal view decides
+    assert check(far, matched={7}).state == NodeState.STABLE  # detected there
+    assert check(far, rgb=flat).state == NodeState.STABLE  # lambda >= tau_high: Eq. 6 decides
     paper = CurrentViewConfig(vacated_fraction=None)  # Eq. 5-6 alone: the optimal view decides
-    assert current_view_check(r, textured, far, {7: 1.0}, set(), paper)[7].state == UNCERTAIN
+    assert check(far, c=paper).state == UNCERTAIN
