@@ -139,11 +139,15 @@ def test_layouts_are_the_ones_resets_draw():
 @pytest.mark.slow
 def test_a_default_reset_rejects_no_walkthrough_pose(caplog):
     """The walkthrough teleports: the map's pose-jump guard must not reject its frames (issue 16)."""
-    env = DynamicSceneEnv(scene="FloorPlan8", cache_dir=None)  # defaults otherwise
-    env._load_layout("FloorPlan8", None)
-    P = np.array([T[:3, 3] for T in env.walkthrough_poses()])
-    limit = env.source._new().config.map.max_pose_jump
-    assert np.linalg.norm(np.diff(P, axis=0), axis=1).max() > limit  # its tour jumps further than the guard allows
+    probe = DynamicSceneEnv(scene="FloorPlan8", cache_dir=None)
+    probe._load_layout("FloorPlan8", None)
+    P = np.array([T[:3, 3] for T in probe.walkthrough_poses()])
+    longest = float(np.linalg.norm(np.diff(P, axis=0), axis=1).max())
+    # the tour's longest jump depends on the machine (4.5 m on an AMD EPYC; over the default 6 m guard on the one
+    # this was written on): a guard at half of it makes the tour jump further than the guard allows anywhere
+    env = DynamicSceneEnv(scene="FloorPlan8", cache_dir=None,  # defaults otherwise
+                          dsg={"dsg": {"map": {"max_pose_jump": longest / 2}}})
+    assert env.source._new().config.map.max_pose_jump == longest / 2 < longest
     with caplog.at_level(logging.WARNING):
         env.reset(seed=0)
     assert not [r.getMessage() for r in caplog.records if "pose rejected" in r.getMessage()]
