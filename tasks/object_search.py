@@ -133,10 +133,7 @@ class _ViewKeys:
         # half-widths of the image in units of planar depth, to the image border (not the pixel centres)
         self.tx = max(K[0, 2], W - K[0, 2]) / K[0, 0]
         self.ty = max(K[1, 2], H - K[1, 2]) / K[1, 1]
-        lo = np.array([o.aabb.min for o in objects], np.float64).reshape(-1, 3)
-        hi = np.array([o.aabb.max for o in objects], np.float64).reshape(-1, 3)
-        sel = np.array([[0, 0, 0], [0, 0, 1], [0, 1, 0], [0, 1, 1], [1, 0, 0], [1, 0, 1], [1, 1, 0], [1, 1, 1]], bool)
-        self.corners = np.where(sel[None], hi[:, None], lo[:, None])  # [M, 8, 3]
+        self.corners = np.array([o.aabb.corners() for o in objects], np.float64).reshape(-1, 8, 3)
         self.index = {int(o.instance_id): k for k, o in enumerate(objects)}
         self.sigs = [np.concatenate([[o.instance_id, o.yaw_deg], o.position, o.aabb.min, o.aabb.max])
                      .astype(np.float64).tobytes() + o.object_id.encode() + b"\0" for o in objects]

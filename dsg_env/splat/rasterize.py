@@ -195,11 +195,11 @@ def rasterization(
         assert int(n_labels) >= 0, f"n_labels must be >= 0, got {n_labels}"
         if N and bool(labels.max() >= int(n_labels)):
             raise ValueError(f"labels has entries >= n_labels={n_labels}")
+        if backgrounds is not None:  # none behind the label channels
+            backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(C, int(n_labels))], dim=-1)
         if used != "cpu":  # the other backends composite dense one-hot features
             onehot = (labels[:, None] == torch.arange(int(n_labels), device=labels.device)).to(colors.dtype)
             colors = torch.cat([colors, onehot if colors.dim() == 2 else onehot[None].expand(C, N, -1)], dim=-1)
-            if backgrounds is not None:
-                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(C, int(n_labels))], dim=-1)
             labels = None
     if used == "gsplat":
         if not truncate:
@@ -238,8 +238,6 @@ def rasterization(
         if labels is not None:  # the kernels append the label channels: put them after the colours, before depth
             D, K = colors.shape[-1], feats.shape[-1]
             render = torch.cat([render[..., :D], render[..., K:], render[..., D:K]], dim=-1)
-            if backgrounds is not None:
-                backgrounds = torch.cat([backgrounds, backgrounds.new_zeros(C, int(n_labels))], dim=-1)
 
     has_depth = render_mode != "RGB"
     if render_mode in ("ED", "RGB+ED"):

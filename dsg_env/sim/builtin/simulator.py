@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from dsg_env.geometry import AABB, Frame, unity_to_world, yaw_pitch_pose
+from dsg_env.geometry import AABB, Frame, project, unity_to_world, yaw_pitch_pose
 from dsg_env.sim import relocation as reloc
 from dsg_env.sim.base import EmbodiedSimulator, RoomInfo, SimConfig, SimObject, StepResult, scene_kind
 from dsg_env.sim.builtin import catalogue as cat
@@ -388,12 +388,9 @@ class BuiltinSimulator(EmbodiedSimulator):
         sel_c, sel_r = np.arange(W), np.arange(H)
         T = np.asarray(T_wc, np.float64)
         if box is not None:
-            lo, hi = np.asarray(box.min, np.float64), np.asarray(box.max, np.float64)
-            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-            pc = (corners - T[:3, 3]) @ T[:3, :3]  # camera frame (OpenCV)
-            if (pc[:, 2] > 1e-3).all():  # in front: its pixels lie in the bounding rectangle of its projection
-                K = self.renderer.K
-                u, v = K[0, 0] * pc[:, 0] / pc[:, 2] + K[0, 2], K[1, 1] * pc[:, 1] / pc[:, 2] + K[1, 2]
+            uv, z = project(box.corners(), self.renderer.K, T)
+            if (z > 1e-3).all():  # in front: its pixels lie in the bounding rectangle of its projection
+                u, v = uv[:, 0], uv[:, 1]
                 sel_c = np.flatnonzero((cols >= u.min() - 1.0) & (cols <= u.max() + 1.0))  # a pixel of slack
                 sel_r = np.flatnonzero((rows >= v.min() - 1.0) & (rows <= v.max() + 1.0))
         if not len(sel_c) or not len(sel_r):
