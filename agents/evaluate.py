@@ -24,7 +24,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 __all__ = ["AGENTS", "DEFAULT_SCALES", "calibrate_noise", "evaluate_sources", "format_sweep", "make_agent", "noise_sweep",
-           "plot_results", "run_episodes", "write_sweep"]
+           "play_episodes", "plot_results", "run_episodes", "write_sweep"]
 
 AGENTS = ("planner", "random", "ppo")
 #: Noise scales of a sweep: the oracle, fractions and multiples of the calibrated model.
@@ -52,34 +52,45 @@ def make_agent(name: str, env, seed: int = 0, model_path: str | None = None):
     raise ValueError(f"unknown agent {name!r}; choose one of {AGENTS}")
 
 
+def play_episodes(env, agent, seeds, accuracy: bool = True, progress: bool = False, desc: str | None = None):
+    """Run ``agent`` (``reset`` / ``act``) on ``env`` for one episode per seed: one record each
+    (success, spl, length, goal, answer F1, timing, and with ``accuracy`` the episode-end graph's
+    node precision / recall / F1 and MRR, :meth:`~dsg_env.envs.DynamicSceneEnv.graph_accuracy`)."""
+    out = []
+    for seed in tqdm(list(seeds), desc=desc, disable=None if progress else True):
+        t0 = time.perf_counter()
+        obs, info = env.reset(seed=int(seed))
+        if hasattr(agent, "rng"):
+            agent.rng = np.random.default_rng(int(seed))
+        agent.reset(obs, info)
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(agent.act(obs, info))
+            done = term or trunc
+        rec = {"seed": int(seed), "scene": info["scene"], "success": float(info.get("success", False)),
+               "spl": float(info.get("spl", 0.0)), "length": int(info["step"]), "goal": info.get("goal_category"),
+               "answer_f1": info.get("answer_f1")}
+        if accuracy:
+            acc = env.unwrapped.graph_accuracy()
+            rec.update(node_precision=acc["precision"], node_recall=acc["recall"], node_f1=acc["f1"], mrr=acc["mrr"])
+        rec["seconds"] = time.perf_counter() - t0
+        out.append(rec)
+    return out
+
+
 def run_episodes(task: str, graph_source: str, seeds, agent: str = "planner", model_path: str | None = None,
                  env_kwargs: dict | None = None, progress: bool = False) -> list[dict]:
-    """One record per seed: success, spl, length, graph accuracy, timing."""
+    """One record per seed (:func:`play_episodes`) of ``agent`` on a new env of ``task``."""
     import gymnasium as gym
 
     import tasks  # noqa: F401  (registers the ids, also in worker processes)
 
     env = gym.make(task, graph_source=graph_source, **(env_kwargs or {}))
-    ag = make_agent(agent, env, model_path=model_path)
-    out = []
-    for seed in tqdm(list(seeds), desc=graph_source, disable=None if progress else True):
-        t0 = time.perf_counter()
-        obs, info = env.reset(seed=int(seed))
-        if hasattr(ag, "rng"):
-            ag.rng = np.random.default_rng(int(seed))
-        ag.reset(obs, info)
-        done = False
-        while not done:
-            obs, _, term, trunc, info = env.step(ag.act(obs, info))
-            done = term or trunc
-        acc = env.unwrapped.graph_accuracy()
-        out.append({"seed": int(seed), "scene": info["scene"], "success": float(info.get("success", False)),
-                    "spl": float(info.get("spl", 0.0)), "length": int(info["step"]),
-                    "goal": info.get("goal_category"), "answer_f1": info.get("answer_f1"),
-                    "node_precision": acc["precision"], "node_recall": acc["recall"], "node_f1": acc["f1"],
-                    "mrr": acc["mrr"], "seconds": time.perf_counter() - t0})
-    env.close()
-    return out
+    try:
+        return play_episodes(env, make_agent(agent, env, model_path=model_path), seeds, progress=progress,
+                             desc=graph_source)
+    finally:
+        env.close()
 
 
 def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "planner",

@@ -32,6 +32,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import json
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -41,7 +42,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common import env_util
 from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnvWrapper
 
 import tasks
 from agents.extractors import READABLE_KEYS, SceneGraphExtractor
@@ -169,6 +170,16 @@ class TaskEvalCallback(EvalCallback):
         self._spl: list[float] = []
         self._len: list[int] = []
         self.history: list[dict] = []
+
+    def _init_callback(self) -> None:
+        # SB3 warns when the two VecEnv classes differ, to catch a VecNormalize / VecFrameStack on one
+        # side only. Evaluating in a DummyVecEnv in this process while training runs in SubprocVecEnv
+        # workers is deliberate (no idle worker); with no VecEnvWrapper on either side there is nothing
+        # to catch, so only then is the warning left out.
+        with warnings.catch_warnings():
+            if not isinstance(self.training_env, VecEnvWrapper) and not isinstance(self.eval_env, VecEnvWrapper):
+                warnings.filterwarnings("ignore", message="Training and eval env are not of the same type")
+            super()._init_callback()
 
     def _on_step(self) -> bool:
         due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
@@ -354,19 +365,15 @@ class PPOAgent:
 
 
 def evaluate_model(model: PPO, task: str, episodes: int = 10, seed: int = EVAL_SEED, **env_kwargs) -> dict:
-    """Mean success, SPL and episode length of ``model`` over seeds ``seed .. seed + episodes - 1``."""
+    """Mean success, SPL and episode length of ``model`` over seeds ``seed .. seed + episodes - 1``
+    (:func:`agents.evaluate.play_episodes`)."""
+    from agents.evaluate import play_episodes
+
     env = gym.make(task, **env_kwargs)
-    agent = PPOAgent(model)
-    succ, spls, lens = [], [], []
-    for ep in range(int(episodes)):
-        obs, info = env.reset(seed=seed + ep)
-        done = False
-        while not done:
-            obs, _, term, trunc, info = env.step(agent.act(obs, info))
-            done = term or trunc
-        succ.append(float(info.get("success", False)))
-        spls.append(float(info.get("spl", 0.0)))
-        lens.append(int(info["step"]))
-    env.close()
-    return {"episodes": int(episodes), "success": float(np.mean(succ)), "spl": float(np.mean(spls)),
-            "episode_length": float(np.mean(lens))}
+    try:
+        recs = play_episodes(env, PPOAgent(model), range(int(seed), int(seed) + int(episodes)), accuracy=False)
+    finally:
+        env.close()
+    return {"episodes": int(episodes), "success": float(np.mean([r["success"] for r in recs])),
+            "spl": float(np.mean([r["spl"] for r in recs])),
+            "episode_length": float(np.mean([r["length"] for r in recs]))}

@@ -227,6 +227,30 @@ def test_task_eval_callback_logs_success_and_spl_on_fixed_seeds():
         assert 0.0 <= h["spl"] <= h["success"] <= 1.0 and h["length"] <= 15
 
 
+def test_task_eval_callback_warns_about_env_types_only_where_a_vec_wrapper_differs():
+    # SB3 warns when the training and eval VecEnv classes differ; an in-process eval env beside
+    # SubprocVecEnv workers is deliberate, so only a VecEnvWrapper (VecNormalize, ...) keeps the warning
+    import warnings
+
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from agents.ppo import TaskEvalCallback, make_ppo, make_vec_env
+
+    class OtherVecEnv(DummyVecEnv):  # another VecEnv class, as SubprocVecEnv is to DummyVecEnv
+        pass
+
+    kw = {"graph_source": "oracle", "scene": "FloorPlan1", "max_steps": 5, **CHEAP}
+    model = make_ppo(make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", **kw), n_steps=8, batch_size=8,
+                     n_epochs=1, features_dim=16)
+    plain = make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", **kw)
+    for eval_env, warned in ((OtherVecEnv([lambda: plain.envs[0]]), False), (VecNormalize(plain, norm_obs=False), True)):
+        cb = TaskEvalCallback(eval_env, n_eval_episodes=1, eval_freq=8, verbose=0)
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            cb.init_callback(model)
+        assert any("not of the same type" in str(w.message) for w in rec) == warned
+
+
 @pytest.mark.slow
 def test_subproc_and_async_vector_envs():
     from agents.ppo import make_vec_env
