@@ -15,7 +15,7 @@
    bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
 5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose,
-   the goal and the path cue ``goal_path`` (when the space has it) as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
+   the goal and the path cues ``goal_path`` and ``explore_path`` (when the space has them) as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
 6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
@@ -37,7 +37,7 @@ _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask"
 #: the graph keys the extractor reads without the message passing (``use_graph=False``).
 _NODE_KEYS = ("node_feats", "node_mask")
 #: every observation key the extractor can read.
-READABLE_KEYS = (*_GRAPH_KEYS, "goal", "goal_path", "pose", "depth")
+READABLE_KEYS = (*_GRAPH_KEYS, "goal", "goal_path", "explore_path", "pose", "depth")
 #: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
 GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
 #: width of the goal summary (:meth:`SceneGraphExtractor.goal_features`).
@@ -75,12 +75,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         use_path: append ``goal_path`` (the object-search tasks' path cue to the graph's goal nodes,
             ``tasks.object_search.GOAL_PATH_COLUMNS``) when the space has it. Measured reason: see
             ``agents.ppo.POLICY_DEFAULTS``.
+        use_explore: append ``explore_path`` (the path to the nearest unvisited exploration
+            viewpoint, ``tasks.object_search.EXPLORE_PATH_COLUMNS``) when the space has it.
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
                  use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
-                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True, use_path: bool = True):
+                 near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True, use_path: bool = True,
+                 use_explore: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal") if k not in sp]
@@ -117,6 +120,9 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         self.has_path = bool(use_path) and "goal_path" in sp
         if self.has_path:
             out += int(sp["goal_path"].shape[0])
+        self.has_explore = bool(use_explore) and "explore_path" in sp
+        if self.has_explore:
+            out += int(sp["explore_path"].shape[0])
         self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
@@ -137,11 +143,12 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
 
     @staticmethod
     def keys_read(use_graph: bool = True, use_depth: bool = True, use_pose: bool = True, use_path: bool = True,
-                  **_) -> tuple[str, ...]:
+                  use_explore: bool = True, **_) -> tuple[str, ...]:
         """The observation keys an extractor with these settings reads (when the space has them); the
         rest of :data:`READABLE_KEYS` (and ``rgb``) can be dropped before the policy sees them."""
         keys = [*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal"]
-        keys += [k for k, on in (("goal_path", use_path), ("pose", use_pose), ("depth", use_depth)) if on]
+        keys += [k for k, on in (("goal_path", use_path), ("explore_path", use_explore), ("pose", use_pose),
+                                 ("depth", use_depth)) if on]
         return tuple(keys)
 
     def graph_features(self, obs: dict) -> torch.Tensor:
@@ -195,6 +202,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             parts.append(self.goal_features(obs))
         if self.has_path:
             parts.append(obs["goal_path"].float())
+        if self.has_explore:
+            parts.append(obs["explore_path"].float())
         if self.has_pose:
             parts.append(obs["pose"].float())
         if self.has_depth:

@@ -81,7 +81,7 @@ class GraphPlannerAgent:
         c = base.config
         self.K = intrinsics_from_fov(int(c.width), int(c.height), float(c.fov))
         self.visited_views: set[int] = set()
-        self.views = self._explore_views()
+        self.views = self.nav.cover(self.explore_spacing)
         self.spin_left = 0
         self.target: str | None = None
         self.target_center: np.ndarray | None = None
@@ -89,16 +89,6 @@ class GraphPlannerAgent:
         self.wiggle_left = True
         self.last_node: int | None = None
         self.last_action: int | None = None
-
-    def _explore_views(self) -> list[int]:
-        xy = self.nav.xy
-        chosen = [0]
-        d = np.linalg.norm(xy - xy[0], axis=1)
-        while d.max() > self.explore_spacing:
-            k = int(np.argmax(d))
-            chosen.append(k)
-            d = np.minimum(d, np.linalg.norm(xy - xy[k], axis=1))
-        return chosen
 
     # -- helpers -----------------------------------------------------------------------------
     @staticmethod

@@ -18,7 +18,10 @@ the goal label *in the graph the agent sees* (never the simulator's objects): it
 bearing of its next step from the agent's heading (at its end: of the node's box), whether there is
 one, and whether the last action failed (a blocked ``MoveAhead``). Without a graph
 (``graph_source="none"``) only the last column is set; with a stale or noisy graph the path leads
-where the graph says.
+where the graph says. With ``explore_cue=True`` (``MovedObjectSearch``'s default) also
+``explore_path`` (columns :data:`EXPLORE_PATH_COLUMNS`): the same kind of path to the nearest
+exploration viewpoint the agent has not yet stood near this episode (the planner's farthest-point
+cover of the grid, :meth:`~dsg_env.envs.NavGrid.cover`; all unvisited again once every one was).
 
 ## Rewards
 
@@ -67,12 +70,15 @@ from dsg_env.envs.navigation import box_distance_xy
 from dsg_env.geometry import yaw_pitch_pose
 from dsg_env.graph.state import NodeState
 
-__all__ = ["GOAL_PATH_COLUMNS", "PATH_CUE_RANGE", "MovedObjectSearchEnv", "ObjectSearchEnv", "path_direction", "spl"]
+__all__ = ["EXPLORE_PATH_COLUMNS", "GOAL_PATH_COLUMNS", "PATH_CUE_RANGE", "MovedObjectSearchEnv", "ObjectSearchEnv",
+           "path_direction", "spl"]
 
 #: columns of ``obs["goal_path"]`` (``path_cue=True``).
 GOAL_PATH_COLUMNS = ("distance", "bearing_cos", "bearing_sin", "present", "last_action_failed")
 #: distance (m) at which ``obs["goal_path"]``'s distance column saturates at 1.
 PATH_CUE_RANGE = 10.0
+#: columns of ``obs["explore_path"]`` (``explore_cue=True``).
+EXPLORE_PATH_COLUMNS = ("distance", "bearing_cos", "bearing_sin", "present")
 
 
 def path_direction(nav, dist: np.ndarray, xy: np.ndarray, boxes=()) -> np.ndarray | None:
@@ -214,6 +220,11 @@ class ObjectSearchEnv(DynamicSceneEnv):
             the pose and the objects in its view (:class:`_ViewKeys`), and cast only the pixels of a
             view that can show the instance (``BuiltinSimulator.instance_in_view``); the same goal
             nodes as without it, built-in simulator only. Measured reason: see :data:`VIEW_CACHE_SIZE`.
+        explore_cue: add ``obs["explore_path"]`` (see Observation Space), the path to the nearest
+            unvisited exploration viewpoint; False here, True for ``MovedObjectSearch`` (why: there).
+        explore_spacing: the viewpoints cover the grid at this radius (m; the planner's 1.5).
+        explore_visit_radius: a viewpoint counts as visited once the agent stands within this
+            distance (m) of it.
     """
 
     has_goal = True  # node_feats' goal column marks the target category's nodes
@@ -222,7 +233,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
                  success_distance: float = 1.0, success_reward: float = 2.5, failed_stop_penalty: float = 1.0,
                  failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
                  step_penalty: float = 0.01, failed_action_penalty: float = 0.05, heading_shaping: float = 0.5,
-                 path_cue: bool = True, goal_view_cache: bool = True, **overrides):
+                 path_cue: bool = True, goal_view_cache: bool = True, explore_cue: bool = False,
+                 explore_spacing: float = 1.5, explore_visit_radius: float = 0.5, **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if heading_shaping < 0:
             raise ValueError(f"heading_shaping must be >= 0, got {heading_shaping}")
@@ -231,6 +243,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
         if self.path_cue:
             self.observation_space = spaces.Dict({**self.observation_space.spaces, "goal_path": spaces.Box(
                 np.array([0, -1, -1, 0, 0], np.float32), np.ones(len(GOAL_PATH_COLUMNS), np.float32), dtype=np.float32)})
+        self.explore_cue = bool(explore_cue)
+        if explore_spacing <= 0 or explore_visit_radius < 0:
+            raise ValueError(f"explore_spacing must be > 0 and explore_visit_radius >= 0, got {explore_spacing}, "
+                             f"{explore_visit_radius}")
+        self.explore_spacing, self.explore_visit_radius = float(explore_spacing), float(explore_visit_radius)
+        if self.explore_cue:
+            self.observation_space = spaces.Dict({**self.observation_space.spaces, "explore_path": spaces.Box(
+                np.array([0, -1, -1, 0], np.float32), np.ones(len(EXPLORE_PATH_COLUMNS), np.float32),
+                dtype=np.float32)})
+        self._views: np.ndarray | None = None  # this episode's exploration viewpoints (grid nodes)
+        self._unvisited: np.ndarray | None = None
+        self._explore_dist: np.ndarray | None = None
         self._cue_key: tuple | None = None
         self._cue_dist: np.ndarray | None = None
         self._cue_boxes: list = []
@@ -353,6 +377,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._phi_prev = self.potential()
         self.success = False
         self._cue_key = self._cue_graph = None
+        if self.explore_cue:
+            self._views = np.array(self.nav.cover(self.explore_spacing, self.nav.nearest(self.sim.agent_xy)), np.int64)
+            self._unvisited = self._views.copy()
+            self._explore_dist = None
 
     def _update_distances(self) -> None:
         objs = self.sim.objects()
@@ -421,10 +449,41 @@ class ObjectSearchEnv(DynamicSceneEnv):
         out[3] = 1.0
         return out
 
+    def _explore_cue(self) -> np.ndarray:
+        """``obs["explore_path"]`` (:data:`EXPLORE_PATH_COLUMNS`): the shortest 4-connected path on the
+        static grid to the nearest exploration viewpoint not yet visited (the agent stood within
+        ``explore_visit_radius`` of it; once all were, all are unvisited again): its length /
+        :data:`PATH_CUE_RANGE` (clipped to 1), the bearing (cos, sin, from the heading) of its next
+        step, 1 when there is such a path."""
+        out = np.zeros(len(EXPLORE_PATH_COLUMNS), np.float32)
+        xy = self.sim.agent_xy
+        near = np.linalg.norm(self.nav.xy[self._unvisited] - np.asarray(xy, np.float64)[:2], axis=1) \
+            <= self.explore_visit_radius + 1e-9
+        if near.any():
+            self._unvisited = self._unvisited[~near]
+            if not len(self._unvisited):  # start over, as the planner does (but not where it stands)
+                here = np.linalg.norm(self.nav.xy[self._views] - np.asarray(xy, np.float64)[:2], axis=1) \
+                    <= self.explore_visit_radius + 1e-9
+                self._unvisited = self._views[~here] if not here.all() else self._views.copy()
+            self._explore_dist = None
+        if self._explore_dist is None:
+            self._explore_dist = self.nav.distances_to(self._unvisited, diagonal=False)
+        v = path_direction(self.nav, self._explore_dist, xy)
+        if v is None:
+            return out
+        yaw = np.deg2rad(self.sim.agent_yaw)
+        c, s = np.cos(yaw), np.sin(yaw)
+        out[0] = min(float(self._explore_dist[self.nav.nearest(xy)]) / PATH_CUE_RANGE, 1.0)
+        out[1], out[2] = v[0] * c + v[1] * s, -v[0] * s + v[1] * c
+        out[3] = 1.0
+        return out
+
     def _obs(self) -> dict:
         obs = super()._obs()
         if self.path_cue:
             obs["goal_path"] = self._path_cue()
+        if self.explore_cue:
+            obs["explore_path"] = self._explore_cue()
         return obs
 
     def is_success(self) -> bool:
@@ -466,7 +525,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
 
 
 class MovedObjectSearchEnv(ObjectSearchEnv):
-    """Find a category whose instance was just relocated (see the module docstring)."""
+    """Find a category whose instance was just relocated (see the module docstring).
+
+    ``explore_cue`` is on by default here (:class:`ObjectSearchEnv` documents it). Reason: a live
+    (``dsg``, ``noisy-oracle``) graph first shows the target where it was; once the agent sees that
+    place empty, the node goes ``missing`` and ``goal_path`` has no path until a frame shows the new
+    place, so a memoryless policy needs somewhere to go. PPO on ``noisy-oracle`` without it learnt
+    nothing in 100k steps (periodic success 0/5 at 25k-100k; README "Train an agent").
+    """
+
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *, explore_cue: bool = True,
+                 **kwargs):
+        super().__init__(config, render_mode=render_mode, explore_cue=explore_cue, **kwargs)
 
     def _candidate_categories(self, objects=None) -> list[str]:
         objs = [o for o in (self.sim.objects() if objects is None else objects) if not o.structural]

@@ -99,6 +99,18 @@ class NavGrid:
             ok |= box_distance_xy(self.xy, b) <= radius + 1e-9
         return np.nonzero(ok)[0]
 
+    def cover(self, spacing: float, start: int = 0) -> list[int]:
+        """Farthest-point cover: node indices, from ``start``, such that every node lies within
+        ``spacing`` (m, straight line) of one of them (the exploration viewpoints of the planner and
+        of the object-search tasks' ``explore_path`` cue)."""
+        chosen = [int(start)]
+        d = np.linalg.norm(self.xy - self.xy[int(start)], axis=1)
+        while d.max() > spacing:
+            k = int(np.argmax(d))
+            chosen.append(k)
+            d = np.minimum(d, np.linalg.norm(self.xy - self.xy[k], axis=1))
+        return chosen
+
     def distances_to(self, goals: Iterable[int], diagonal: bool = True) -> np.ndarray:
         """``[N]`` shortest path length (m) from every node to the nearest goal node (inf if none)."""
         goals = np.unique(np.asarray(list(goals), dtype=np.int64))

@@ -350,10 +350,30 @@ def test_training_envs_drop_only_the_keys_the_policy_does_not_read():
     venv = make_vec_env("DSG/ObjectSearch-Kitchen-v0", 1, 0, "dummy", drop, graph_source="oracle", scene="FloorPlan1",
                         **CHEAP)
     space = venv.observation_space
-    assert not set(drop) & set(space.spaces) and set(read) <= set(space.spaces)
+    # explore_path is read where the task has it (MovedObjectSearch; ObjectSearch's default has none)
+    assert not set(drop) & set(space.spaces) and set(read) - {"explore_path"} <= set(space.spaces)
     SceneGraphExtractor(space, **POLICY_DEFAULTS)  # builds without the dropped edge arrays
     with pytest.raises(KeyError, match="edge_index"):
         SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_graph": True})
+    venv.close()
+
+
+def test_extractor_reads_the_explore_cue_where_the_task_has_it():
+    from agents.extractors import SceneGraphExtractor
+    from agents.ppo import POLICY_DEFAULTS, make_vec_env, unused_keys
+
+    assert "explore_path" not in unused_keys() and "explore_path" in unused_keys({"use_explore": False})
+    venv = make_vec_env("DSG/MovedObjectSearch-Kitchen-v0", 1, 0, "dummy", unused_keys(), graph_source="oracle",
+                        scene="FloorPlan1", **CHEAP)
+    space = venv.observation_space
+    on = SceneGraphExtractor(space, **POLICY_DEFAULTS)
+    off = SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_explore": False})
+    assert on.has_explore and not off.has_explore
+    assert on.head[0].in_features == off.head[0].in_features + space["explore_path"].shape[0]
+    from stable_baselines3.common.preprocessing import preprocess_obs
+
+    obs = preprocess_obs({k: torch.as_tensor(v) for k, v in venv.reset().items()}, space)
+    assert on(obs).shape == (1, on.features_dim)
     venv.close()
 
 

@@ -281,6 +281,35 @@ def test_path_cue_leads_to_the_goal_with_the_graph_and_is_empty_without():
     assert "goal_path" not in gym.make("DSG/ObjectSearch-Kitchen-v0", path_cue=False, **CHEAP).observation_space.spaces
 
 
+def test_explore_cue_walks_through_every_viewpoint_then_starts_over():
+    env = gym.make("DSG/MovedObjectSearch-Kitchen-v0", **CHEAP)
+    base = env.unwrapped
+    obs, _ = env.reset(seed=4)
+    assert env.observation_space["explore_path"].contains(obs["explore_path"])
+    views = base._views
+    assert len(views) > 2 and base.nav.xy[views[0]] == pytest.approx(base.nav.xy[base.nav.nearest(base.sim.agent_xy)])
+    # every grid node lies within explore_spacing of a viewpoint (the farthest-point cover)
+    d = np.linalg.norm(base.nav.xy[:, None] - base.nav.xy[views][None], axis=-1).min(1)
+    assert d.max() <= base.explore_spacing
+    left = [len(base._unvisited)]
+    for _ in range(400):  # follow the cue alone: turn toward its bearing, MoveAhead
+        dist, c, s_, present = obs["explore_path"]
+        assert present == 1.0
+        ang = np.rad2deg(np.arctan2(s_, c))
+        obs, *_ = env.step(ACTIONS.index("RotateLeft" if ang > 15 else "RotateRight" if ang < -15 else "MoveAhead"))
+        left.append(len(base._unvisited))
+        if left[-1] > left[-2]:
+            break
+    drops = np.diff(left)
+    assert (drops[:-1] <= 0).all() and left[-1] == len(views) - 1, "visits them all, then starts over"
+    # the task without the cue, and ObjectSearch's default
+    assert "explore_path" not in gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_cue=False,
+                                          **CHEAP).observation_space.spaces
+    assert "explore_path" not in gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP).observation_space.spaces
+    with pytest.raises(ValueError, match="explore_spacing"):
+        gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_spacing=0.0, **CHEAP)
+
+
 def test_path_cue_kept_between_graph_updates_equals_a_fresh_one():
     # the cue skips re-reading a graph it has read; after every step (a relocation event at step 2,
     # graph updates every 3 steps) it must equal the cue computed from scratch
