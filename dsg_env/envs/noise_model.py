@@ -63,15 +63,16 @@ class NoiseModel:
         calibration: where the rates came from (free-form, recorded with every result).
     """
 
-    # measured (see the class docstring): 117 of 341 objects never mapped, 1 taken
-    miss_rate: float = 0.346
+    # measured (see the class docstring) at 92af2e7, with the depth evidence of change detection:
+    # 102 of 341 objects never mapped, 1 taken (the 2026-12 rates before it: miss 0.346, ghosts 0.556)
+    miss_rate: float = 0.302
     label_rate: float = 0.0  # oracle perception: no label losses
-    box_error_rate: float = 0.067  # 15 of the 223 kept: 3 too large, 12 too small
-    box_error_mix: tuple[float, float, float] = (3.0, 12.0, 0.0)
-    box_jitter: float = 0.085  # the true positives' mean IoU, 0.657
-    duplicate_rate: float = 0.063  # 14 duplicate fragments
-    ghost_rate: float = 0.556  # 5 of the 9 old places the agent looked at kept the old instance
-    spurious_rate: float = 0.015  # 5 spurious nodes
+    box_error_rate: float = 0.059  # 14 of the 238 kept: 1 too large, 11 too small, 2 offset
+    box_error_mix: tuple[float, float, float] = (1.0, 11.0, 2.0)
+    box_jitter: float = 0.09  # the true positives' mean IoU, 0.643
+    duplicate_rate: float = 0.071  # 17 duplicate fragments
+    ghost_rate: float = 0.071  # 1 of the 14 old places the agent looked at kept the old instance
+    spurious_rate: float = 0.012  # 4 spurious nodes
     track_changes: bool = True
     seen_pixels: int = 25
     calibration: dict = field(default_factory=lambda: {"source": "NoiseModel defaults: the live dsg graphs of "
