@@ -89,8 +89,10 @@ def main(argv=None) -> int:
             print(f"{s:<13} seed {k:>3}: success {rec['success']:.0f} spl {rec['spl']:.2f} len {rec['length']:>3} "
                   f"F1 {rec['node_f1']:.3f} MRR {rec['mrr']:.2f}  {rec['wall_s']:.0f} s (load {rec['load']:.1f})",
                   flush=True)
-    print(f"\n{args.task}, planner, seeds {args.seed}..{args.seed + args.episodes - 1}; noise: "
-          f"{noise.calibration.get('results', 'NoiseModel() defaults')}")
+    cal = noise.calibration
+    where = (cal["results"] if "results" in cal else f"calibrated on the live {cal['graph_source']} graphs of seeds "
+             f"{cal['seeds'][0]}..{cal['seeds'][-1]}" if "seeds" in cal else cal.get("source", "NoiseModel() defaults"))
+    print(f"\n{args.task}, planner, seeds {args.seed}..{args.seed + args.episodes - 1}; noise: {where}")
     print(f"{'source':<13} {'episodes':>8} {'success':>8} {'SPL':>6} {'node F1':>8} {'MRR':>6} {'s/ep':>6}")
     mean = {}
     for s in sources:
