@@ -15,9 +15,10 @@ import numpy as np
 import torch
 
 from dsg_env.mapping.keyframes import Keyframe
-from dsg_env.mapping.render import render_gaussians, viewmat_from_pose
+from dsg_env.mapping.render import object_labels, render_gaussians, viewmat_from_pose
 from dsg_env.splat import drawn
 from dsg_env.splat.losses import depth_l1_loss, l1_loss, ssim_loss
+from dsg_env.splat.ssim import ssim_target
 
 if TYPE_CHECKING:
     from dsg_env.mapping.semantic_map import SemanticGaussianMap
@@ -82,11 +83,16 @@ def optimize(m: SemanticGaussianMap, iterations: int | None = None, keyframes: l
     if only is not None:
         frozen = ~torch.isin(work.obj_ids, torch.as_tensor(list(only), dtype=work.obj_ids.dtype, device=dev))
     losses = []
+    # per fitted keyframe, what stays the same over the iterations: the SSIM statistics of its image and
+    # the object channel of each Gaussian (the same floats as recomputing them every iteration)
+    consts = [(ssim_target(rgb), object_labels(work.obj_ids, ids) if ids and len(set(ids)) == len(ids) else None)
+              for _, ids, rgb, *_ in fits]
     for it in range(iters):
         kf, ids, rgb, depth, onehot, vm = fits[it % len(fits)]
+        rgb_stats, labels = consts[it % len(fits)]
         r = render_gaussians(work, kf.K, m.config.width, m.config.height, viewmat=vm,
-                             object_ids=ids, backend=m.config.backend)
-        loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb)
+                             object_ids=ids, backend=m.config.backend, labels_cache=labels)
+        loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb_stats)
         loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
         if ids:
             loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()

@@ -11,7 +11,7 @@ from torch import Tensor
 from dsg_env.mapping.gaussians import GaussianStore
 from dsg_env.splat import rasterization
 
-__all__ = ["MapRender", "render_gaussians", "viewmat_from_pose"]
+__all__ = ["MapRender", "object_labels", "render_gaussians", "viewmat_from_pose"]
 
 
 @dataclass
@@ -50,6 +50,12 @@ def viewmat_from_pose(T_wc: np.ndarray | Tensor, device: torch.device | str = "c
     return torch.linalg.inv(T).to(device=device, dtype=torch.float32)
 
 
+def object_labels(obj_ids: Tensor, object_ids: list[int]) -> Tensor:
+    """``[N]`` int64: the channel of each Gaussian's object in ``object_ids`` (distinct ids), -1 if none."""
+    hits = obj_ids[:, None] == torch.tensor(object_ids, device=obj_ids.device)[None, :]
+    return torch.where(hits.any(dim=1), hits.to(torch.int8).argmax(dim=1), -1)
+
+
 def render_gaussians(
     store: GaussianStore,
     K: np.ndarray,
@@ -61,6 +67,7 @@ def render_gaussians(
     colors: Tensor | None = None,
     backend: str = "auto",
     subset: Tensor | None = None,
+    labels_cache: Tensor | None = None,
 ) -> MapRender:
     """Render ``store`` (or the Gaussians where ``subset`` is true) with RGB + depth + object channels.
 
@@ -73,6 +80,8 @@ def render_gaussians(
         colors: ``[N, 3]`` colours overriding the store's (e.g. white/black semantic renders).
         backend: rasterizer backend.
         subset: ``[N]`` bool, render only these Gaussians.
+        labels_cache: ``object_labels(ids, object_ids)`` of the (subset's) Gaussians, when the caller renders
+            the same objects many times (ignored when ``object_ids`` repeats an id).
     """
     dev = store.device
     if viewmat is None:
@@ -86,13 +95,14 @@ def render_gaussians(
     if subset is not None:
         means, quats, scales, opac, cols, ids = (t[subset] for t in (means, quats, scales, opac, cols, ids))
     labels = None
-    if object_ids:
-        table = torch.tensor(object_ids, device=dev)
-        hits = ids[:, None] == table[None, :]
+    if object_ids and labels_cache is not None and len(set(object_ids)) == len(object_ids):
+        labels, feats = labels_cache, cols
+    elif object_ids:
         if len(set(object_ids)) == len(object_ids):  # each Gaussian in at most one channel: label channels
-            labels = torch.where(hits.any(dim=1), hits.to(torch.int8).argmax(dim=1), -1)
+            labels = object_labels(ids, object_ids)
             feats = cols
         else:
+            hits = ids[:, None] == torch.tensor(object_ids, device=dev)[None, :]
             feats = torch.cat([cols, hits.to(cols.dtype)], dim=1)
     else:
         feats = cols
@@ -100,9 +110,10 @@ def render_gaussians(
     img, alpha, meta = rasterization(means, quats, scales, opac, feats, viewmat[None], Kt, int(width),
                                      int(height), render_mode="RGB+D", backend=backend, labels=labels,
                                      n_labels=len(object_ids) if labels is not None else 0)
-    img = img[0]
     d = cols.shape[1]
+    # one split (its backward one concatenation), not a zero-filled image per sliced channel group
+    col, objects, depth = img[0].split([d, img.shape[-1] - d - 1, 1], dim=-1)
     return MapRender(
-        rgb=img[..., :3] if d >= 3 else img[..., :d], depth=img[..., -1], alpha=alpha[0, ..., 0],
-        objects=img[..., d:-1], object_ids=object_ids, backend=meta["backend"],
+        rgb=col[..., :3] if d > 3 else col, depth=depth.squeeze(-1), alpha=alpha[0, ..., 0],
+        objects=objects, object_ids=object_ids, backend=meta["backend"],
     )

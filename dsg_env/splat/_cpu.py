@@ -307,8 +307,8 @@ class _RasterizeToPixels(torch.autograd.Function):
     """Compositing of projected Gaussians; gradients to means2d, conics, opacities and colors."""
 
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, labels, n_labels, boxes, offsets, ids, width, height,
-                tile_size, ntx, alpha_min, t_min):
+    def forward(ctx, means2d, conics, opacities, colors, labels, n_labels, lab_at, boxes, offsets, ids, width,
+                height, tile_size, ntx, alpha_min, t_min):
         C, _, K = colors.shape
         out = np.zeros((C, height, width, K), dtype=np.float64)
         out_lab = np.zeros((C, height, width, n_labels), dtype=np.float64)
@@ -320,7 +320,10 @@ class _RasterizeToPixels(torch.autograd.Function):
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
         ctx.t_final, ctx.last = t_final, last
         ctx.dtype = colors.dtype
-        render = torch.from_numpy(np.concatenate([out, out_lab], axis=-1) if n_labels else out).to(colors.dtype)
+        ctx.lab_at = lab_at
+        if n_labels:  # the label channels go in before colour channel lab_at
+            out = np.concatenate([out[..., :lab_at], out_lab, out[..., lab_at:]], axis=-1)
+        render = torch.from_numpy(out).to(colors.dtype)
         alphas = torch.from_numpy(1.0 - t_final).to(colors.dtype)
         return render, alphas
 
@@ -329,8 +332,9 @@ class _RasterizeToPixels(torch.autograd.Function):
         means2d, conics, opac, colors, labels, boxes, offsets, ids = ctx.args
         C, N, K = colors.shape
         v_all = v_render.detach().double().numpy()
-        v_out = np.ascontiguousarray(v_all[..., :K])
-        v_lab = np.ascontiguousarray(v_all[..., K:])
+        a, b = ctx.lab_at, ctx.lab_at + v_all.shape[-1] - K
+        v_out = np.ascontiguousarray(v_all[..., :K] if b == a else np.concatenate([v_all[..., :a], v_all[..., b:]], -1))
+        v_lab = np.ascontiguousarray(v_all[..., a:b])
         v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
         g_pairs = np.zeros((ids.shape[0], 6 + K))
         width, height, tile_size, ntx, alpha_min = ctx.geom
@@ -338,7 +342,7 @@ class _RasterizeToPixels(torch.autograd.Function):
                   alpha_min, ctx.t_final, ctx.last, v_out, v_lab, v_alpha, g_pairs)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
-                None, None, None, None, None, None, None, None, None, None, None)
+                None, None, None, None, None, None, None, None, None, None, None, None)
 
 
 def rasterize_cpu(
@@ -350,6 +354,7 @@ def rasterize_cpu(
     truncate: bool = True,
     labels: Tensor | None = None,
     n_labels: int = 0,
+    labels_at: int | None = None,
 ) -> tuple[Tensor, Tensor, dict]:
     """Composite projected Gaussians with the numba kernels (same contract as ``rasterize_pairs``).
 
@@ -364,6 +369,8 @@ def rasterize_cpu(
             ``one_hot(labels, n_labels)`` appended to ``colors`` without building them (a Gaussian
             composites into its own label channel only; no gradient to them).
         n_labels: the number of label channels.
+        labels_at: the render channel the label channels start at (default K: after the features);
+            the features from ``labels_at`` on follow them (no concatenation, in the render or its gradient).
 
     Returns:
         ``(render [C, H, W, K + n_labels], alphas [C, H, W, 1], info)`` without background; ``info``
@@ -385,9 +392,13 @@ def rasterize_cpu(
     t_min = T_MIN if truncate else 0.0
     N = colors.shape[1]
     lab = np.full(N, -1, np.int32) if labels is None else labels.detach().numpy().astype(np.int32)
+    K = colors.shape[2]
+    lab_at = K if labels_at is None else int(labels_at)
+    if not 0 <= lab_at <= K:
+        raise ValueError(f"labels_at must be in [0, {K}], got {labels_at}")
     render, alphas = _RasterizeToPixels.apply(
         proj.means2d, proj.conics, proj.opacities, colors, lab, int(n_labels) if labels is not None else 0,
-        boxes, offsets, ids, width, height, tile_size, ntx, alpha_min, t_min,
+        lab_at, boxes, offsets, ids, width, height, tile_size, ntx, alpha_min, t_min,
     )
     info = {"tile_offsets": offsets, "n_isects": int(ids.shape[0]), "tile_size": tile_size}
     return render, alphas[..., None], info

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from torch import Tensor
 
-from dsg_env.splat.ssim import ssim
+from dsg_env.splat.ssim import SSIMTarget, ssim
 
 __all__ = ["LossConfig", "depth_l1_loss", "l1_loss", "rendering_loss", "ssim_loss"]
 
@@ -53,12 +53,12 @@ def l1_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
     return _masked_mean((pred - target).abs(), mask)
 
 
-def ssim_loss(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+def ssim_loss(pred: Tensor, target: Tensor | SSIMTarget, mask: Tensor | None = None) -> Tensor:
     """``1 - SSIM`` (mean over batch), with the masked per-channel SSIM of :func:`ssim`.
 
     Args:
         pred: ``[..., H, W, C]``.
-        target: same shape.
+        target: same shape, or its :func:`~dsg_env.splat.ssim.ssim_target` (precomputed once per image).
         mask: optional ``[..., H, W]`` pixel mask.
 
     Returns:

@@ -233,11 +233,10 @@ def rasterization(
     else:
         from dsg_env.splat._cpu import rasterize_cpu
 
-        render, alphas, info = rasterize_cpu(proj, feats, width, height, tile_size, truncate, labels, n_labels)
+        # the kernels put the label channels after the colours, before depth
+        render, alphas, info = rasterize_cpu(proj, feats, width, height, tile_size, truncate, labels, n_labels,
+                                             labels_at=min(colors.shape[-1], feats.shape[-1]))
         meta.update(n_isects=info["n_isects"], tile_size=tile_size)
-        if labels is not None:  # the kernels append the label channels: put them after the colours, before depth
-            D, K = colors.shape[-1], feats.shape[-1]
-            render = torch.cat([render[..., :D], render[..., K:], render[..., D:K]], dim=-1)
 
     has_depth = render_mode != "RGB"
     if render_mode in ("ED", "RGB+ED"):

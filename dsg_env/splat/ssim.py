@@ -10,12 +10,13 @@ Images are channels-last, like renders: ``[..., H, W, C]``.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["gaussian_window_1d", "ssim", "ssim_map"]
+__all__ = ["SSIMTarget", "gaussian_window_1d", "ssim", "ssim_map", "ssim_target"]
 
 
 def gaussian_window_1d(sigma: float = 1.5, truncate: float = 3.5, dtype=torch.float32) -> Tensor:
@@ -41,9 +42,70 @@ def _blur(x: Tensor, w: Tensor) -> Tensor:
     return F.conv2d(x, w.view(1, 1, -1, 1).expand(ch, 1, -1, 1), groups=ch)
 
 
+@dataclass(frozen=True)
+class SSIMTarget:
+    """The terms of :func:`ssim_map` that depend on ``img2`` alone, for an image fitted over many iterations.
+
+    Built by :func:`ssim_target`; passing it as ``img2`` blurs 3 of the 5 statistics per call (the
+    grouped convolution filters each channel on its own, so the SSIM map is the same floats).
+
+    Attributes:
+        shape: ``img2``'s shape ``[..., H, W, C]``.
+        y: ``[B, C, H, W]`` the image's planes.
+        mu: ``[B, C, H, W]`` its blurred mean ``mu_y``.
+        mu_sq: ``mu_y * mu_y``.
+        var: ``blur(y * y) - mu_y * mu_y``.
+        sigma: the window's standard deviation.
+    """
+
+    shape: torch.Size
+    y: Tensor
+    mu: Tensor
+    mu_sq: Tensor
+    var: Tensor
+    sigma: float
+
+
+def _planes(img: Tensor) -> Tensor:
+    """``[..., H, W, C]`` -> contiguous ``[B, C, H, W]`` planes (the products then run on dense memory)."""
+    H, W, C = img.shape[-3:]
+    return img.reshape(-1, H, W, C).permute(0, 3, 1, 2).contiguous()
+
+
+def _window(sigma: float, img: Tensor) -> tuple[Tensor, int]:
+    w = gaussian_window_1d(sigma, dtype=img.dtype).to(img.device)
+    r = (w.numel() - 1) // 2
+    H, W = img.shape[-3:-1]
+    if H <= r or W <= r:
+        raise ValueError(f"images must be larger than the window radius {r}, got H={H}, W={W}")
+    return w, r
+
+
+def ssim_target(img2: Tensor, sigma: float = 1.5, dtype: torch.dtype | None = None) -> SSIMTarget:
+    """Precompute the ``img2`` terms of :func:`ssim_map` (no gradient flows to ``img2`` through them).
+
+    Args:
+        img2: ``[..., H, W, C]`` image (the fitting target).
+        sigma: Gaussian window standard deviation.
+        dtype: the dtype of the images it will be compared with (default ``img2``'s).
+
+    Returns:
+        An :class:`SSIMTarget` to pass as ``img2`` of :func:`ssim_map`, :func:`ssim` or ``ssim_loss``.
+    """
+    if img2.dim() < 3:
+        raise ValueError(f"images must be [..., H, W, C], got {tuple(img2.shape)}")
+    img2 = img2.detach().to(dtype or img2.dtype)
+    w, _ = _window(sigma, img2)
+    C = img2.shape[-1]
+    y = _planes(img2)
+    mu, yy = _blur(torch.cat([y, y * y], dim=1), w).split(C, dim=1)
+    mu_sq = mu * mu
+    return SSIMTarget(shape=img2.shape, y=y, mu=mu, mu_sq=mu_sq, var=yy - mu_sq, sigma=float(sigma))
+
+
 def ssim_map(
     img1: Tensor,
-    img2: Tensor,
+    img2: Tensor | SSIMTarget,
     sigma: float = 1.5,
     data_range: float = 1.0,
     k1: float = 0.01,
@@ -53,39 +115,47 @@ def ssim_map(
 
     Args:
         img1: ``[..., H, W, C]`` image.
-        img2: same shape as ``img1``.
+        img2: same shape as ``img1``, or its :func:`ssim_target` (built with the same ``sigma``).
         sigma: Gaussian window standard deviation (11 taps at 1.5).
         data_range: value range of the images (1 for [0, 1] floats).
         k1: luminance constant factor.
         k2: contrast constant factor.
 
     Returns:
-        ``[..., H, W, C]`` SSIM map, differentiable w.r.t. both images.
+        ``[..., H, W, C]`` SSIM map, differentiable w.r.t. both images (``img1`` only with a target).
     """
-    if img1.shape != img2.shape:
-        raise ValueError(f"img1 and img2 must have the same shape, got {tuple(img1.shape)} vs {tuple(img2.shape)}")
+    pre = img2 if isinstance(img2, SSIMTarget) else None
+    shape2 = pre.shape if pre is not None else img2.shape
+    if img1.shape != shape2:
+        raise ValueError(f"img1 and img2 must have the same shape, got {tuple(img1.shape)} vs {tuple(shape2)}")
     if img1.dim() < 3:
         raise ValueError(f"images must be [..., H, W, C], got {tuple(img1.shape)}")
-    w = gaussian_window_1d(sigma, dtype=img1.dtype).to(img1.device)
-    r = (w.numel() - 1) // 2
+    if pre is not None and pre.sigma != float(sigma):
+        raise ValueError(f"the SSIM target was built with sigma={pre.sigma}, ssim_map got sigma={sigma}")
+    w, _ = _window(sigma, img1)
     H, W, C = img1.shape[-3:]
-    if H <= r or W <= r:
-        raise ValueError(f"images must be larger than the window radius {r}, got H={H}, W={W}")
     lead = img1.shape[:-3]
-    # contiguous planes: the products below then run on dense memory, not on a render's strided channels
-    x = img1.reshape(-1, H, W, C).permute(0, 3, 1, 2).contiguous()
-    y = img2.to(img1.dtype).reshape(-1, H, W, C).permute(0, 3, 1, 2).contiguous()
-    stack = _blur(torch.cat([x, y, x * x, y * y, x * y], dim=1), w)
-    mu_x, mu_y, xx, yy, xy = stack.split(C, dim=1)
-    vx, vy, vxy = xx - mu_x * mu_x, yy - mu_y * mu_y, xy - mu_x * mu_y
+    x = _planes(img1)
+    if pre is None:
+        y = _planes(img2.to(img1.dtype))
+        stack = _blur(torch.cat([x, y, x * x, y * y, x * y], dim=1), w)
+        mu_x, mu_y, xx, yy, xy = stack.split(C, dim=1)
+        mu_y_sq = mu_y * mu_y
+        vy = yy - mu_y_sq
+    else:
+        if pre.y.dtype != img1.dtype:
+            raise ValueError(f"the SSIM target has dtype {pre.y.dtype}, img1 {img1.dtype}")
+        mu_x, xx, xy = _blur(torch.cat([x, x * x, x * pre.y], dim=1), w).split(C, dim=1)
+        mu_y, mu_y_sq, vy = pre.mu, pre.mu_sq, pre.var
+    vx, vxy = xx - mu_x * mu_x, xy - mu_x * mu_y
     c1, c2 = (k1 * data_range) ** 2, (k2 * data_range) ** 2
-    s = ((2 * mu_x * mu_y + c1) * (2 * vxy + c2)) / ((mu_x * mu_x + mu_y * mu_y + c1) * (vx + vy + c2))
+    s = ((2 * mu_x * mu_y + c1) * (2 * vxy + c2)) / ((mu_x * mu_x + mu_y_sq + c1) * (vx + vy + c2))
     return s.permute(0, 2, 3, 1).reshape(*lead, H, W, C)
 
 
 def ssim(
     img1: Tensor,
-    img2: Tensor,
+    img2: Tensor | SSIMTarget,
     mask: Tensor | None = None,
     per_channel: bool = False,
     sigma: float = 1.5,
@@ -100,7 +170,7 @@ def ssim(
 
     Args:
         img1: ``[..., H, W, C]`` image.
-        img2: same shape as ``img1``.
+        img2: same shape as ``img1``, or its :func:`ssim_target`.
         mask: optional ``[..., H, W]`` bool or float weights (broadcast over leading dims).
         per_channel: return ``[..., C]`` instead of the channel mean.
         sigma: Gaussian window standard deviation.

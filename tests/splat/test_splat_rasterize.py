@@ -146,6 +146,33 @@ def test_label_channels_are_the_one_hot_features(n_cams):
         _render(t, scene, backend="cpu", labels=labels + 1, n_labels=6)
 
 
+def test_label_channels_placed_by_the_kernels_are_the_appended_ones():
+    # rasterize_cpu(labels_at=a) returns the label channels before feature a: the same floats, render and
+    # gradients, as appending them (labels_at=None) and moving them there with torch
+    from dsg_env.splat._cpu import rasterize_cpu
+    from dsg_env.splat._cpu_project import project_cpu
+
+    scene = random_scene(n=300, n_cams=2, width=40, height=30, seed=14, d=4)
+    labels = torch.arange(300) % 5 - 1
+    outs = []
+    for at in (None, 2):
+        t = scene_tensors(scene, requires_grad=True)
+        proj = project_cpu(t["means"], t["quats"], t["scales"], t["opacities"], t["viewmats"], t["Ks"], 40, 30)
+        cols = t["colors"][None].expand(2, -1, -1)
+        render, alphas, _ = rasterize_cpu(proj, cols, 40, 30, labels=labels, n_labels=4, labels_at=at)
+        if at is None:
+            render = torch.cat([render[..., :2], render[..., 4:], render[..., 2:4]], dim=-1)
+        g = torch.Generator().manual_seed(3)
+        ((render * torch.randn(render.shape, generator=g, dtype=DT)).sum() + alphas.sum()).backward()
+        outs.append((render.detach(), {k: v.grad for k, v in t.items() if v.requires_grad}))
+    assert float(outs[0][0][..., 2:6].amax()) > 0.5
+    assert torch.equal(outs[0][0], outs[1][0])
+    for k in outs[0][1]:
+        assert torch.equal(outs[0][1][k], outs[1][1][k]), k
+    with pytest.raises(ValueError, match="labels_at"):
+        rasterize_cpu(proj, cols, 40, 30, labels=labels, n_labels=4, labels_at=5)
+
+
 @pytest.mark.parametrize("backend", CPU_BACKENDS)
 @pytest.mark.parametrize("n_cams", [1, 2])
 def test_gradcheck_every_parameter(backend, n_cams):

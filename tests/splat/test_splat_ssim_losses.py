@@ -8,7 +8,7 @@ import torch
 from skimage.metrics import structural_similarity
 
 from dsg_env.splat import LossConfig, depth_l1_loss, l1_loss, rendering_loss, ssim, ssim_loss, ssim_map
-from dsg_env.splat.ssim import gaussian_window_1d
+from dsg_env.splat.ssim import gaussian_window_1d, ssim_target
 
 
 def _pair(h=32, w=41, c=3, seed=0, noise=0.2):
@@ -34,6 +34,32 @@ def test_ssim_map_equals_skimage_everywhere(seed):
     _, S = _sk(a, b, full=True)
     mine = ssim_map(torch.tensor(a), torch.tensor(b)).numpy()
     np.testing.assert_allclose(mine, S, atol=1e-10)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_precomputed_target_gives_the_same_floats(dtype):
+    # ssim_target(img2) blurs the target's statistics once; the map, a masked mean and the gradient to img1
+    # are then the same floats as from the image itself (the mapping fits one target over many iterations)
+    a, b = _pair(h=30, w=40, seed=5)
+    b = torch.tensor(b, dtype=dtype)[None].repeat(2, 1, 1, 1)
+    b[1] = b[1].flip(0)
+    mask = torch.zeros(2, 30, 40, dtype=torch.bool)
+    mask[:, 4:20, 3:33] = True
+    tgt = ssim_target(b.double(), dtype=dtype)
+    outs = []
+    for other in (b, tgt):
+        x = torch.tensor(a, dtype=dtype)[None].repeat(2, 1, 1, 1).requires_grad_()
+        full = ssim_map(x, other)
+        loss = ssim_loss(x, other, mask)
+        (full.square().sum() + loss).backward()
+        outs.append((full.detach(), loss.detach(), x.grad))
+    for u, v in zip(*outs):
+        assert torch.equal(u, v)
+    assert float(outs[0][2].abs().max()) > 0
+    with pytest.raises(ValueError, match="sigma=1.5"):
+        ssim_map(x, tgt, sigma=2.0)
+    with pytest.raises(ValueError, match="same shape"):
+        ssim_map(x[:1], tgt)
 
 
 def test_masked_mean_matches_skimage_and_per_channel():
