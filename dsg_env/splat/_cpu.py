@@ -10,6 +10,9 @@ one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels o
 only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
 walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
 one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
+When a gradient is wanted, the forward keeps ``exp(-sigma)`` of every pixel each pair contributes to
+(-1 elsewhere, one float64 per box pixel of a pair) and the backward reads it instead of recomputing the
+exponential and its tests: the same floats, a third less backward time on mapping renders.
 Arithmetic inside the kernels is float64 (``fastmath``: reassociation only changes the last bits;
 the tests hold it to the reference at 1e-9 in float64). Kernels are compiled once per machine (``cache=True``).
 """
@@ -96,13 +99,35 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
     return offsets, ids
 
 
+@nb.njit(cache=True)
+def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma: no cover - numba
+    """``[n_isects + 1]`` start of each (tile, Gaussian) pair's pixels (its box within the tile, row-major)."""
+    n_tiles = offsets.shape[0] - 1
+    per_cam = n_tiles // boxes.shape[0]
+    start = np.zeros(ids.shape[0] + 1, np.int64)
+    for job in range(n_tiles):
+        c = job // per_cam
+        t = job % per_cam
+        px0 = (t % ntx) * tile_size
+        py0 = (t // ntx) * tile_size
+        px1 = min(px0 + tile_size, width)
+        py1 = min(py0 + tile_size, height)
+        for j in range(offsets[job], offsets[job + 1]):
+            g = ids[j]
+            w = min(boxes[c, g, 1], px1) - max(boxes[c, g, 0], px0)
+            h = min(boxes[c, g, 3], py1) - max(boxes[c, g, 2], py0)
+            start[j + 1] = start[j] + (w * h if w > 0 and h > 0 else 0)
+    return start
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-             alpha_min, t_min, out, out_lab, t_final, last):  # pragma: no cover - numba
+             alpha_min, t_min, out, out_lab, t_final, last, pair_px, vis_px):  # pragma: no cover - numba
     K = colors.shape[2]
     n_lab = out_lab.shape[3]
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // out.shape[0]
+    keep = vis_px.shape[0] > 0  # store exp(-sigma) of every contributing pixel for the backward (the rest stay -1)
     for job in nb.prange(n_tiles):
         c = job // per_cam
         t = job % per_cam
@@ -139,9 +164,11 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
                 col[k] = colors[c, g, k]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
             sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            q0 = pair_px[j] - by0 * (bx1 - bx0) - bx0
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
+                qrow = q0 + py * (bx1 - bx0)
                 for px in range(bx0, bx1):
                     p = row + px
                     if done[p]:
@@ -150,7 +177,8 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
                     sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
                     if sigma < 0.0 or sigma > sig_max:
                         continue
-                    alpha = min(ALPHA_MAX, o * math.exp(-sigma))
+                    vis = math.exp(-sigma)
+                    alpha = min(ALPHA_MAX, o * vis)
                     if alpha < alpha_min:
                         continue
                     next_t = trans[p] * (1.0 - alpha)
@@ -158,6 +186,8 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
                         done[p] = True
                         ndone += 1
                         continue
+                    if keep:
+                        vis_px[qrow + px] = vis
                     w = alpha * trans[p]
                     for k in range(K):
                         acc[p, k] += col[k] * w
@@ -178,7 +208,7 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-              alpha_min, t_final, last, v_out, v_lab, v_alpha, g_pairs):  # pragma: no cover - numba
+              alpha_min, t_final, last, v_out, v_lab, v_alpha, g_pairs, pair_px, vis_px):  # pragma: no cover - numba
     K = colors.shape[2]
     n_lab = v_lab.shape[3]
     n_tiles = offsets.shape[0] - 1
@@ -231,7 +261,7 @@ def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width,
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
             lg = labels[g]
-            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            q0 = pair_px[j] - by0 * (bx1 - bx0) - bx0
             gmx = 0.0
             gmy = 0.0
             ga = 0.0
@@ -244,18 +274,18 @@ def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width,
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
+                qrow = q0 + py * (bx1 - bx0)
                 for px in range(bx0, bx1):
                     p = row + px
                     if jj >= lst[p]:
                         continue
+                    # the forward's exp(-sigma) where this Gaussian contributed to the pixel, else -1: the
+                    # pixels and floats of recomputing sigma, its bounds and the 1/255 test, without the exp
+                    vis = vis_px[qrow + px]
+                    if vis < 0.0:
+                        continue
                     dx = mx - (px + 0.5)
-                    sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-                    if sigma < 0.0 or sigma > sig_max:
-                        continue
-                    vis = math.exp(-sigma)
                     alpha = min(ALPHA_MAX, o * vis)
-                    if alpha < alpha_min:
-                        continue
                     ra = 1.0 / (1.0 - alpha)
                     tp = trans[p] * ra  # transmittance in front of this Gaussian
                     trans[p] = tp
@@ -315,8 +345,13 @@ class _RasterizeToPixels(torch.autograd.Function):
         t_final = np.ones((C, height, width), dtype=np.float64)
         last = np.zeros((C, height, width), dtype=np.int32)
         args = (_np(means2d), _np(conics), _np(opacities), _np(colors), labels, boxes, offsets, ids)
-        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, out_lab, t_final, last)
+        grad = any(ctx.needs_input_grad[:4])
+        pair_px = _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx) if grad else np.zeros(1, np.int64)
+        vis_px = np.full(pair_px[-1] if grad else 0, -1.0)
+        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, out_lab, t_final, last, pair_px,
+                 vis_px)
         ctx.args = args
+        ctx.vis = (pair_px, vis_px)
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
         ctx.t_final, ctx.last = t_final, last
         ctx.dtype = colors.dtype
@@ -339,7 +374,7 @@ class _RasterizeToPixels(torch.autograd.Function):
         g_pairs = np.zeros((ids.shape[0], 6 + K))
         width, height, tile_size, ntx, alpha_min = ctx.geom
         _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-                  alpha_min, ctx.t_final, ctx.last, v_out, v_lab, v_alpha, g_pairs)
+                  alpha_min, ctx.t_final, ctx.last, v_out, v_lab, v_alpha, g_pairs, *ctx.vis)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
                 None, None, None, None, None, None, None, None, None, None, None, None)

@@ -146,6 +146,17 @@ def test_label_channels_are_the_one_hot_features(n_cams):
         _render(t, scene, backend="cpu", labels=labels + 1, n_labels=6)
 
 
+def test_render_without_gradient_is_the_render_with_it():
+    # with a gradient wanted the cpu forward also keeps each pair's exp(-sigma) for the backward: the render
+    # is the same floats either way
+    scene = random_scene(n=300, n_cams=2, width=40, height=30, seed=15, d=3)
+    with torch.no_grad():
+        r0, a0, _ = _render(scene_tensors(scene), scene, render_mode="RGB+ED", backend="cpu")
+    r1, a1, _ = _render(scene_tensors(scene, requires_grad=True), scene, render_mode="RGB+ED", backend="cpu")
+    assert r1.requires_grad and float(a0.amax()) > 0.5
+    assert torch.equal(r0, r1.detach()) and torch.equal(a0, a1.detach())
+
+
 def test_label_channels_placed_by_the_kernels_are_the_appended_ones():
     # rasterize_cpu(labels_at=a) returns the label channels before feature a: the same floats, render and
     # gradients, as appending them (labels_at=None) and moving them there with torch
