@@ -122,9 +122,9 @@ def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma:
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-             alpha_min, t_min, out, out_lab, t_final, last, pair_px, vis_px):  # pragma: no cover - numba
+             alpha_min, t_min, lab_at, out, t_final, last, pair_px, vis_px):  # pragma: no cover - numba
     K = colors.shape[2]
-    n_lab = out_lab.shape[3]
+    n_lab = out.shape[3] - K  # out: the K features with the n_lab label channels in before feature lab_at
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // out.shape[0]
     keep = vis_px.shape[0] > 0  # store exp(-sigma) of every contributing pixel for the backward (the rest stay -1)
@@ -199,18 +199,18 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
             for px in range(px0, px1):
                 p = (py - py0) * tw + (px - px0)
                 for k in range(K):
-                    out[c, py, px, k] = acc[p, k]
+                    out[c, py, px, k if k < lab_at else k + n_lab] = acc[p, k]
                 for k in range(n_lab):
-                    out_lab[c, py, px, k] = acc_lab[p, k]
+                    out[c, py, px, lab_at + k] = acc_lab[p, k]
                 t_final[c, py, px] = trans[p]
                 last[c, py, px] = lst[p]
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-              alpha_min, t_final, last, v_out, v_lab, v_alpha, g_pairs, pair_px, vis_px):  # pragma: no cover - numba
+              t_final, last, lab_at, v_render, v_alpha, g_pairs, pair_px, vis_px):  # pragma: no cover - numba
     K = colors.shape[2]
-    n_lab = v_lab.shape[3]
+    n_lab = v_render.shape[3] - K  # v_render: the forward's layout
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // t_final.shape[0]
     for job in nb.prange(n_tiles):
@@ -241,9 +241,9 @@ def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width,
                 max_last = max(max_last, lst[p])
                 va[p] = v_alpha[c, py, px]
                 for k in range(K):
-                    vo[p, k] = v_out[c, py, px, k]
+                    vo[p, k] = v_render[c, py, px, k if k < lab_at else k + n_lab]
                 for k in range(n_lab):
-                    vl[p, k] = v_lab[c, py, px, k]
+                    vl[p, k] = v_render[c, py, px, lab_at + k]
         start = offsets[job]
         gcol = np.empty(K)
         col_g = np.empty(K)
@@ -340,15 +340,15 @@ class _RasterizeToPixels(torch.autograd.Function):
     def forward(ctx, means2d, conics, opacities, colors, labels, n_labels, lab_at, boxes, offsets, ids, width,
                 height, tile_size, ntx, alpha_min, t_min):
         C, _, K = colors.shape
-        out = np.zeros((C, height, width, K), dtype=np.float64)
-        out_lab = np.zeros((C, height, width, n_labels), dtype=np.float64)
-        t_final = np.ones((C, height, width), dtype=np.float64)
-        last = np.zeros((C, height, width), dtype=np.int32)
+        # (the kernel writes every pixel of these)
+        out = np.empty((C, height, width, K + n_labels), dtype=np.float64)
+        t_final = np.empty((C, height, width), dtype=np.float64)
+        last = np.empty((C, height, width), dtype=np.int32)
         args = (_np(means2d), _np(conics), _np(opacities), _np(colors), labels, boxes, offsets, ids)
         grad = any(ctx.needs_input_grad[:4])
         pair_px = _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx) if grad else np.zeros(1, np.int64)
         vis_px = np.full(pair_px[-1] if grad else 0, -1.0)
-        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, out, out_lab, t_final, last, pair_px,
+        _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, lab_at, out, t_final, last, pair_px,
                  vis_px)
         ctx.args = args
         ctx.vis = (pair_px, vis_px)
@@ -356,8 +356,6 @@ class _RasterizeToPixels(torch.autograd.Function):
         ctx.t_final, ctx.last = t_final, last
         ctx.dtype = colors.dtype
         ctx.lab_at = lab_at
-        if n_labels:  # the label channels go in before colour channel lab_at
-            out = np.concatenate([out[..., :lab_at], out_lab, out[..., lab_at:]], axis=-1)
         render = torch.from_numpy(out).to(colors.dtype)
         alphas = torch.from_numpy(1.0 - t_final).to(colors.dtype)
         return render, alphas
@@ -366,15 +364,12 @@ class _RasterizeToPixels(torch.autograd.Function):
     def backward(ctx, v_render, v_alphas):
         means2d, conics, opac, colors, labels, boxes, offsets, ids = ctx.args
         C, N, K = colors.shape
-        v_all = v_render.detach().double().numpy()
-        a, b = ctx.lab_at, ctx.lab_at + v_all.shape[-1] - K
-        v_out = np.ascontiguousarray(v_all[..., :K] if b == a else np.concatenate([v_all[..., :a], v_all[..., b:]], -1))
-        v_lab = np.ascontiguousarray(v_all[..., a:b])
+        v_all = np.ascontiguousarray(v_render.detach().double().numpy())
         v_alpha = np.ascontiguousarray(v_alphas.detach().double().numpy())
         g_pairs = np.zeros((ids.shape[0], 6 + K))
-        width, height, tile_size, ntx, alpha_min = ctx.geom
+        width, height, tile_size, ntx, _ = ctx.geom
         _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-                  alpha_min, ctx.t_final, ctx.last, v_out, v_lab, v_alpha, g_pairs, *ctx.vis)
+                  ctx.t_final, ctx.last, ctx.lab_at, v_all, v_alpha, g_pairs, *ctx.vis)
         grads = torch.from_numpy(_reduce_pairs(g_pairs, offsets, ids, C, N)).to(ctx.dtype)
         return (grads[..., 0:2], grads[..., 2:5], grads[..., 5], grads[..., 6:],
                 None, None, None, None, None, None, None, None, None, None, None, None)
