@@ -10,6 +10,10 @@ commit before a change) measured in the same run, interleaved run by run so both
         --sequences 0000_FloorPlan1 --methods dsg,conceptgraphs [--ref /path/to/other/tree] [--repeats 2]
 
 ``--profile N`` prints the N most expensive functions of the tree's first run (cProfile, cumulative).
+``--replay R`` (for loaded machines) times every ``--every``-th keyframe R times from a pickled copy of the
+state before it, with the oracle's detections computed beforehand (perception left out): each stage's
+figure is the minimum over the R replays, which drops the time the process waited for a core, and the
+child also reports whether its final Gaussians equal the other tree's (a digest of the store).
 Target (issue 18): DSG keyframe <= 0.35 s at 160x120 on a quiet 2-core machine, optimal view <= 40% of it.
 Shared cores make wall times noisy: the load average is printed before and after each run; read the
 CPU column and the ratios of one run, not wall seconds across runs.
@@ -68,11 +72,60 @@ def child(seq_root: str, method: str, stride: int, width: int, height: int, prof
             **{k: dsg.timings.get(k, 0.0) / n for k in STAGES}}
 
 
+def replay_child(seq_root: str, method: str, stride: int, width: int, height: int, replays: int, every: int) -> dict:
+    """Per-stage seconds per keyframe, each the minimum over ``replays`` runs of the keyframe from the same state."""
+    import hashlib
+    import pickle
+    import time
+
+    from dsg_env.bench.runner import BenchConfig
+    from dsg_env.bench.workers import worker_threads
+    from dsg_env.data.dynthor import DynThorSequence
+    from dsg_env.pipeline import DSG
+
+    worker_threads()
+    cfg = BenchConfig(stride=stride, width=width, height=height)
+    seq = DynThorSequence(seq_root)
+    dsg = DSG(cfg.dsg_config(method))
+    load0 = os.getloadavg()[0]
+    best: dict = {}
+    timed = 0
+    for stage in seq.stages:
+        if dsg._stages_run or dsg.map.keyframes:
+            dsg.begin_stage()
+        dsg._stages_run += 1
+        for i, frame in enumerate(seq.frames(stage, stride=stride)):
+            dets = dsg.detector.detect(frame)
+            if i % every:
+                dsg.update(frame, detections=dets)
+                continue
+            state = pickle.dumps((dsg.map, dsg.historical, dsg.relation_memo))
+            runs = []
+            for _ in range(replays):
+                dsg.map, dsg.historical, dsg.relation_memo = pickle.loads(state)
+                c0 = time.process_time()
+                r = dsg.update(frame, detections=dets)
+                runs.append({"cpu": time.process_time() - c0, **r.seconds})
+            timed += 1
+            for k in {k for r in runs for k in r}:
+                best[k] = best.get(k, 0.0) + min(r.get(k, 0.0) for r in runs)
+    h = hashlib.sha256()
+    for v in dsg.map.store.to_numpy().values():
+        h.update(v.tobytes())
+    n = max(1, timed)
+    return {"keyframes": timed, "wall": best.get("total", 0.0) / n, "cpu": best.get("cpu", 0.0) / n,
+            "load": [load0, os.getloadavg()[0]], "digest": h.hexdigest()[:12],
+            **{k: best.get(k, 0.0) / n for k in STAGES}}
+
+
 def run_child(tree: str, seq_root: str, method: str, a) -> dict:
     env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
            "NUMBA_NUM_THREADS": "1", "DSG_BENCH_THREADS": "1"}
     cmd = [sys.executable, os.path.abspath(__file__), "--child", seq_root, method, str(a.stride), str(a.width),
            str(a.height), str(a.profile)]
+    if a.replay:
+        cmd = [sys.executable, os.path.abspath(__file__), "--replay-child", seq_root, method, str(a.stride),
+               str(a.width), str(a.height), str(a.replay), str(a.every)]
     out = subprocess.run(cmd, env=env, check=True, stdout=subprocess.PIPE, text=True, cwd=tree)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -81,6 +134,10 @@ def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--child":
         seq_root, method, stride, w, h, prof = sys.argv[2:8]
         print(json.dumps(child(seq_root, method, int(stride), int(w), int(h), int(prof))))
+        return
+    if len(sys.argv) > 1 and sys.argv[1] == "--replay-child":
+        seq_root, method, stride, w, h, replays, every = sys.argv[2:9]
+        print(json.dumps(replay_child(seq_root, method, int(stride), int(w), int(h), int(replays), int(every))))
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
@@ -92,6 +149,9 @@ def main() -> None:
     ap.add_argument("--ref", default=None, help="another source tree to time in the same run (the reference)")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--profile", type=int, default=0, help="print this many cProfile rows (first run per tree)")
+    ap.add_argument("--replay", type=int, default=0,
+                    help="time each --every-th keyframe this many times from the same state (minimum; no perception)")
+    ap.add_argument("--every", type=int, default=3, help="with --replay: the keyframes timed")
     a = ap.parse_args()
     from dsg_env.data.dynthor import DynThorDataset
 
@@ -117,7 +177,8 @@ def main() -> None:
                     ov = 100 * r["change.optimal_view"] / r["wall"] if r["wall"] else 0.0
                     print(f"{n:<18}{m:<14}{label:<5}{r['keyframes']:4d}{r['wall']:7.3f}{r['cpu']:7.3f}"
                           + "".join(f"{r[k]:8.3f}" for k in STAGES)
-                          + f"{ov:6.1f}{r['load'][0]:5.1f}{r['load'][1]:5.1f}", flush=True)
+                          + f"{ov:6.1f}{r['load'][0]:5.1f}{r['load'][1]:5.1f}"
+                          + (f"  store {r['digest']}" if "digest" in r else ""), flush=True)
     if a.ref:
         print("\nratio this / ref (mean over repeats; < 1 is faster)")
         print(f"{'sequence':<18}{'method':<14}{'wall':>7}{'cpu':>7}" + "".join(f"{SHORT[k]:>8}" for k in STAGES))

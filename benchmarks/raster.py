@@ -9,8 +9,8 @@ child's peak resident set (``VmHWM``) minus its resident set just before the cal
 imports, kernel cache load and scene creation). That counts torch's CPU allocator, numpy and
 numba's NRT alike (tracemalloc sees only numpy's buffers, not torch's or numba's).
 
-Targets: fast CPU backend <= 60 ms fwd+bwd at 160x120 with 20k Gaussians, and >= 2.5x faster than
-the torch reference (every row). Shared cores make wall times noisy: the load average is printed,
+Targets: fast CPU backend <= 20 ms fwd+bwd at 160x120 with 20k Gaussians on a quiet machine with
+``--threads 2`` (issue 18; it was 60 ms before), and >= 2.5x faster than the torch reference (every row). Shared cores make wall times noisy: the load average is printed,
 and the process CPU time per call (all threads) beside each wall time. When other jobs keep the
 cores busy, two-thread runs stall in torch's (and numba's) thread pools: at load ~8 on 2 cores,
 160x120/20k took ~1.7 s wall with ``--threads 2`` but 0.14 s with ``--threads 1`` (the same code), so
@@ -69,7 +69,7 @@ def fwd_bwd(scene, width, height, backend):
     return meta
 
 
-TARGET_MS = 60.0  # fast backend, 160x120, 20k Gaussians
+TARGET_MS = 20.0  # fast backend, 160x120, 20k Gaussians (issue 18)
 TARGET_RATIO = 2.5  # torch reference time / fast backend time
 
 
