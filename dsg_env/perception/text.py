@@ -77,6 +77,111 @@ def quiet_model_loading() -> Iterator[None]:
 
 _MODEL_LOCK = threading.Lock()
 
+#: modules.json of a sentence-transformers model that :class:`_MeanPooledEncoder` runs without the
+#: sentence-transformers package: a transformer, mean pooling, L2 normalisation.
+_MEAN_POOLED_MODULES = (
+    ("", "sentence_transformers.models.Transformer"),
+    ("1_Pooling", "sentence_transformers.models.Pooling"),
+    ("2_Normalize", "sentence_transformers.models.Normalize"),
+)
+
+
+class _MeanPooledEncoder:
+    """``SentenceTransformer.encode(..., normalize_embeddings=True)`` of a mean-pooled model, through ``transformers``.
+
+    Importing sentence-transformers (sklearn, its trainers, backends) cost 1.5 s of CPU per process
+    more than ``transformers`` alone, the bulk of the oracle's perception time in a short run.
+    The steps and torch calls are sentence-transformers 6's for such a model, so the floats are its
+    floats (``tests/perception/test_perception_text.py`` compares them byte for byte): texts sorted
+    by decreasing length (``np.argsort``), batches of ``batch_size`` padded to their longest text and
+    truncated at ``max_seq_length`` tokens, the masked mean of the last hidden states, normalised by
+    the Normalize module and again by ``normalize_embeddings``.
+    """
+
+    def __init__(self, path: Path, device: str, max_seq_length: int):
+        from transformers import AutoModel, AutoTokenizer
+
+        self.tokenizer = AutoTokenizer.from_pretrained(
+            str(path), local_files_only=True, model_max_length=max_seq_length
+        )
+        self.model = AutoModel.from_pretrained(str(path), local_files_only=True).to(device).eval()
+        self.device = device
+
+    def get_sentence_embedding_dimension(self) -> int:
+        return int(self.model.config.hidden_size)
+
+    def encode(self, texts: list[str], batch_size: int = 64) -> np.ndarray:
+        """``[N, F]`` float32 unit embeddings of ``texts``."""
+        import torch
+        import torch.nn.functional as F
+
+        order = np.argsort([-len(t) for t in texts])
+        rows: list = []
+        with torch.inference_mode():
+            for start in range(0, len(texts), batch_size):
+                batch = [texts[i] for i in order[start : start + batch_size]]
+                features = self.tokenizer(batch, padding=True, truncation="longest_first", return_tensors="pt")
+                features = {k: v.to(self.device) for k, v in features.items()}
+                tokens = self.model(**features, return_dict=True)[0]
+                mask = features["attention_mask"].unsqueeze(-1).to(tokens.dtype)
+                total = (tokens * mask).sum(dim=1, dtype=tokens.dtype)
+                count = torch.clamp(mask.sum(dim=1, dtype=tokens.dtype), min=1e-9)
+                emb = F.normalize(F.normalize(total / count, p=2, dim=-1), p=2, dim=1)
+                rows.extend(emb.cpu())
+        rows = [rows[i] for i in np.argsort(order)]
+        return torch.stack(rows).numpy() if rows else np.zeros((0, self.get_sentence_embedding_dimension()), np.float32)
+
+
+class _SentenceTransformerEncoder:
+    """Any other sentence-transformers model, through the package."""
+
+    def __init__(self, path: Path, device: str):
+        try:
+            from sentence_transformers import SentenceTransformer
+        except ImportError as e:  # pragma: no cover
+            raise ImportError("TextEmbedder needs sentence-transformers: pip install sentence-transformers") from e
+        self.model = SentenceTransformer(str(path), device=device, local_files_only=True)
+
+    def get_sentence_embedding_dimension(self) -> int:
+        return int(self.model.get_sentence_embedding_dimension())
+
+    def encode(self, texts: list[str], batch_size: int = 64) -> np.ndarray:
+        return self.model.encode(
+            texts, batch_size=batch_size, convert_to_numpy=True, normalize_embeddings=True, show_progress_bar=False
+        )
+
+
+def _mean_pooled_max_length(path: Path) -> int | None:
+    """``max_seq_length`` when ``path`` is a plain transformer + mean pooling + normalise model, else None."""
+    import json
+
+    try:
+        modules = json.loads((path / "modules.json").read_text())
+        pooling = json.loads((path / "1_Pooling" / "config.json").read_text())
+        bert = json.loads((path / "sentence_bert_config.json").read_text())
+        st_config = json.loads((path / "config_sentence_transformers.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if tuple((m.get("path"), m.get("type")) for m in modules) != _MEAN_POOLED_MODULES:
+        return None
+    modes = {k for k, v in pooling.items() if k.startswith("pooling_mode") and v}
+    if modes != {"pooling_mode_mean_tokens"} or pooling.get("include_prompt", True) is not True:
+        return None
+    if bert.get("do_lower_case") or not isinstance(bert.get("max_seq_length"), int):
+        return None
+    if st_config.get("prompts") or st_config.get("default_prompt_name"):
+        return None
+    return bert["max_seq_length"]
+
+
+def _encoder(path: Path, device: str, via_package: bool = False):
+    """The encoder of the model at ``path``: :class:`_MeanPooledEncoder` where it applies."""
+    max_len = None if via_package else _mean_pooled_max_length(path)
+    with quiet_model_loading():
+        if max_len is not None:
+            return _MeanPooledEncoder(path, device, max_len)
+        return _SentenceTransformerEncoder(path, device)
+
 
 @lru_cache(maxsize=8)
 def _load_model_locked(model_path: str | None, device: str):
@@ -93,16 +198,11 @@ def _load_model_locked(model_path: str | None, device: str):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"text embedding model directory not found: {path}")
-    try:
-        from sentence_transformers import SentenceTransformer
-    except ImportError as e:  # pragma: no cover
-        raise ImportError("TextEmbedder needs sentence-transformers: pip install sentence-transformers") from e
-    with quiet_model_loading():
-        return SentenceTransformer(str(path), device=device, local_files_only=True)
+    return _encoder(path, device)
 
 
 def _load_model(model_path: str | None, device: str):
-    """The sentence-transformers model of ``(model_path, device)``, loaded once per process.
+    """The text encoder of ``(model_path, device)``, loaded once per process.
 
     Every :class:`TextEmbedder` of the same path and device shares it (the oracle's embedder and the
     evaluation's :func:`get_text_embedder` loaded it twice per ``dsg run``: 0.5 s of CPU each). Only
@@ -152,7 +252,7 @@ class TextEmbedder:
     # -- model -----------------------------------------------------------------------------
     @property
     def model(self):
-        """The sentence-transformers model, loaded on first use (one per (path, device) per process)."""
+        """The text encoder (``encode(texts, batch_size)``), loaded on first use; one per (path, device) per process."""
         if self._model is None:
             self._model = _load_model(None if self.model_path is None else str(self.model_path), self.device)
         return self._model
@@ -186,13 +286,7 @@ class TextEmbedder:
         with self._lock:
             missing = list(dict.fromkeys(t for t in texts if t not in self._cache))
             if missing:
-                enc = self.model.encode(
-                    missing,
-                    batch_size=64,
-                    convert_to_numpy=True,
-                    normalize_embeddings=True,
-                    show_progress_bar=False,
-                ).astype(np.float32)
+                enc = self.model.encode(missing, batch_size=64).astype(np.float32)
                 self.n_encoded += len(missing)
                 for t, e in zip(missing, enc):
                     e = e / max(float(np.linalg.norm(e)), 1e-12)
