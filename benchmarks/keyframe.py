@@ -9,6 +9,8 @@ commit before a change) measured in the same run, interleaved run by run so both
     PYTHONPATH=$PWD .venv/bin/python benchmarks/keyframe.py --data /path/to/dynthor_small \\
         --sequences 0000_FloorPlan1 --methods dsg,conceptgraphs [--ref /path/to/other/tree] [--repeats 2]
 
+``pcpu`` is the process CPU time of the detector's calls per keyframe and ``pcpu1`` that of its first call
+(which loads the oracle's text model), both measured around ``detect`` by this script, whatever the tree.
 ``--profile N`` prints the N most expensive functions of the tree's first run (cProfile, cumulative).
 ``--replay R`` (for loaded machines) times every ``--every``-th keyframe R times from a pickled copy of the
 state before it, with the oracle's detections computed beforehand (perception left out): each stage's
@@ -47,6 +49,17 @@ def child(seq_root: str, method: str, stride: int, width: int, height: int, prof
     cfg = BenchConfig(stride=stride, width=width, height=height)
     seq = DynThorSequence(seq_root)
     dsg = DSG(cfg.dsg_config(method))
+    percep_cpu: list[float] = []  # process CPU seconds of each detect call (the first loads the text model)
+    detect = dsg.detector.detect
+
+    def timed_detect(frame):
+        c = time.process_time()
+        try:
+            return detect(frame)
+        finally:
+            percep_cpu.append(time.process_time() - c)
+
+    dsg.detector.detect = timed_detect
     prof = None
     if profile:
         import cProfile
@@ -69,6 +82,7 @@ def child(seq_root: str, method: str, stride: int, width: int, height: int, prof
         print(s.getvalue(), file=sys.stderr)
     n = max(1, n)
     return {"keyframes": n, "wall": wall / n, "cpu": cpu / n, "load": [load0, os.getloadavg()[0]],
+            "percep_cpu": sum(percep_cpu) / n, "percep_cpu_first": percep_cpu[0] if percep_cpu else 0.0,
             **{k: dsg.timings.get(k, 0.0) / n for k in STAGES}}
 
 
@@ -162,7 +176,7 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.1f}; {a.width}x{a.height}; stride {a.stride}; 1 thread per child; "
           f"this = {here}" + (f", ref = {a.ref}" if a.ref else ""))
     head = f"{'sequence':<18}{'method':<14}{'tree':<5}{'kf':>4}{'wall':>7}{'cpu':>7}" + \
-        "".join(f"{SHORT[k]:>8}" for k in STAGES) + f"{'ov%':>6}{'load':>10}"
+        "".join(f"{SHORT[k]:>8}" for k in STAGES) + f"{'pcpu':>7}{'pcpu1':>7}{'ov%':>6}{'load':>10}"
     print(head)
     print("-" * len(head))
     rows: dict = {}
@@ -177,22 +191,25 @@ def main() -> None:
                     ov = 100 * r["change.optimal_view"] / r["wall"] if r["wall"] else 0.0
                     print(f"{n:<18}{m:<14}{label:<5}{r['keyframes']:4d}{r['wall']:7.3f}{r['cpu']:7.3f}"
                           + "".join(f"{r[k]:8.3f}" for k in STAGES)
+                          + f"{r.get('percep_cpu', 0.0):7.3f}{r.get('percep_cpu_first', 0.0):7.2f}"
                           + f"{ov:6.1f}{r['load'][0]:5.1f}{r['load'][1]:5.1f}"
                           + (f"  store {r['digest']}" if "digest" in r else ""), flush=True)
     if a.ref:
         print("\nratio this / ref (mean over repeats; < 1 is faster)")
-        print(f"{'sequence':<18}{'method':<14}{'wall':>7}{'cpu':>7}" + "".join(f"{SHORT[k]:>8}" for k in STAGES))
+        print(f"{'sequence':<18}{'method':<14}{'wall':>7}{'cpu':>7}" + "".join(f"{SHORT[k]:>8}" for k in STAGES)
+              + f"{'pcpu':>7}")
         for n in names:
             for m in a.methods.split(","):
                 t, r = rows[(n, m, "this")], rows[(n, m, "ref")]
 
                 def mean(rs, k):
-                    return sum(x[k] for x in rs) / len(rs)
+                    return sum(x.get(k, 0.0) for x in rs) / len(rs)
 
                 def ratio(k, t=t, r=r):
                     d = mean(r, k)
                     return f"{mean(t, k) / d:8.2f}" if d > 1e-6 else f"{'-':>8}"
-                print(f"{n:<18}{m:<14}{ratio('wall')[1:]}{ratio('cpu')[1:]}" + "".join(ratio(k) for k in STAGES))
+                print(f"{n:<18}{m:<14}{ratio('wall')[1:]}{ratio('cpu')[1:]}" + "".join(ratio(k) for k in STAGES)
+                      + ratio("percep_cpu")[1:])
 
 
 if __name__ == "__main__":
