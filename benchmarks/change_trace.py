@@ -55,6 +55,63 @@ def classify(events: list[dict], culled: bool) -> str:
     return "judged Stable by the current view (lambda >= tau_high)"
 
 
+def probe(dsg, oid: int, radii=(0.02, 0.03, 0.05)) -> dict | None:
+    """Candidate evidences at the newest keyframe for one object: the share of its historical body footprint
+    whose observed 3D point lies farther than r from every historical Gaussian mean of the object (per r),
+    and the share whose observed depth lies within vacated_margin + extent of its own rendered surface."""
+    import torch
+    from scipy.spatial import cKDTree
+
+    from dsg_env.geometry import backproject
+    from dsg_env.mapping.render import render_gaussians
+
+    hist = dsg.historical
+    if hist is None or not bool((hist.obj_ids == oid).any()):
+        return None
+    m, kf = dsg.map, dsg.map.keyframes[-1]
+    W, H = m.config.width, m.config.height
+    cc = dsg.config.change.current
+    sel = hist.obj_ids == oid
+    with torch.no_grad():
+        own = render_gaussians(hist, kf.K, W, H, T_wc=kf.T_wc, subset=sel, backend=m.config.backend,
+                               colors=hist.scales.max(dim=1).values[:, None].expand(-1, 3))
+    a = own.alpha.cpu().numpy()
+    full = m.render(kf.K, kf.T_wc, W, H, object_ids=[oid], store=hist).object_masks(cc.mask_threshold)[0]
+    body_all = a >= cc.vacated_core
+    vis = float((full & body_all).sum() / max(1, body_all.sum()))
+    body = body_all & (kf.depth > 0)
+    n = int(body.sum())
+    if n < 3:
+        return {"n": n}
+    with torch.no_grad():  # the historical map without the object: what lies behind its place
+        rest = render_gaussians(hist, kf.K, W, H, T_wc=kf.T_wc, subset=~sel, backend=m.config.backend)
+    ra = rest.alpha.cpu().numpy()[body]
+    rr = rest.expected_depth.cpu().numpy()[body]
+    ext = np.where(a > 1e-3, own.rgb[..., 0].cpu().numpy() / np.maximum(a, 1e-3), 0.0)[body]
+    r = own.expected_depth.cpu().numpy()[body]
+    d = kf.depth[body]
+    pts = backproject(kf.depth, kf.K, kf.T_wc, mask=body)
+    tree = cKDTree(hist.means[sel].detach().cpu().numpy())
+    dist, _ = tree.query(pts)
+    out = {"n": n, "vis": vis, "present": float((np.abs(d - r) <= cc.vacated_margin + ext).mean()),
+           "near": float((d < r - cc.occlusion_margin).mean()),
+           "rest_cov": float((ra >= cc.vacated_core).mean()),
+           "sep": float(((ra >= cc.vacated_core) & (rr > r + cc.vacated_margin + ext)).mean()),
+           "rest_better": float(((ra >= cc.vacated_core) & (np.abs(d - rr) < np.abs(d - r))).mean()),
+           "rest_better_sm": float(((ra >= cc.vacated_core) & (np.abs(d - rr) < np.abs(d - r))
+                                    & (d > r + 0.01)).mean()),
+           "nn_med": float(np.median(dist)), "e_med": float(np.median(d - r)), "ext_med": float(np.median(ext))}
+    for rad in radii:
+        out[f"far{int(rad * 100)}"] = float((dist > rad).mean())
+    return out
+
+
+def fmt_probe(p: dict | None) -> str:
+    if not p:
+        return ""
+    return " probe[" + " ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in p.items()) + "]"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
@@ -64,6 +121,7 @@ def main() -> None:
     ap.add_argument("--perception", default="oracle")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--probe", action="store_true", help="print candidate depth evidences (slow)")
     ap.add_argument("--cache", default=None, help="folder of stage-1 map pickles (reused across runs)")
     a = ap.parse_args()
     ds = DynThorDataset(a.data)
@@ -75,6 +133,8 @@ def main() -> None:
     stable_vacated: list[float] = []  # the own-depth evidence (ViewCheck.vacated) of unmatched stable objects
     stable_vacated_small: list[float] = []  # ... of those under the size guard
     totals = Counter()
+    stable_probe: list = []  # --probe: candidate evidences of unmatched stable objects' checks
+    occluded_log: list = []  # Eq. 14 comparisons skipped as newly occluded at (R*, t*)
     for seq in ds:
         if names and seq.name not in names:
             continue
@@ -127,6 +187,21 @@ def main() -> None:
                         xs.append((round(c.vacated, 2), seq.name, g0.split("|")[0], o, frame.index, c.mask_pixels))
                     if c.state is not None and str(c.state) == "missing":
                         last_check[o] = (frame.index, c)
+                    if a.probe and g0 is not None and g0 not in moved and ob.stage_created == 0 \
+                            and not c.reason.startswith("associated") and c.mask_pixels > 0:
+                        pr = probe(dsg, o)
+                        if pr and "far2" in pr:
+                            stable_probe.append((seq.name, g0.split("|")[0], o, frame.index, c.mask_pixels,
+                                                 None if c.state is None else str(c.state), pr))
+                for o, f in rep.change.occluded.items():
+                    ob = dsg.map.objects_by_id.get(o)
+                    g0 = owner(dict(ob.source_ids), inst) if ob is not None else None
+                    occluded_log.append((seq.name, g0.split("|")[0] if g0 else "?", g0 in moved, o, frame.index,
+                                         round(f, 2)))
+                for o in rep.removed or []:
+                    lam_s = f" lam*={rep.change.optimal[o]:.2f}" if o in rep.change.optimal else ""
+                    pr_s = fmt_probe(probe(dsg, o)) if a.probe else ""
+                    last_check[o] = (frame.index, f"{rep.change.checks.get(o)}{lam_s}{pr_s}")
             for (g, oid), ev in events.items():
                 iid = rev_inst.get(g)
                 px_mask = f1.instance == iid
@@ -141,7 +216,9 @@ def main() -> None:
                      "score": None if c is None else c.score, "mask": 0 if c is None else c.mask_pixels,
                      "behind": None if c is None else c.behind,
                      "vacated": None if c is None else c.vacated,
-                     "lam_star": (rep.change.optimal.get(oid) if rep.change is not None else None)}
+                     "lam_star": (rep.change.optimal.get(oid) if rep.change is not None else None),
+                     "occluded": (rep.change.occluded.get(oid) if rep.change is not None else None),
+                     "probe": probe(dsg, oid) if a.probe and c is not None and gt_px > 0 else None}
                 if alive or (rep.removed and oid in rep.removed):
                     ev.append(e)
 
@@ -172,8 +249,9 @@ def main() -> None:
                     lam += "" if e["behind"] is None else f" behind={e['behind']:.2f}"
                     lam += "" if e["vacated"] is None else f" vacated={e['vacated']:.2f}"
                     ls = "" if e["lam_star"] is None else f" lam*={e['lam_star']:.2f}"
+                    ls += "" if e["occluded"] is None else f" (newly occluded at R*,t* on {e['occluded']:.0%})"
                     print(f"    kf {e['kf']:3d} gt_px {e['gt_px']:4d} now={e['now']:<14s} mask {e['mask']:4d} "
-                          f"{e['state']}{lam}{ls} [{e['reason']}]")
+                          f"{e['state']}{lam}{ls} [{e['reason']}]{fmt_probe(e['probe'])}")
         for r in dsg.map.removed:
             g = owner(r.get("source_ids"), inst)
             if g not in moved:
@@ -196,6 +274,14 @@ def main() -> None:
             q = np.quantile(v, [0.5, 0.9, 0.95, 0.99, 1.0])
             print(f"unmatched stable checks ({name}) with own-depth evidence: {len(v)}, vacated fraction quantiles "
                   f"50/90/95/99/100%: {np.round(q, 2).tolist()}; top: {sorted(xs)[-6:]}")
+    if stable_probe:
+        print("unmatched stable checks, candidate evidences (--probe), sorted by rest_better:")
+        for x in sorted(stable_probe, key=lambda x: x[-1]["rest_better"])[:25]:
+            print(f"  {x[:6]}{fmt_probe(x[6])}")
+        for k in ("present", "rest_better", "rest_better_sm", "sep"):
+            v = np.array([x[6][k] for x in stable_probe])
+            print(f"  {k}: n {len(v)} quantiles 50/90/99/100 {np.round(np.quantile(v, [0.5, 0.9, 0.99, 1.0]), 2).tolist()}")
+    print(f"Eq. 14 skipped, newly occluded at (R*, t*) (sequence, label, relocated, obj, kf, share): {occluded_log}")
     print(f"totals: {dict(t)}; stable culls {len(stable_culls)}")
     p, r = t["tp"] / max(1, t["n_pred"]), t["tp"] / max(1, t["n_gt"])
     print(f"micro P {100 * p:.1f} R {100 * r:.1f} F1 {200 * p * r / max(p + r, 1e-9):.1f} "
