@@ -96,6 +96,16 @@ class OptimalViewConfig:
     max_pitch_deg: float = 70.0  # up vector sane: |pitch| limited and roll removed after each step
     min_clearance: float = 0.25  # metres from the nearest mapped Gaussian (free space, not in a wall)
     max_travel: float = 2.0  # metres from the current camera
+    # Departure (None: Eq. 14 on the whole historical mask). Eq. 14 compares the historical and the current map
+    # on the object's historical mask at (R*, t*); where the current map has something new in front of it (its
+    # expected depth nearer than the historical one by more than CurrentViewConfig.occlusion_margin: an object
+    # relocated before it), the dissimilarity there is the newcomer's, not the object's. Those pixels leave the
+    # comparison, and above this share of the mask there is no comparison (lambda* NaN: no verdict), as the
+    # current view skips an occluded object (same 0.5). Why: tracing the tuning split (seeds 40:48 --seed 13,
+    # stride 2) the stable kettle culled by Eq. 14 in FloorPlan12 (lambda* 0.29, oracle) had 47% of its mask
+    # covered by the house plant relocated onto its counter; with oracle-noisy, the covered share reached 1.0 for
+    # three stable objects and was 0 for every relocated object's old instance.
+    max_new_occluded: float | None = 0.5
 
     def validate(self) -> OptimalViewConfig:
         for name in ("alpha", "refine_lr_scale", "min_clearance", "max_travel", "lr_translation", "lr_rotation"):
@@ -104,6 +114,8 @@ class OptimalViewConfig:
         _config.check_range(self, "render_scale", 1e-3, 1.0)
         _config.check_range(self, "max_pitch_deg", 0.0, 90.0)
         _config.check_below(self, "min_height", "max_height")
+        if self.max_new_occluded is not None:
+            _config.check_range(self, "max_new_occluded", 0.0, 1.0)
         if self.iterations < 0 or self.refine_iterations < 0:
             raise ValueError(f"iterations and refine_iterations must be >= 0, got {self.iterations}, "
                              f"{self.refine_iterations}")

@@ -26,6 +26,7 @@ class ChangeReport:
     keyframe: int
     checks: dict[int, ViewCheck] = field(default_factory=dict)
     optimal: dict[int, float] = field(default_factory=dict)  # uncertain object -> lambda* (Eq. 14)
+    occluded: dict[int, float] = field(default_factory=dict)  # share of its mask newly covered at (R*, t*), if any
     viewpoint: ViewpointResult | None = None
     missing: list[int] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
@@ -70,11 +71,14 @@ def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int],
 
 
 def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,
-                       cfg: ChangeConfig, floor_z: float = 0.0,
-                       seconds: dict[str, float] | None = None) -> tuple[dict[int, float], ViewpointResult | None]:
+                       cfg: ChangeConfig, floor_z: float = 0.0, seconds: dict[str, float] | None = None,
+                       occluded: dict[int, float] | None = None) -> tuple[dict[int, float], ViewpointResult | None]:
     """Search (R*, t*) for the uncertain objects, then compare historical vs current renders (Eq. 14).
 
-    ``seconds`` (optional) receives the time of the viewpoint search, the refinement and the re-render.
+    ``seconds`` (optional) receives the time of the viewpoint search, the refinement and the re-render;
+    ``occluded`` (optional) the objects the current map has something new in front of at (R*, t*), with the
+    share of the mask it covers (``OptimalViewConfig.max_new_occluded``: compared without those pixels, or not
+    at all above that share).
     """
     kf = m.keyframes[kf_index]
     W, H = m.config.width, m.config.height
@@ -95,9 +99,25 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
     before = m.render(kf.K, vp.T_wc, W, H, store=historical)
     after = m.render(kf.K, vp.T_wc, W, H)
     out = {}
+    d_before, d_after = before.expected_depth.cpu().numpy(), after.expected_depth.cpu().numpy()
+    a_after = after.alpha.cpu().numpy()
     for o in present:
         mask = render_mask_of(historical, o, kf.K, W, H, vp.T_wc, m.config.backend)
-        out[o] = masked_rgb_ssim(before.rgb, after.rgb, mask) if mask.any() else float("nan")  # Eq. 14
+        if not mask.any():
+            out[o] = float("nan")
+            continue
+        if cfg.optimal.max_new_occluded is not None:
+            # the current map nearer than the historical one: something new stands in front of the object there.
+            # Eq. 14 compares the object where both maps can show it; mostly covered, it is not compared at all
+            new = mask & (a_after > 0.5) & (d_after < d_before - cfg.current.occlusion_margin)
+            share = float(new.sum() / mask.sum())
+            if share > 0 and occluded is not None:
+                occluded[o] = share
+            if share > cfg.optimal.max_new_occluded:
+                out[o] = float("nan")
+                continue
+            mask = mask & ~new
+        out[o] = masked_rgb_ssim(before.rgb, after.rgb, mask)  # Eq. 14
     sec["rerender"] = time.perf_counter() - t2
     return out, vp
 
@@ -119,7 +139,8 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
     if uncertain and use_optimal_view and historical is not None:
         t1 = time.perf_counter()
-        rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z, rep.seconds)
+        rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z, rep.seconds,
+                                                        rep.occluded)
         rep.seconds["optimal_view"] = time.perf_counter() - t1
         for o, lam in rep.optimal.items():
             if np.isfinite(lam) and lam < cfg.current.tau_low:

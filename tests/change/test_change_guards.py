@@ -168,3 +168,32 @@ def test_vacated_depth_settles_an_uncertain_verdict_only():
     assert check(far, rgb=flat).state == NodeState.STABLE  # lambda >= tau_high: Eq. 6 decides
     paper = CurrentViewConfig(vacated_fraction=None)  # Eq. 5-6 alone: the optimal view decides
     assert check(far, c=paper).state == UNCERTAIN
+
+
+def _behind_a_newcomer(max_new_occluded):
+    """Stage 1 maps the box; in stage 2 a crate, detected and mapped as a new object, stands right in front of it
+    (the relocated house plant before the kettle in Dyn-THOR). The box itself is unchanged. One revisit frame."""
+    sc = BoxScene()
+    s1 = [sc.render(T, i) for i, T in enumerate(poses(3))]
+    sc.boxes[3] = ([1.35, -0.6, 0.0], [0.1, 0.5, 0.55], (60, 160, 70))
+    sc.build()
+    s2 = [sc.render(poses(3)[0], 10)]
+    assert (s2[0].instance == 3).sum() > 0.5 * (s1[0].instance == 1).sum()
+    cfg = _cfg()
+    cfg.change.optimal.max_new_occluded = max_new_occluded
+    d, reps = run_stages(cfg, s1, s2, BoxDetector())
+    box = next(o for o in d.map.objects_by_id.keys() | {r["obj_id"] for r in d.map.removed}
+               if (d.map.objects_by_id[o].label if o in d.map.objects_by_id else
+                   next(r["label"] for r in d.map.removed if r["obj_id"] == o)) == "Box")
+    return d, reps[0].change, box
+
+
+def test_eq14_does_not_judge_an_object_behind_a_newcomer():
+    # at (R*, t*) the current map renders the crate over most of the box's historical mask: a low lambda* there
+    # would measure the crate, so Eq. 14 gives no verdict
+    d, ch, box = _behind_a_newcomer(0.5)
+    assert ch.checks[box].state == UNCERTAIN and ch.occluded[box] > 0.5
+    assert not np.isfinite(ch.optimal[box]) and "Box" not in _labels_removed(d)
+    # without the guard the same comparison is made over the crate (the comparison the guard removes)
+    _, ch0, box0 = _behind_a_newcomer(None)
+    assert np.isfinite(ch0.optimal[box0]) and not ch0.occluded
