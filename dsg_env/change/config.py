@@ -96,16 +96,17 @@ class OptimalViewConfig:
     max_pitch_deg: float = 70.0  # up vector sane: |pitch| limited and roll removed after each step
     min_clearance: float = 0.25  # metres from the nearest mapped Gaussian (free space, not in a wall)
     max_travel: float = 2.0  # metres from the current camera
-    # Departure (None: Eq. 14 on the whole historical mask). Eq. 14 compares the historical and the current map
-    # on the object's historical mask at (R*, t*); where the current map has something new in front of it (its
-    # expected depth nearer than the historical one by more than CurrentViewConfig.occlusion_margin: an object
-    # relocated before it), the dissimilarity there is the newcomer's, not the object's. Those pixels leave the
-    # comparison, and above this share of the mask there is no comparison (lambda* NaN: no verdict), as the
-    # current view skips an occluded object (same 0.5). Why: tracing the tuning split (seeds 40:48 --seed 13,
-    # stride 2) the stable kettle culled by Eq. 14 in FloorPlan12 (lambda* 0.29, oracle) had 47% of its mask
-    # covered by the house plant relocated onto its counter; with oracle-noisy, the covered share reached 1.0 for
-    # three stable objects and was 0 for every relocated object's old instance.
-    max_new_occluded: float | None = 0.5
+    # Off (None: Eq. 14 on the whole historical mask, the paper's). A share: where the current map has something
+    # new in front of the object at (R*, t*) (its expected depth nearer than the historical one by more than
+    # CurrentViewConfig.occlusion_margin: an object relocated before it), those pixels leave Eq. 14, and above
+    # this share of the mask there is no comparison (lambda* NaN: no verdict), as the current view skips an
+    # occluded object. Tried at 0.5 and left off, measured (stride 2): on the tuning split (seeds 40:48 --seed 13)
+    # it spares the stable kettle behind the house plant relocated onto its counter (47% of its mask covered,
+    # lambda* 0.29 -> 0.39) only for the refinement to erase it two keyframes later (oracle F1 / MRR / stable
+    # culls 81.4 / 4.8 / 3 of 171 either way; oracle-noisy 51.8 / 9.5 / 9 -> 51.3 / 9.5 / 10 of 186); on the
+    # fresh split (seeds 110:118 --seed 23, oracle) it keeps one relocated object's old instance (dual-view MRR
+    # 4.2 -> 8.3, F1 80.4 -> 80.2, stable culls 6 -> 6 of 179).
+    max_new_occluded: float | None = None
 
     def validate(self) -> OptimalViewConfig:
         for name in ("alpha", "refine_lr_scale", "min_clearance", "max_travel", "lr_translation", "lr_rotation"):

@@ -99,21 +99,23 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
     before = m.render(kf.K, vp.T_wc, W, H, store=historical)
     after = m.render(kf.K, vp.T_wc, W, H)
     out = {}
-    d_before, d_after = before.expected_depth.cpu().numpy(), after.expected_depth.cpu().numpy()
-    a_after = after.alpha.cpu().numpy()
+    guard = cfg.optimal.max_new_occluded
+    if guard is not None:
+        d_before, d_after = before.expected_depth.cpu().numpy(), after.expected_depth.cpu().numpy()
+        a_after = after.alpha.cpu().numpy()
     for o in present:
         mask = render_mask_of(historical, o, kf.K, W, H, vp.T_wc, m.config.backend)
         if not mask.any():
             out[o] = float("nan")
             continue
-        if cfg.optimal.max_new_occluded is not None:
+        if guard is not None:
             # the current map nearer than the historical one: something new stands in front of the object there.
             # Eq. 14 compares the object where both maps can show it; mostly covered, it is not compared at all
             new = mask & (a_after > 0.5) & (d_after < d_before - cfg.current.occlusion_margin)
             share = float(new.sum() / mask.sum())
             if share > 0 and occluded is not None:
                 occluded[o] = share
-            if share > cfg.optimal.max_new_occluded:
+            if share > guard:
                 out[o] = float("nan")
                 continue
             mask = mask & ~new
