@@ -438,16 +438,22 @@ class ObjectSearchEnv(DynamicSceneEnv):
                 self._cue_key, self._cue_boxes = key, boxes
                 self._cue_dist = self.nav.distances_to(cells, diagonal=False)
             self._cue_graph = seen
+        self._path_columns(out, self._cue_dist, self._cue_boxes)
+        return out
+
+    def _path_columns(self, out: np.ndarray, dist: np.ndarray, boxes=()) -> None:
+        """Fill ``out[:4]`` for the path down ``dist`` from the agent: its length / :data:`PATH_CUE_RANGE`
+        (clipped to 1), the bearing (cos, sin, from the heading) of its next step (:func:`path_direction`),
+        1; left as they are where no goal of ``dist`` is reachable."""
         xy = self.sim.agent_xy
-        v = path_direction(self.nav, self._cue_dist, xy, self._cue_boxes)
+        v = path_direction(self.nav, dist, xy, boxes)
         if v is None:
-            return out
+            return
         yaw = np.deg2rad(self.sim.agent_yaw)
         c, s = np.cos(yaw), np.sin(yaw)
-        out[0] = min(float(self._cue_dist[self.nav.nearest(xy)]) / PATH_CUE_RANGE, 1.0)
+        out[0] = min(float(dist[self.nav.nearest(xy)]) / PATH_CUE_RANGE, 1.0)
         out[1], out[2] = v[0] * c + v[1] * s, -v[0] * s + v[1] * c
         out[3] = 1.0
-        return out
 
     def _explore_cue(self) -> np.ndarray:
         """``obs["explore_path"]`` (:data:`EXPLORE_PATH_COLUMNS`): the shortest 4-connected path on the
@@ -468,14 +474,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
             self._explore_dist = None
         if self._explore_dist is None:
             self._explore_dist = self.nav.distances_to(self._unvisited, diagonal=False)
-        v = path_direction(self.nav, self._explore_dist, xy)
-        if v is None:
-            return out
-        yaw = np.deg2rad(self.sim.agent_yaw)
-        c, s = np.cos(yaw), np.sin(yaw)
-        out[0] = min(float(self._explore_dist[self.nav.nearest(xy)]) / PATH_CUE_RANGE, 1.0)
-        out[1], out[2] = v[0] * c + v[1] * s, -v[0] * s + v[1] * c
-        out[3] = 1.0
+        self._path_columns(out, self._explore_dist)
         return out
 
     def _obs(self) -> dict:
