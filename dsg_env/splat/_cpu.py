@@ -99,6 +99,15 @@ def _bin_tiles(order_flat, cam_start, boxes, tile_size, ntx, nty):  # pragma: no
     return offsets, ids
 
 
+@nb.njit(inline="always", cache=True)
+def _tile_rect(job, per_cam, ntx, tile_size, width, height):  # pragma: no cover - numba
+    """``(camera, px0, py0, px1, py1)``: the camera and the pixel rectangle of tile job ``job``."""
+    t = job % per_cam
+    px0 = (t % ntx) * tile_size
+    py0 = (t // ntx) * tile_size
+    return job // per_cam, px0, py0, min(px0 + tile_size, width), min(py0 + tile_size, height)
+
+
 @nb.njit(cache=True)
 def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma: no cover - numba
     """``[n_isects + 1]`` start of each (tile, Gaussian) pair's pixels (its box within the tile, row-major)."""
@@ -106,12 +115,7 @@ def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma:
     per_cam = n_tiles // boxes.shape[0]
     start = np.zeros(ids.shape[0] + 1, np.int64)
     for job in range(n_tiles):
-        c = job // per_cam
-        t = job % per_cam
-        px0 = (t % ntx) * tile_size
-        py0 = (t // ntx) * tile_size
-        px1 = min(px0 + tile_size, width)
-        py1 = min(py0 + tile_size, height)
+        c, px0, py0, px1, py1 = _tile_rect(job, per_cam, ntx, tile_size, width, height)
         for j in range(offsets[job], offsets[job + 1]):
             g = ids[j]
             w = min(boxes[c, g, 1], px1) - max(boxes[c, g, 0], px0)
@@ -129,12 +133,7 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
     per_cam = n_tiles // out.shape[0]
     keep = vis_px.shape[0] > 0  # store exp(-sigma) of every contributing pixel for the backward (the rest stay -1)
     for job in nb.prange(n_tiles):
-        c = job // per_cam
-        t = job % per_cam
-        px0 = (t % ntx) * tile_size
-        py0 = (t // ntx) * tile_size
-        px1 = min(px0 + tile_size, width)
-        py1 = min(py0 + tile_size, height)
+        c, px0, py0, px1, py1 = _tile_rect(job, per_cam, ntx, tile_size, width, height)
         tw = px1 - px0
         npix = tw * (py1 - py0)
         trans = np.ones(npix)
@@ -214,12 +213,7 @@ def _backward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width,
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // t_final.shape[0]
     for job in nb.prange(n_tiles):
-        c = job // per_cam
-        t = job % per_cam
-        px0 = (t % ntx) * tile_size
-        py0 = (t // ntx) * tile_size
-        px1 = min(px0 + tile_size, width)
-        py1 = min(py0 + tile_size, height)
+        c, px0, py0, px1, py1 = _tile_rect(job, per_cam, ntx, tile_size, width, height)
         tw = px1 - px0
         npix = tw * (py1 - py0)
         trans = np.empty(npix)
