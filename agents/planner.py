@@ -18,6 +18,10 @@ Policy, each step:
    The planner then waits for ``verify_updates`` graph updates of the env (``graph_every``),
    looking ±30 degrees around the target so the view keeps it; if the node is still in the graph
    it ``Stop``s, otherwise (removed, marked missing) it is rejected and the search goes on.
+   With ``verify_depth`` the planner also looks with its own depth first: when the frame shows the
+   box's region unoccluded and empty (no observed surface inside the box above its base, only the
+   support under it or what lies behind it), the node is an old place of a moved object (a ghost)
+   and it is rejected without waiting for the graph.
 4. **Explore** (no target node): visit the nearest unvisited exploration viewpoint (farthest-point
    cover of the grid at ``explore_spacing``) and turn a full circle there, until the graph shows a
    target; when all are visited, start over.
@@ -57,10 +61,16 @@ class GraphPlannerAgent:
         visibility_distance: AI2-THOR's visibility distance (m) of the success rule.
         prefer_appeared: go to ``appeared`` nodes (newly seen where they were not) before
             ``stable`` ones, nearest first within each group.
+        verify_depth: on arrival, reject a node whose box the agent's depth shows empty
+            (:meth:`_occupied`). Measured reason: the planner's failures on the live ``dsg`` graph were
+            mostly stops at ghosts, old places of moved flat or small objects (a plate, a bread, a cup)
+            that change detection kept after the agent looked at them (Eq. 14's lambda* 0.34-0.70 at an
+            80x60 map; their depth evidence under its threshold).
     """
 
     def __init__(self, env, success_distance: float = 0.9, verify_updates: int = 1, explore_spacing: float = 1.5,
-                 nav_horizon: float = 30.0, visibility_distance: float = 1.5, prefer_appeared: bool = True):
+                 nav_horizon: float = 30.0, visibility_distance: float = 1.5, prefer_appeared: bool = True,
+                 verify_depth: bool = True):
         self.env = env
         self.success_distance = float(success_distance)
         self.verify_updates = int(verify_updates)
@@ -68,6 +78,7 @@ class GraphPlannerAgent:
         self.nav_horizon = float(nav_horizon)
         self.visibility_distance = float(visibility_distance)
         self.prefer_appeared = bool(prefer_appeared)
+        self.verify_depth = bool(verify_depth)
 
     # -- episode state -----------------------------------------------------------------------
     def reset(self, obs=None, info=None) -> None:
@@ -230,6 +241,9 @@ class GraphPlannerAgent:
                 self._reject(n)
                 return self._explore(node, yaw, horizon)
             return a
+        if a is None and self.verify_depth and self._occupied(obs, n.box) is False:
+            self._reject(n)  # its place is in view and empty: a ghost of a moved object
+            return self._explore(node, yaw, horizon)
         if self.arrived_updates >= self.verify_updates:
             return a if a is not None else STOP
         # wait for a graph update while keeping the target in view: 0, +30, 0, -30, 0, ...
@@ -256,6 +270,46 @@ class GraphPlannerAgent:
             if seen <= 0 or seen >= d - tol:
                 return True
         return False
+
+    def _occupied(self, obs, box, min_pixels: int = 8, min_points: int = 3, xy_margin: float = 0.03,
+                  base: float = 0.02, tol: float = 0.05) -> bool | None:
+        """Whether the agent's own depth shows a surface inside ``box`` (something is there).
+
+        Each pixel whose ray passes through the box (widened by ``xy_margin``) and whose observed
+        surface is not nearer than the ray's entry into it (an occluder says nothing) is judged; the
+        box counts as occupied when at least ``min_points`` of them end inside it, above ``base``
+        over its floor (or 40% of its height when that is less: the support surface under an object
+        does not count). False: the region is in view and empty (no judged ray ends inside it: they
+        end on the support or go through). None: the box is not fully in the frame, fewer than
+        ``min_pixels`` rays reach it, or only a few end inside (a glimpse of an object behind others).
+        """
+        p = np.asarray(obs["pose"], np.float64)
+        T = yaw_pitch_pose(p[:3], np.rad2deg(np.arctan2(p[4], p[3])), np.rad2deg(p[5]))
+        depth = np.asarray(obs["depth"])[..., 0]
+        H, W = depth.shape
+        uv, z = project(box.corners(), self.K, T)
+        if bool((z <= 0.05).any()):
+            return None
+        (c0, r0), (c1, r1) = np.floor(uv.min(axis=0)).astype(int), np.ceil(uv.max(axis=0)).astype(int)
+        if c0 < 0 or r0 < 0 or c1 > W or r1 > H:
+            return None  # partly out of the frame: its missing part could be what is there
+        rr, cc = np.mgrid[r0:r1, c0:c1].reshape(2, -1)
+        # rays in world coordinates, scaled to unit camera depth: t along them is the planar depth
+        rays = np.linalg.solve(self.K, np.stack([cc + 0.5, rr + 0.5, np.ones(len(rr))])).T @ T[:3, :3].T
+        lo = box.min - np.array([xy_margin, xy_margin, 0.0])
+        hi = box.max + np.array([xy_margin, xy_margin, xy_margin])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - T[:3, 3]) / rays, (hi - T[:3, 3]) / rays
+        t_in = np.nanmax(np.minimum(t1, t2), axis=1)
+        t_out = np.nanmin(np.maximum(t1, t2), axis=1)
+        d = depth[rr, cc]
+        judged = (t_out > np.maximum(t_in, 0.0)) & (d > 0) & (d >= t_in - tol)
+        if int(judged.sum()) < min_pixels:
+            return None
+        hit_z = T[2, 3] + rays[:, 2] * d
+        inside = judged & (d <= t_out + tol) & (hit_z >= box.min[2] + min(base, 0.4 * float(box.size[2])))
+        n = int(inside.sum())
+        return True if n >= min_points else (False if n == 0 else None)
 
     @staticmethod
     def _facing(yaw, want_yaw, horizon, want_pitch, tol: float = 15.0) -> bool:
