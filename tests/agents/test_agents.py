@@ -388,3 +388,42 @@ def test_training_env_kwargs_skip_shading_only_where_nothing_reads_colours():
     assert "simulator_settings" not in training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "oracle",
                                                            simulator="ai2thor")[0]
     assert training_env_kwargs("DSG/ObjectSearch-Kitchen-v0", "oracle", 40, max_steps=9)[0]["max_steps"] == 9
+
+
+def _look_at(sim, nav_xy, target, cam_z):
+    """The planner's observation (pose, depth) from a camera at ``nav_xy`` looking at ``target``."""
+    from dsg_env.geometry import yaw_pitch_pose
+
+    d = np.asarray(target, np.float64) - np.array([nav_xy[0], nav_xy[1], cam_z])
+    yaw = float(np.rad2deg(np.arctan2(d[1], d[0])))
+    pitch = float(np.rad2deg(np.arctan2(-d[2], np.linalg.norm(d[:2]))))
+    T = yaw_pitch_pose([nav_xy[0], nav_xy[1], cam_z], yaw, pitch)
+    depth = sim.render_pose(T, want_rgb=False).depth
+    pose = np.array([nav_xy[0], nav_xy[1], cam_z, np.cos(np.deg2rad(yaw)), np.sin(np.deg2rad(yaw)),
+                     np.deg2rad(pitch)], np.float32)
+    return {"pose": pose, "depth": np.nan_to_num(depth, nan=0.0, posinf=0.0)[..., None].astype(np.float32)}
+
+
+def test_planner_depth_check_tells_a_moved_objects_old_place_from_the_object():
+    from dsg_env.geometry import AABB
+
+    env = gym.make("DSG/MovedObjectSearch-Kitchen-v0", graph_source="oracle", **CHEAP)
+    obs, info = env.reset(seed=3)
+    u = env.unwrapped
+    agent = GraphPlannerAgent(env)
+    agent.reset(obs, info)
+    cam_z = float(obs["pose"][2])
+    objs = {o.object_id: o for o in u.sim.objects()}
+    verdicts = {"now": [], "old": []}
+    for r in u.relocations:
+        if r.inside:
+            continue
+        now = objs[r.object_id].aabb
+        shift = np.asarray(r.old_position) - np.asarray(r.new_position)
+        boxes = {"now": now, "old": AABB(now.min + shift, now.max + shift)}
+        for kind, box in boxes.items():
+            near = np.linalg.norm(u.nav.xy - box.center[:2], axis=1)
+            for k in np.nonzero((near > 0.5) & (near < 1.2))[0]:
+                verdicts[kind].append(agent._occupied(_look_at(u.sim, u.nav.xy[k], box.center, cam_z), box))
+    assert True in verdicts["now"] and False not in verdicts["now"]  # never says "empty" where the object is
+    assert verdicts["old"].count(False) > 3 * verdicts["old"].count(True)  # its old place seen empty
