@@ -271,17 +271,20 @@ class GraphPlannerAgent:
                 return True
         return False
 
-    def _occupied(self, obs, box, min_pixels: int = 8, min_points: int = 3, xy_margin: float = 0.03,
-                  base: float = 0.02, tol: float = 0.05) -> bool | None:
+    def _occupied(self, obs, box, min_pixels: int = 8, min_points: int = 3, min_share: float = 0.1,
+                  empty_share: float = 0.05, xy_margin: float = 0.03, base: float = 0.02,
+                  tol: float = 0.03) -> bool | None:
         """Whether the agent's own depth shows a surface inside ``box`` (something is there).
 
         Each pixel whose ray passes through the box (widened by ``xy_margin``) and whose observed
-        surface is not nearer than the ray's entry into it (an occluder says nothing) is judged; the
-        box counts as occupied when at least ``min_points`` of them end inside it, above ``base``
-        over its floor (or 40% of its height when that is less: the support surface under an object
-        does not count). False: the region is in view and empty (no judged ray ends inside it: they
-        end on the support or go through). None: the box is not fully in the frame, fewer than
-        ``min_pixels`` rays reach it, or only a few end inside (a glimpse of an object behind others).
+        surface is not nearer than the ray's entry into it (an occluder says nothing) is judged; its
+        observed point is inside when it lies in the widened box, above ``base`` over its floor (or
+        40% of its height when that is less: the support surface under an object does not count).
+        True: at least ``min_points`` and ``min_share`` of the judged pixels are inside. False: the
+        region is in view and empty, under ``empty_share`` of them inside (the rays end on the
+        support, go through, or graze a neighbour). None: the box is not fully in the frame, fewer
+        than ``min_pixels`` rays reach it, or the evidence is in between (a glimpse of an object
+        behind others).
         """
         p = np.asarray(obs["pose"], np.float64)
         T = yaw_pitch_pose(p[:3], np.rad2deg(np.arctan2(p[4], p[3])), np.rad2deg(p[5]))
@@ -306,10 +309,13 @@ class GraphPlannerAgent:
         judged = (t_out > np.maximum(t_in, 0.0)) & (d > 0) & (d >= t_in - tol)
         if int(judged.sum()) < min_pixels:
             return None
-        hit_z = T[2, 3] + rays[:, 2] * d
-        inside = judged & (d <= t_out + tol) & (hit_z >= box.min[2] + min(base, 0.4 * float(box.size[2])))
-        n = int(inside.sum())
-        return True if n >= min_points else (False if n == 0 else None)
+        pts = T[:3, 3] + rays * d[:, None]
+        lo[2] = box.min[2] + min(base, 0.4 * float(box.size[2]))
+        inside = judged & np.all((pts >= lo) & (pts <= hi), axis=1)
+        n, share = int(inside.sum()), float(inside.sum() / judged.sum())
+        if n >= min_points and share >= min_share:
+            return True
+        return False if share < empty_share else None
 
     @staticmethod
     def _facing(yaw, want_yaw, horizon, want_pitch, tol: float = 15.0) -> bool:
