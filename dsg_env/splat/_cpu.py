@@ -124,9 +124,103 @@ def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma:
     return start
 
 
+# Within a box row the pixels a Gaussian can reach (sigma <= sig_max) form one interval: the roots of the
+# row's quadratic in dx, widened by SPAN_SLACK in sigma and in pixels so that rounding never drops a pixel
+# the per-pixel test would keep (that test still decides).
+SPAN_SLACK = 1e-6
+# exp(-sigma) along a row by the recurrence exp(-sigma(dx - 1)) = exp(-sigma(dx)) r, r' = r exp(-ca)
+# (sigma is quadratic in dx), anchored by a direct exp every EXP_ANCHOR pixels: a rounding error
+# below ~EXP_ANCHOR^2 ulp (< 1e-13 relative), a third of the forward's time without the exp per pixel.
+EXP_ANCHOR = 16
+
+
+@nb.njit(inline="always", cache=True, fastmath=True, error_model="numpy")
+def _row_span(mx, dy, ca, cb, cc, sig_max, bounded, bx0, bx1):  # pragma: no cover - numba
+    """``[x0, x1)``: the pixels of box columns ``[bx0, bx1)`` in the row at ``dy`` that may have sigma <= sig_max."""
+    if not bounded:
+        return bx0, bx1
+    bq = cb * dy
+    # 0.5 ca dx^2 + bq dx + 0.5 cc dy^2 <= sig: dx = (-bq +- sqrt(disc)) / ca, and px = mx - 0.5 - dx
+    disc = bq * bq - ca * (cc * dy * dy - 2.0 * (sig_max + SPAN_SLACK))
+    if disc < 0.0:
+        return bx0, bx0
+    sq = math.sqrt(disc)
+    lo = math.ceil(mx - 0.5 + (bq - sq) / ca - SPAN_SLACK)
+    hi = math.floor(mx - 0.5 + (bq + sq) / ca + SPAN_SLACK) + 1.0
+    x0 = bx0 if lo <= bx0 else (bx1 if lo >= bx1 else int(lo))
+    x1 = bx1 if hi >= bx1 else (x0 if hi <= x0 else int(hi))
+    return x0, x1
+
+
+# the recurrence runs where the conic's entries are at most REC_MAX (its ratios stay within exp(+-REC_MAX)
+# per pixel; eps2d = 0.3 bounds them by 3.4), else exp per pixel
+REC_MAX = 30.0
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+def _gauss_consts(conics, opac, boxes, alpha_min):  # pragma: no cover - numba
+    """``[C, N, 8]`` per drawn Gaussian: sig_max (inf: unbounded), bounded flag, recurrence flag, exp(-a),
+    exp(-b), exp(-c), exp(a), exp(b) of its conic (a, b, c)."""
+    C, N = conics.shape[0], conics.shape[1]
+    out = np.zeros((C, N, 8))
+    for g in nb.prange(N):
+        for c in range(C):
+            if boxes[c, g, 1] <= boxes[c, g, 0] or boxes[c, g, 3] <= boxes[c, g, 2]:
+                continue  # in no tile
+            ca = np.float64(conics[c, g, 0])
+            cb = np.float64(conics[c, g, 1])
+            cc = np.float64(conics[c, g, 2])
+            o = np.float64(opac[c, g])
+            bounded = alpha_min > 0 and o > 0
+            out[c, g, 0] = math.log(o / alpha_min) if bounded else np.inf
+            out[c, g, 1] = 1.0 if bounded else 0.0
+            if bounded and ca <= REC_MAX and cc <= REC_MAX and abs(cb) <= REC_MAX:
+                out[c, g, 2] = 1.0
+                out[c, g, 3] = math.exp(-ca)
+                out[c, g, 4] = math.exp(-cb)
+                out[c, g, 5] = math.exp(-cc)
+                out[c, g, 6] = math.exp(ca)
+                out[c, g, 7] = math.exp(cb)
+    return out
+
+
+# features composited in a loop of fixed length KPAD when there are at most KPAD of them (zero-padded:
+# unrolled, no runtime trip count), else in a loop over K
+KPAD = 8
+
+
+@nb.njit(inline="always", cache=True, fastmath=True, error_model="numpy")
+def _blend(p, q, vis, sigma, sig_max, o, alpha_min, t_min, keep, K, col, lg, jl, done, trans, acc, acc_lab, lst,
+           vis_px):  # pragma: no cover - numba
+    """Composite one Gaussian (``exp(-sigma) = vis``) into tile pixel ``p``; 1 if the pixel just saturated, else 0."""
+    if done[p] or sigma < 0.0 or sigma > sig_max:
+        return 0
+    alpha = min(ALPHA_MAX, o * vis)
+    if alpha < alpha_min:
+        return 0
+    next_t = trans[p] * (1.0 - alpha)
+    if next_t <= t_min:
+        done[p] = True
+        return 1
+    if keep:
+        vis_px[q] = vis
+    w = alpha * trans[p]
+    if K <= KPAD:
+        for k in range(KPAD):
+            acc[p, k] += col[k] * w
+    else:
+        for k in range(K):
+            acc[p, k] += col[k] * w
+    if lg >= 0:  # its one-hot label channel: weight 1 there, 0 in the others
+        acc_lab[p, lg] += w
+    trans[p] = next_t
+    lst[p] = jl
+    return 0
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, height, tile_size, ntx,
-             alpha_min, t_min, lab_at, out, t_final, last, pair_px, vis_px):  # pragma: no cover - numba
+             alpha_min, t_min, lab_at, out, t_final, last, pair_px, vis_px, gconst):  # pragma: no cover - numba
     K = colors.shape[2]
     n_lab = out.shape[3] - K  # out: the K features with the n_lab label channels in before feature lab_at
     n_tiles = offsets.shape[0] - 1
@@ -137,11 +231,11 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
         tw = px1 - px0
         npix = tw * (py1 - py0)
         trans = np.ones(npix)
-        acc = np.zeros((npix, K))
+        acc = np.zeros((npix, max(K, KPAD)))
         acc_lab = np.zeros((npix, n_lab))
         done = np.zeros(npix, np.bool_)
         lst = np.zeros(npix, np.int32)
-        col = np.empty(K)
+        col = np.zeros(max(K, KPAD))
         ndone = 0
         start = offsets[job]
         for j in range(start, offsets[job + 1]):
@@ -159,41 +253,81 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
             cc = np.float64(conics[c, g, 2])
             o = np.float64(opac[c, g])
             lg = labels[g]
+            jl = np.int32(j - start + 1)
             for k in range(K):
                 col[k] = colors[c, g, k]
-            # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): skip exp outside the ellipse
-            sig_max = math.log(o / alpha_min) if (alpha_min > 0 and o > 0) else np.inf
+            # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): only the row spans inside the ellipse
+            sig_max = gconst[c, g, 0]
+            bounded = gconst[c, g, 1] > 0.0
+            rec = gconst[c, g, 2] > 0.0
+            eca, ecb, ecc, ieca, iecb = gconst[c, g, 3], gconst[c, g, 4], gconst[c, g, 5], gconst[c, g, 6], gconst[c, g, 7]
             q0 = pair_px[j] - by0 * (bx1 - bx0) - bx0
+            # the cursor: exp(-sigma) at pixel (ux, uy) and its ratios to the pixel right (urat) and below (udn)
+            have = False
+            ux = 0
+            uy = 0
+            steps = 0
+            uvis = 0.0
+            urat = 0.0
+            udn = 0.0
             for py in range(by0, by1):
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
                 qrow = q0 + py * (bx1 - bx0)
-                for px in range(bx0, bx1):
-                    p = row + px
-                    if done[p]:
+                x0, x1 = _row_span(mx, dy, ca, cb, cc, sig_max, bounded, bx0, bx1)
+                if x1 <= x0:
+                    continue
+                if rec:
+                    if have and steps < EXP_ANCHOR:  # walk the cursor to the span's first pixel
+                        while uy < py:
+                            uvis *= udn
+                            udn *= ecc
+                            urat *= ecb
+                            uy += 1
+                            steps += 1
+                        while ux < x0:
+                            uvis *= urat
+                            urat *= eca
+                            udn *= ecb
+                            ux += 1
+                            steps += 1
+                        while ux > x0:
+                            urat *= ieca
+                            uvis /= urat
+                            udn *= iecb
+                            ux -= 1
+                            steps += 1
+                    else:
+                        dx = mx - (x0 + 0.5)
+                        uvis = math.exp(-(0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy))
+                        urat = math.exp(ca * dx + cb * dy - 0.5 * ca)
+                        udn = math.exp(cc * dy + cb * dx - 0.5 * cc)
+                        ux = x0
+                        uy = py
+                        steps = 0
+                        have = True
+                vis = uvis
+                rat = urat
+                for cs in range(x0, x1, EXP_ANCHOR):  # (no call inside the pixel loops of the recurrence)
+                    ce = min(cs + EXP_ANCHOR, x1)
+                    if not rec:
+                        for px in range(cs, ce):
+                            dx = mx - (px + 0.5)
+                            sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+                            ndone += _blend(row + px, qrow + px, math.exp(-sigma), sigma, sig_max, o, alpha_min, t_min,
+                                            keep, K, col, lg, jl, done, trans, acc, acc_lab, lst, vis_px)
                         continue
-                    dx = mx - (px + 0.5)
-                    sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
-                    if sigma < 0.0 or sigma > sig_max:
-                        continue
-                    vis = math.exp(-sigma)
-                    alpha = min(ALPHA_MAX, o * vis)
-                    if alpha < alpha_min:
-                        continue
-                    next_t = trans[p] * (1.0 - alpha)
-                    if next_t <= t_min:
-                        done[p] = True
-                        ndone += 1
-                        continue
-                    if keep:
-                        vis_px[qrow + px] = vis
-                    w = alpha * trans[p]
-                    for k in range(K):
-                        acc[p, k] += col[k] * w
-                    if lg >= 0:  # its one-hot label channel: weight 1 there, 0 in the others
-                        acc_lab[p, lg] += w
-                    trans[p] = next_t
-                    lst[p] = j - start + 1
+                    if cs > x0:
+                        dx = mx - (cs + 0.5)
+                        vis = math.exp(-(0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy))
+                        rat = math.exp(ca * dx + cb * dy - 0.5 * ca)
+                    for px in range(cs, ce):
+                        dx = mx - (px + 0.5)
+                        sigma = 0.5 * (ca * dx * dx + cc * dy * dy) + cb * dx * dy
+                        ndone += _blend(row + px, qrow + px, vis, sigma, sig_max, o, alpha_min, t_min, keep, K, col,
+                                        lg, jl, done, trans, acc, acc_lab, lst, vis_px)
+                        vis *= rat
+                        rat *= eca
         for py in range(py0, py1):
             for px in range(px0, px1):
                 p = (py - py0) * tw + (px - px0)
@@ -342,8 +476,9 @@ class _RasterizeToPixels(torch.autograd.Function):
         grad = any(ctx.needs_input_grad[:4])
         pair_px = _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx) if grad else np.zeros(1, np.int64)
         vis_px = np.full(pair_px[-1] if grad else 0, -1.0)
+        gconst = _gauss_consts(args[1], args[2], boxes, alpha_min)
         _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, lab_at, out, t_final, last, pair_px,
-                 vis_px)
+                 vis_px, gconst)
         ctx.args = args
         ctx.vis = (pair_px, vis_px)
         ctx.geom = (width, height, tile_size, ntx, alpha_min)
