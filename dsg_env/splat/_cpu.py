@@ -59,12 +59,54 @@ def _pixel_bboxes(means2d, radii, width, height):  # pragma: no cover - numba
     return box
 
 
+@nb.njit(cache=True)
+def _radix_order(keys, ids, nbits):  # pragma: no cover - numba
+    """``ids`` stably sorted by the unsigned ``keys`` (least-significant-digit radix sort, 11-bit digits)."""
+    n = ids.shape[0]
+    a = ids.copy()
+    k = keys.copy()
+    b = np.empty_like(a)
+    kb = np.empty_like(k)
+    for shift in range(0, nbits, 11):
+        cnt = np.zeros(2049, np.int64)
+        for i in range(n):
+            cnt[((k[i] >> np.uint64(shift)) & np.uint64(2047)) + 1] += 1
+        if cnt.max() == n:  # one digit value: the pass would not move anything
+            continue
+        for d in range(2048):
+            cnt[d + 1] += cnt[d]
+        for i in range(n):
+            d = (k[i] >> np.uint64(shift)) & np.uint64(2047)
+            pos = cnt[d]
+            b[pos] = a[i]
+            kb[pos] = k[i]
+            cnt[d] = pos + 1
+        a, b = b, a
+        k, kb = kb, k
+    return a
+
+
+def _sort_keys(x: np.ndarray) -> tuple[np.ndarray, int]:
+    """Unsigned keys ordered like the finite floats ``x`` (``-0.0`` = ``0.0``), and their width in bits."""
+    x = x + x.dtype.type(0.0)  # -0.0 + 0.0 = +0.0: the two zeros compare equal in a sort
+    if x.dtype == np.float32:
+        u = x.view(np.uint32).astype(np.uint64)
+        sign, nbits = np.uint64(1 << 31), 32
+    else:
+        u = np.ascontiguousarray(x, np.float64).view(np.uint64)
+        sign, nbits = np.uint64(1 << 63), 64
+    mask = np.uint64((1 << nbits) - 1)
+    return np.where(u & sign, ~u & mask, u | sign), nbits
+
+
 def _depth_orders(depths: np.ndarray, radii: np.ndarray) -> list[np.ndarray]:
-    """:func:`~dsg_env.splat._torch_ref.depth_order` on numpy arrays (the same stable sort)."""
+    """:func:`~dsg_env.splat._torch_ref.depth_order` on numpy arrays: the same stable order (a radix sort on the
+    depths' bit patterns, ~10x faster than numpy's stable argsort at 20k)."""
     out = []
     for c in range(depths.shape[0]):
         ids = np.flatnonzero((radii[c, :, 0] > 0) & (radii[c, :, 1] > 0))
-        out.append(ids[np.argsort(depths[c, ids], kind="stable")])
+        keys, nbits = _sort_keys(depths[c, ids])
+        out.append(_radix_order(keys, ids, nbits))
     return out
 
 
@@ -108,20 +150,20 @@ def _tile_rect(job, per_cam, ntx, tile_size, width, height):  # pragma: no cover
     return job // per_cam, px0, py0, min(px0 + tile_size, width), min(py0 + tile_size, height)
 
 
-@nb.njit(cache=True)
+@nb.njit(parallel=True, cache=True)
 def _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx):  # pragma: no cover - numba
     """``[n_isects + 1]`` start of each (tile, Gaussian) pair's pixels (its box within the tile, row-major)."""
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // boxes.shape[0]
-    start = np.zeros(ids.shape[0] + 1, np.int64)
-    for job in range(n_tiles):
+    size = np.zeros(ids.shape[0] + 1, np.int64)
+    for job in nb.prange(n_tiles):
         c, px0, py0, px1, py1 = _tile_rect(job, per_cam, ntx, tile_size, width, height)
         for j in range(offsets[job], offsets[job + 1]):
             g = ids[j]
             w = min(boxes[c, g, 1], px1) - max(boxes[c, g, 0], px0)
             h = min(boxes[c, g, 3], py1) - max(boxes[c, g, 2], py0)
-            start[j + 1] = start[j] + (w * h if w > 0 and h > 0 else 0)
-    return start
+            size[j + 1] = w * h if w > 0 and h > 0 else 0
+    return np.cumsum(size)
 
 
 # Within a box row the pixels a Gaussian can reach (sigma <= sig_max) form one interval: the roots of the
@@ -132,6 +174,10 @@ SPAN_SLACK = 1e-6
 # (sigma is quadratic in dx), anchored by a direct exp every EXP_ANCHOR pixels: a rounding error
 # below ~EXP_ANCHOR^2 ulp (< 1e-13 relative), a third of the forward's time without the exp per pixel.
 EXP_ANCHOR = 16
+# a pair's recurrence runs over whole box rows when sigma stays below this on its box (exp(-200) ~ 1e-87: no
+# underflow), else over the row spans (a thin tilted ellipse's box corners reach sigma ~ 1e3): the spans' sqrt
+# per row cost more than the box pixels they skip for small boxes
+SPAN_SIGMA = 200.0
 
 
 @nb.njit(inline="always", cache=True, fastmath=True, error_model="numpy")
@@ -225,7 +271,7 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
     n_lab = out.shape[3] - K  # out: the K features with the n_lab label channels in before feature lab_at
     n_tiles = offsets.shape[0] - 1
     per_cam = n_tiles // out.shape[0]
-    keep = vis_px.shape[0] > 0  # store exp(-sigma) of every contributing pixel for the backward (the rest stay -1)
+    keep = vis_px.shape[0] > 0  # store exp(-sigma) of every contributing pixel for the backward (the rest -1)
     for job in nb.prange(n_tiles):
         c, px0, py0, px1, py1 = _tile_rect(job, per_cam, ntx, tile_size, width, height)
         tw = px1 - px0
@@ -254,6 +300,9 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
             o = np.float64(opac[c, g])
             lg = labels[g]
             jl = np.int32(j - start + 1)
+            if keep:  # -1: no contribution (in the parallel kernel, not a serial np.full of every block)
+                for q in range(pair_px[j], pair_px[j + 1]):
+                    vis_px[q] = -1.0
             for k in range(K):
                 col[k] = colors[c, g, k]
             # o exp(-sigma) >= alpha_min  <=>  sigma <= log(o / alpha_min): only the row spans inside the ellipse
@@ -262,6 +311,19 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
             rec = gconst[c, g, 2] > 0.0
             eca, ecb, ecc, ieca, iecb = gconst[c, g, 3], gconst[c, g, 4], gconst[c, g, 5], gconst[c, g, 6], gconst[c, g, 7]
             q0 = pair_px[j] - by0 * (bx1 - bx0) - bx0
+            # sigma is convex: its largest value on the clipped box is at a corner pixel; below SPAN_SIGMA the
+            # recurrence runs over whole box rows (exp(-sigma) far from under/overflow), else over the spans
+            use_span = not rec
+            if rec:
+                dxa = mx - (bx0 + 0.5)
+                dxb = mx - (bx1 - 0.5)
+                dya = my - (by0 + 0.5)
+                dyb = my - (by1 - 0.5)
+                s_aa = 0.5 * (ca * dxa * dxa + cc * dya * dya) + cb * dxa * dya
+                s_ab = 0.5 * (ca * dxa * dxa + cc * dyb * dyb) + cb * dxa * dyb
+                s_ba = 0.5 * (ca * dxb * dxb + cc * dya * dya) + cb * dxb * dya
+                s_bb = 0.5 * (ca * dxb * dxb + cc * dyb * dyb) + cb * dxb * dyb
+                use_span = max(max(s_aa, s_ab), max(s_ba, s_bb)) > SPAN_SIGMA
             # the cursor: exp(-sigma) at pixel (ux, uy) and its ratios to the pixel right (urat) and below (udn)
             have = False
             ux = 0
@@ -274,7 +336,7 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
                 dy = my - (py + 0.5)
                 row = (py - py0) * tw - px0
                 qrow = q0 + py * (bx1 - bx0)
-                x0, x1 = _row_span(mx, dy, ca, cb, cc, sig_max, bounded, bx0, bx1)
+                x0, x1 = _row_span(mx, dy, ca, cb, cc, sig_max, bounded, bx0, bx1) if use_span else (bx0, bx1)
                 if x1 <= x0:
                     continue
                 if rec:
@@ -475,7 +537,7 @@ class _RasterizeToPixels(torch.autograd.Function):
         args = (_np(means2d), _np(conics), _np(opacities), _np(colors), labels, boxes, offsets, ids)
         grad = any(ctx.needs_input_grad[:4])
         pair_px = _pair_pixels(boxes, offsets, ids, width, height, tile_size, ntx) if grad else np.zeros(1, np.int64)
-        vis_px = np.full(pair_px[-1] if grad else 0, -1.0)
+        vis_px = np.empty(pair_px[-1] if grad else 0)  # (each pair's block set to -1 by the forward)
         gconst = _gauss_consts(args[1], args[2], boxes, alpha_min)
         _forward(*args, width, height, tile_size, ntx, alpha_min, t_min, lab_at, out, t_final, last, pair_px,
                  vis_px, gconst)
