@@ -10,6 +10,10 @@ one ``prange`` job. Within a tile the loop runs Gaussian-outer over the pixels o
 only, keeping per-pixel transmittance, so small footprints cost only their own pixels. The backward
 walks each tile's list back to front (gsplat's scheme: transmittance recovered by division), writes
 one gradient row per (tile, Gaussian) pair, then a reduction sums the rows per Gaussian — no races.
+Each box row is cut to the span where sigma <= log(o / 1/255) (the roots of the row's quadratic) when the
+box reaches far outside the ellipse, and ``exp(-sigma)`` follows the pixels by a multiplicative recurrence
+(sigma is quadratic: the ratio to the next pixel changes by a constant factor), re-anchored by ``exp`` every
+EXP_ANCHOR steps; that drops ~2/3 of the exp calls and leaves the floats within ~1e-13 relative of ``exp``.
 When a gradient is wanted, the forward keeps ``exp(-sigma)`` of every pixel each pair contributes to
 (-1 elsewhere, one float64 per box pixel of a pair) and the backward reads it instead of recomputing the
 exponential and its tests: the same floats, a third less backward time on mapping renders.
