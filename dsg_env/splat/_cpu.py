@@ -210,7 +210,7 @@ REC_MAX = 30.0
 @nb.njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
 def _gauss_consts(conics, opac, boxes, alpha_min):  # pragma: no cover - numba
     """``[C, N, 8]`` per drawn Gaussian: sig_max (inf: unbounded), bounded flag, recurrence flag, exp(-a),
-    exp(-b), exp(-c), exp(a), exp(b) of its conic (a, b, c)."""
+    exp(-b), exp(-c), 1 / exp(-a), 1 / exp(-b) of its conic (a, b, c)."""
     C, N = conics.shape[0], conics.shape[1]
     out = np.zeros((C, N, 8))
     for g in nb.prange(N):
@@ -229,8 +229,8 @@ def _gauss_consts(conics, opac, boxes, alpha_min):  # pragma: no cover - numba
                 out[c, g, 3] = math.exp(-ca)
                 out[c, g, 4] = math.exp(-cb)
                 out[c, g, 5] = math.exp(-cc)
-                out[c, g, 6] = math.exp(ca)
-                out[c, g, 7] = math.exp(cb)
+                out[c, g, 6] = 1.0 / out[c, g, 3]
+                out[c, g, 7] = 1.0 / out[c, g, 4]
     return out
 
 
