@@ -112,6 +112,126 @@ def fmt_probe(p: dict | None) -> str:
     return " probe[" + " ".join(f"{k}={v:.2f}" if isinstance(v, float) else f"{k}={v}" for k, v in p.items()) + "]"
 
 
+class ErasureTracer:
+    """``--erasure``: wraps the map optimisation to find which fit erased an object, and whether it was occluded there.
+
+    Per ``optimize`` call: the kind (``map``: the keyframe's window; ``refine``: the optimal view's refinement),
+    each object's opacity mass (sum of its Gaussians' opacities) before and after, and per fitted keyframe the
+    earlier-stage objects supervised as absent, with the object's own surface rendered alone (the store before the
+    fit) against the observed depth over its opaque body (own alpha >= 0.5, valid depth): the share observed nearer
+    than its surface by more than ``margin`` (occluded), within ``margin`` (seen in place), farther (vacated).
+    """
+
+    def __init__(self, margin: float = 0.1):
+        from dsg_env.mapping import optimization
+
+        self.opt, self.margin, self.calls, self.m = optimization, margin, [], None
+        self._fit, self._optimize = optimization.fit_targets, optimization.optimize
+        optimization.fit_targets, optimization.optimize = self.fit_targets, self.optimize
+
+    def close(self) -> None:
+        self.opt.fit_targets, self.opt.optimize = self._fit, self._optimize
+
+    @staticmethod
+    def mass(m) -> dict[int, float]:
+        import torch
+
+        with torch.no_grad():
+            ids, op = m.store.obj_ids, m.store.opacities.reshape(-1)
+            u, inv = torch.unique(ids, return_inverse=True)
+            s = torch.zeros(len(u), dtype=op.dtype).index_add_(0, inv, op)
+        return {int(a): float(b) for a, b in zip(u.tolist(), s.tolist(), strict=True)}
+
+    def fit_targets(self, m, frames, dev):
+        import torch
+
+        from dsg_env.mapping.render import render_gaussians
+
+        out = self._fit(m, frames, dev)
+        rec = {}
+        for kf, ids, *_ in out:
+            det = {int(i) for i in np.unique(kf.labels)}
+            absent = {}
+            for o in ids:
+                if o in det:
+                    continue
+                sel = m.store.obj_ids == o
+                with torch.no_grad():
+                    own = render_gaussians(m.store, kf.K, m.config.width, m.config.height, T_wc=kf.T_wc, subset=sel,
+                                           backend=m.config.backend)
+                a = own.alpha.cpu().numpy()
+                body = (a >= 0.5) & (kf.depth > 0)
+                if not body.any():
+                    absent[o] = (0, float("nan"), float("nan"), float("nan"))
+                    continue
+                r, d = own.expected_depth.cpu().numpy()[body], kf.depth[body]
+                absent[o] = (int(body.sum()), float((d < r - self.margin).mean()),
+                             float((np.abs(d - r) <= self.margin).mean()), float((d > r + self.margin).mean()))
+            rec[kf.index] = absent
+        self._absent = rec
+        return out
+
+    @staticmethod
+    def mask_px(m, ids: list[int]) -> dict[int, int]:
+        """Rendered mask pixels of ``ids`` at the newest keyframe (the change checks' threshold)."""
+        if not ids or not m.keyframes:
+            return {}
+        kf = m.keyframes[-1]
+        r = m.render(kf.K, kf.T_wc, object_ids=ids)
+        return {o: int(x.sum()) for o, x in zip(ids, r.object_masks(0.3), strict=True)}
+
+    def optimize(self, m, iterations=None, keyframes=None, only=None, lr_scale=None):
+        if m.stage == 0:
+            return self._optimize(m, iterations, keyframes, only, lr_scale)
+        kf = m.keyframes[-1]
+        ids = [o for o in m.visible_objects(kf.K, kf.T_wc, m.config.width, m.config.height)
+               if m.objects_by_id[o].stage_created < m.stage]
+        before, px0 = self.mass(m), self.mask_px(m, ids)
+        self._absent = {}
+        losses = self._optimize(m, iterations, keyframes, only, lr_scale)
+        self.calls.append({"kind": "map" if only is None else "refine", "kf": kf.index, "before": before,
+                           "after": self.mass(m), "absent": self._absent, "px0": px0,
+                           "px1": self.mask_px(m, [o for o in ids if o in m.objects_by_id])})
+        return losses
+
+    def erased_by(self, oid: int) -> dict | None:
+        """The call that shrank ``oid``'s rendered mask at its keyframe the most (pixels), with its opacity mass
+        and absent-supervision records; plus the summed mask pixels lost over the stage's calls."""
+        best, lost = None, 0
+        for c in self.calls:
+            b, a = c["px0"].get(oid), c["px1"].get(oid, 0)
+            if b is None:
+                continue
+            lost += max(0, b - a)
+            if best is None or b - a > best[0]:
+                best = (b - a, c)
+        if best is None:
+            return None
+        _, c = best
+        recs = {k: v[oid] for k, v in c["absent"].items() if oid in v}
+        return {"kind": c["kind"], "kf": c["kf"], "mass": (round(c["before"].get(oid, 0.0), 1),
+                round(c["after"].get(oid, 0.0), 1)), "px": (c["px0"][oid], c["px1"].get(oid, 0)), "lost": lost,
+                "absent_in": recs,
+                "history": [(c["kind"], c["kf"], c["px0"].get(oid), c["px1"].get(oid), round(c["before"].get(oid, 0), 1),
+                             round(c["after"].get(oid, 0), 1),
+                             {k: tuple(round(x, 2) for x in v[oid]) for k, v in c["absent"].items() if oid in v})
+                            for c in self.calls if oid in c["before"]]}
+
+    def occlusion_shares(self, oids: set[int]) -> list[float]:
+        """Occluded share of every absent supervision of ``oids`` over the stage (one per call and frame)."""
+        return [v[1] for c in self.calls for rec in c["absent"].values() for o, v in rec.items()
+                if o in oids and v[0] > 0]
+
+
+def fmt_erasure(e: dict | None) -> str:
+    if not e:
+        return " erased-by: none"
+    recs = "; ".join(f"kf {k}: {v[0]} px occluded {v[1]:.2f} in-place {v[2]:.2f} vacated {v[3]:.2f}"
+                     for k, v in e["absent_in"].items()) or "not supervised as absent"
+    return (f" erased-by: {e['kind']} fit at kf {e['kf']} (mask {e['px'][0]} -> {e['px'][1]} px, opacity mass "
+            f"{e['mass'][0]} -> {e['mass'][1]}; {e['lost']} px lost over all fits); absent in: {recs}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", required=True)
@@ -122,6 +242,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--probe", action="store_true", help="print candidate depth evidences (slow)")
+    ap.add_argument("--erasure", action="store_true",
+                    help="find the fit that erased each culled object and whether it was occluded there")
     ap.add_argument("--cache", default=None, help="folder of stage-1 map pickles (reused across runs)")
     a = ap.parse_args()
     ds = DynThorDataset(a.data)
@@ -135,6 +257,8 @@ def main() -> None:
     totals = Counter()
     stable_probe: list = []  # --probe: candidate evidences of unmatched stable objects' checks
     occluded_log: list = []  # Eq. 14 comparisons skipped as newly occluded at (R*, t*)
+    erasures: list = []  # --erasure: (kind, sequence, label, erasure) per culled object
+    absent_occ = {"stable": [], "relocated": []}  # --erasure: occluded shares of absent supervisions
     for seq in ds:
         if names and seq.name not in names:
             continue
@@ -222,7 +346,15 @@ def main() -> None:
                 if alive or (rep.removed and oid in rep.removed):
                     ev.append(e)
 
+        tracer = ErasureTracer(dsg.config.change.current.occlusion_margin) if a.erasure else None
         dsg.run_stage(seq.frames(1, stride=a.stride), graph=False, on_update=on_update)
+        if tracer is not None:
+            tracer.close()
+            ids_old = {oid for ids in old.values() for oid in ids}
+            st0 = {o for o, ob in dsg.map.objects_by_id.items() if ob.stage_created == 0} | {
+                r["obj_id"] for r in dsg.map.removed if r.get("stage_created") == 0}
+            absent_occ["relocated"] += tracer.occlusion_shares(ids_old)
+            absent_occ["stable"] += tracer.occlusion_shares(st0 - ids_old)
         nodes, _, _ = evaluate_graph(dsg.scene_graph(relations=False), dsg.points_by_node(), seq, BenchConfig())
         au = relocation_audit(dsg, seq) or {}
         for k in ("tp", "n_pred", "n_gt", "n_missing", "n_residual"):
@@ -254,6 +386,12 @@ def main() -> None:
                           f"{e['state']}{lam}{ls} [{e['reason']}]{fmt_probe(e['probe'])}")
         for r in dsg.map.removed:
             g = owner(r.get("source_ids"), inst)
+            if tracer is not None and r.get("stage_created") == 0:
+                e = tracer.erased_by(r["obj_id"])
+                erasures.append(("relocated" if g in moved else "stable", seq.name, str(g).split("|")[0], r["obj_id"],
+                                 r["reason"], e))
+                print(f"  ERASURE ({'relocated' if g in moved else 'stable'}) {g} obj {r['obj_id']} ({r['reason']}):"
+                      f"{fmt_erasure(e)}")
             if g not in moved:
                 stable_culls.append((seq.name, g, r["reason"], r.get("stage_created")))
                 kc = last_check.get(r["obj_id"])
@@ -281,6 +419,19 @@ def main() -> None:
         for k in ("present", "rest_better", "rest_better_sm", "sep"):
             v = np.array([x[6][k] for x in stable_probe])
             print(f"  {k}: n {len(v)} quantiles 50/90/99/100 {np.round(np.quantile(v, [0.5, 0.9, 0.99, 1.0]), 2).tolist()}")
+    if a.erasure:
+        print("\n=== culled stage-1 objects: the fit that took most of their opacity, occlusion where it supervised them")
+        for kind in ("stable", "relocated"):
+            for x in [x for x in erasures if x[0] == kind]:
+                print(f"  {kind:9s} {x[1]} {x[2]} obj {x[3]} ({x[4]}):{fmt_erasure(x[5])}")
+                if x[5]:
+                    for h in x[5]["history"]:
+                        print(f"      {h}")
+        for kind, xs in absent_occ.items():
+            if xs:
+                q = np.quantile(xs, [0.1, 0.5, 0.9, 1.0])
+                print(f"  absent supervisions of {kind} stage-1 objects: {len(xs)}, occluded share quantiles "
+                      f"10/50/90/100%: {np.round(q, 2).tolist()}; > 0.5 occluded: {int((np.array(xs) > 0.5).sum())}")
     print(f"Eq. 14 skipped, newly occluded at (R*, t*) (sequence, label, relocated, obj, kf, share): {occluded_log}")
     print(f"totals: {dict(t)}; stable culls {len(stable_culls)}")
     p, r = t["tp"] / max(1, t["n_pred"]), t["tp"] / max(1, t["n_gt"])
