@@ -83,6 +83,9 @@ class OptimConfig:
     # target zero (negative evidence), so a moved object's Gaussians fade instead of being re-painted
     absent_objects: bool = True
     absent_min_in_frustum: float = 0.5  # ... when this fraction of their Gaussians is in the frustum
+    # metres (None: every pixel, as before): an absent object's channel is not supervised where the observed depth is
+    # nearer than its own rendered surface by more than this (hidden behind something, not gone). Measured: see README departures
+    absent_occlusion_margin: float | None = 0.1
     # fit only the Gaussians some window keyframe draws (the rest get zero gradients: the same result up to
     # float32 rounding, see SemanticGaussianMap.optimize); False fits the whole store
     cull_undrawn: bool = True

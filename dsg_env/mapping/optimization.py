@@ -23,7 +23,7 @@ from dsg_env.splat.ssim import ssim_target
 if TYPE_CHECKING:
     from dsg_env.mapping.semantic_map import SemanticGaussianMap
 
-__all__ = ["drawn_in", "fit_targets", "optimize", "window"]
+__all__ = ["drawn_in", "fit_targets", "occluded_pixels", "optimize", "window"]
 
 
 def window(m: SemanticGaussianMap) -> list[Keyframe]:
@@ -88,14 +88,15 @@ def optimize(m: SemanticGaussianMap, iterations: int | None = None, keyframes: l
     consts = [(ssim_target(rgb), object_labels(work.obj_ids, ids) if ids and len(set(ids)) == len(ids) else None)
               for _, ids, rgb, *_ in fits]
     for it in range(iters):
-        kf, ids, rgb, depth, onehot, vm = fits[it % len(fits)]
+        kf, ids, rgb, depth, onehot, vm, weight = fits[it % len(fits)]
         rgb_stats, labels = consts[it % len(fits)]
         r = render_gaussians(work, kf.K, m.config.width, m.config.height, viewmat=vm,
                              object_ids=ids, backend=m.config.backend, labels_cache=labels)
         loss = (1 - cfg.w_ssim) * l1_loss(r.rgb, rgb) + cfg.w_ssim * ssim_loss(r.rgb, rgb_stats)
         loss = loss + cfg.w_depth * depth_l1_loss(r.depth, depth)
         if ids:
-            loss = loss + cfg.w_semantic * (r.objects - onehot).abs().mean()
+            err = (r.objects - onehot).abs()
+            loss = loss + cfg.w_semantic * (err if weight is None else err * weight).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if frozen is not None:  # zero gradients keep Adam's step at exactly zero for a fresh optimiser
@@ -119,8 +120,24 @@ def drawn_in(m: SemanticGaussianMap, frames: list[Keyframe]) -> torch.Tensor:
     return drawn(s.means, s.quats, s.scales, s.opacities, vms, Ks, m.config.width, m.config.height,
                  backend=m.config.backend)
 
+def occluded_pixels(m: SemanticGaussianMap, kf: Keyframe, oid: int, margin: float) -> torch.Tensor:
+    """``[H, W]`` bool: where the keyframe's observed depth lies nearer than object ``oid``'s own surface (its
+    Gaussians rendered alone) by more than ``margin``: something in front of it there, the view says nothing
+    about whether it is still in its place."""
+    dev = m.store.device
+    with torch.no_grad():
+        own = render_gaussians(m.store, kf.K, m.config.width, m.config.height, T_wc=kf.T_wc,
+                               subset=m.store.obj_ids == oid, backend=m.config.backend)
+        d = torch.as_tensor(kf.depth, dtype=torch.float32, device=dev)
+        return (own.alpha > 1e-3) & (d > 0) & (d < own.expected_depth - margin)
+
+
 def fit_targets(m: SemanticGaussianMap, frames: list[Keyframe], dev) -> list[tuple]:
-    """Per keyframe of ``frames``: (keyframe, object ids, rgb, depth, object one-hots, viewmat) to fit."""
+    """Per keyframe of ``frames``: (keyframe, object ids, rgb, depth, object one-hots, viewmat, weights) to fit.
+
+    ``weights`` is None (every object channel counts at every pixel) or ``[H, W, len(ids)]``: 0 where an absent
+    object's channel is not supervised (``OptimConfig.absent_occlusion_margin``: something observed in front of it).
+    """
     cfg = m.config.optim
     targets = []
     for kf in frames:
@@ -141,11 +158,19 @@ def fit_targets(m: SemanticGaussianMap, frames: list[Keyframe], dev) -> list[tup
         lab = torch.as_tensor(kf.labels, device=dev)
         onehot = (lab[..., None] == torch.tensor(ids, device=dev, dtype=lab.dtype)).to(torch.float32) \
             if ids else torch.zeros(*lab.shape, 0, device=dev)
+        weight = None
+        if absent and cfg.absent_occlusion_margin is not None:
+            # an absent object is supervised only where the view shows its place: pixels observed in front of
+            # its own surface are hidden behind something, not evidence that it left
+            hidden = [occluded_pixels(m, kf, o, cfg.absent_occlusion_margin) for o in absent]
+            if any(bool(h.any()) for h in hidden):
+                weight = torch.cat([torch.ones(*lab.shape, len(ids), device=dev)]
+                                   + [(~h).to(torch.float32)[..., None] for h in hidden], dim=-1)
         if absent:
             same = [[i for i in ids if m.objects_by_id[i].label == m.objects_by_id[o].label] or [-1]
                     for o in absent]
             onehot = torch.cat([onehot] + [torch.isin(lab, torch.tensor(s_, device=dev, dtype=lab.dtype))
                                            .to(torch.float32)[..., None] for s_ in same], dim=-1)
             ids = ids + absent
-        targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev)))
+        targets.append((kf, ids, rgb, depth, onehot, viewmat_from_pose(kf.T_wc, dev), weight))
     return targets

@@ -413,3 +413,50 @@ def test_window_of_a_revisit(box_scene, current_only):
         for _ in range(8):  # the earlier picks are random: draw a few windows
             stages |= {k.stage for k in optimization.window(m)}
     assert stages == ({1} if current_only else {0, 1})
+
+
+def _revisit_behind_a_crate(**optim) -> float:
+    """The box's own rendered opacity (summed alpha at a stage-1 pose) after two revisit keyframes in which a
+    new crate stands between the camera and the box, each followed by the optimal view's refinement of the box
+    (20 iterations, opacity and colour learning rates x5, as ``change.optimal.refine_*``)."""
+    from dsg_env.mapping.config import OptimConfig
+    from dsg_env.mapping.render import render_gaussians
+
+    from .conftest import BoxScene
+
+    scene = BoxScene()
+    m = build(scene, 3, _cfg(optim=OptimConfig(**optim)))
+    box = next(o for o, ob in m.objects_by_id.items() if ob.label == "Box")
+    T = poses(3)[1]
+    m.begin_stage()
+    scene.boxes[3] = ([1.2, -0.8, 0.0], [0.2, 1.0, 0.75], (60, 200, 80))  # in front of the box, hiding all of it
+    scene.build()
+    for i in range(2):
+        f = scene.render(T, 20 + i)
+        assert not (f.instance == 1).any()  # the box is hidden: no detection of it
+        m.update(f, detections(f, {1: "Box", 2: "Bin", 3: "Crate"}))
+        m.optimize(20, keyframes=[m.keyframes[-1]], only=[box], lr_scale={"opacity_logits": 5.0, "color_logits": 5.0})
+    with torch.no_grad():
+        r = render_gaussians(m.store, m.keyframes[-1].K, W, H, T_wc=T, subset=m.store.obj_ids == box)
+    return float(r.alpha.sum())
+
+
+def test_absent_evidence_spares_an_occluded_object():
+    """An undetected earlier object hidden behind a new one is not pushed out of the map by the absent-object
+    channel: with the occlusion margin it keeps what the colour and depth losses alone leave it (no absent
+    channel at all), without it the channel erases a quarter of it."""
+    ref = _revisit_behind_a_crate(absent_objects=False)
+    aware = _revisit_behind_a_crate(absent_occlusion_margin=0.1)
+    blind = _revisit_behind_a_crate(absent_occlusion_margin=None)
+    assert aware >= 0.95 * ref, (ref, aware)
+    assert blind < 0.85 * ref, (ref, blind)
+
+
+def test_occluded_pixels_are_those_observed_in_front_of_the_object(box_scene):
+    m = build(box_scene, 2)
+    box = next(o for o, ob in m.objects_by_id.items() if ob.label == "Box")
+    kf = m.keyframes[-1]
+    own = m.render(kf.K, kf.T_wc, object_ids=[box]).object_masks(0.5)[0] & (kf.depth > 0)
+    assert optimization.occluded_pixels(m, kf, box, 0.1).numpy()[own].mean() < 0.1  # nothing in front of it
+    kf.depth = kf.depth * np.float32(0.5)  # every observed surface at half its distance: all of it in front
+    assert optimization.occluded_pixels(m, kf, box, 0.1).numpy()[own].mean() > 0.95
