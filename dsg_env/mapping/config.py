@@ -83,9 +83,11 @@ class OptimConfig:
     # target zero (negative evidence), so a moved object's Gaussians fade instead of being re-painted
     absent_objects: bool = True
     absent_min_in_frustum: float = 0.5  # ... when this fraction of their Gaussians is in the frustum
-    # metres (None: every pixel, as before): an absent object's channel is not supervised where the observed depth is
-    # nearer than its own rendered surface by more than this (hidden behind something, not gone). Measured: see README departures
-    absent_occlusion_margin: float | None = 0.1
+    # metres (None: every pixel): the absent channel skips pixels observed nearer than the object's own surface by more
+    # than this (hidden, not gone). Off, measured on t40 (seeds 40:48 --seed 13, stride 2, change_trace.py --erasure):
+    # >= 50% occluded where the erasing fit supervised them for 1 of 3 stable culls (oracle), 0 of 9 (oracle-noisy);
+    # at 0.1, F1 / MRR / stable culls 81.4 / 4.8 / 3 of 171 unchanged (oracle), 51.8 / 9.5 / 9 -> 51.4 / 9.5 / 9 (noisy)
+    absent_occlusion_margin: float | None = None
     # fit only the Gaussians some window keyframe draws (the rest get zero gradients: the same result up to
     # float32 rounding, see SemanticGaussianMap.optimize); False fits the whole store
     cull_undrawn: bool = True
