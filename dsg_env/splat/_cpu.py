@@ -234,6 +234,13 @@ def _gauss_consts(conics, opac, boxes, alpha_min):  # pragma: no cover - numba
     return out
 
 
+@nb.njit(inline="always", cache=True, fastmath=True, error_model="numpy")
+def _cursor_step(vis, r, other, e_r, e_cross):  # pragma: no cover - numba
+    """The cursor one pixel on along an axis: ``exp(-sigma)`` times that axis' ratio ``r``, which changes by
+    ``e_r`` (exp of the conic's entry of that axis), the other axis' ratio by ``e_cross`` (exp(-b))."""
+    return vis * r, r * e_r, other * e_cross
+
+
 # features composited in a loop of fixed length KPAD when there are at most KPAD of them (zero-padded:
 # unrolled, no runtime trip count), else in a loop over K
 KPAD = 8
@@ -346,15 +353,11 @@ def _forward(means2d, conics, opac, colors, labels, boxes, offsets, ids, width, 
                 if rec:
                     if have and steps < EXP_ANCHOR:  # walk the cursor to the span's first pixel
                         while uy < py:
-                            uvis *= udn
-                            udn *= ecc
-                            urat *= ecb
+                            uvis, udn, urat = _cursor_step(uvis, udn, urat, ecc, ecb)
                             uy += 1
                             steps += 1
                         while ux < x0:
-                            uvis *= urat
-                            urat *= eca
-                            udn *= ecb
+                            uvis, urat, udn = _cursor_step(uvis, urat, udn, eca, ecb)
                             ux += 1
                             steps += 1
                         while ux > x0:
