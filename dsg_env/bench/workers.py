@@ -25,26 +25,14 @@ def ticks():
 
 
 def worker_threads() -> None:
-    """In a parallel worker (``DSG_BENCH_THREADS`` set): one thread-pool size for torch and numba.
-
-    The splat kernels' module is imported first: it sets numba's threading-layer priority (OpenMP
-    before TBB), and ``set_num_threads`` starts the pool, so without it every worker printed numba's
-    TBB version warning.
-    """
+    """In a parallel worker (``DSG_BENCH_THREADS`` set): one thread-pool size for torch and numba
+    (:func:`dsg_env.splat.threads.set_threads`; it sets numba's threading-layer priority before the
+    pool starts, so no worker prints numba's TBB version warning)."""
     if not os.environ.get("DSG_BENCH_THREADS"):
         return
-    import torch
+    from dsg_env.splat.threads import set_threads
 
-    n = int(os.environ["DSG_BENCH_THREADS"])
-    torch.set_num_threads(n)
-    try:
-        import numba
-
-        from dsg_env.splat import _cpu  # noqa: F401  (numba's threading-layer priority)
-
-        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
-    except ImportError:  # pragma: no cover - numba is a core dependency
-        pass
+    set_threads(int(os.environ["DSG_BENCH_THREADS"]))
 
 
 def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import copy
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import TYPE_CHECKING
 
 from dsg_env.geometry import Frame
@@ -136,10 +136,20 @@ class DSGSourceConfig:
         dsg: the :class:`~dsg_env.pipeline.DSGConfig` the source builds its DSG from (its method is
             the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution.
         relations: run the relation reasoner when the graph is read (edges).
+        threads: torch and numba threads of the source's map work (the walkthrough mapping and every
+            update; :func:`~dsg_env.splat.threads.limited_threads`, the process's sizes restored after
+            it); None: the process's own pools.
     """
 
     dsg: DSGConfig | None = None
     relations: bool = True
+    # 1: with other processes on the cores (vector-env workers, a training run: load 5-6 on 2 cores) 300 live
+    # dsg steps ran 2.4-2.7 steps/s on pools of 2 threads and 13.7 on 1 (dsg_env/splat/threads.py)
+    threads: int | None = 1
+
+    def __post_init__(self):
+        if self.threads is not None and (isinstance(self.threads, bool) or int(self.threads) < 1):
+            raise ValueError(f"dsg: threads must be None or an int >= 1, got {self.threads!r}")
 
     @staticmethod
     def _config_types() -> dict:
@@ -171,9 +181,10 @@ class DSGSourceConfig:
         if not isinstance(value, dict):
             raise ValueError(f"dsg: expected a DSGSourceConfig, DSGConfig or dict, got {type(value).__name__}")
         d = dict(value)
-        unknown = sorted(set(d) - {"dsg", "relations"} - set(DSG_SHORTHANDS))
+        own = [f.name for f in fields(cls)]
+        unknown = sorted(set(d) - set(own) - set(DSG_SHORTHANDS))
         if unknown:
-            raise ValueError(f"dsg: unknown key(s) {unknown}; known: dsg, relations, {', '.join(DSG_SHORTHANDS)}")
+            raise ValueError(f"dsg: unknown key(s) {unknown}; known: {', '.join(own + list(DSG_SHORTHANDS))}")
         dsg = d.pop("dsg", None)
         if isinstance(dsg, dict):
             dsg = DSGConfig.from_dict(_merged(_config.to_dict(_env_dsg_config()), dsg))
@@ -229,6 +240,12 @@ class DSGSource(GraphSource):
         return f
 
     def start(self, sim, walkthrough_frames: list[Frame]) -> None:
+        from dsg_env.splat.threads import limited_threads
+
+        with limited_threads(self.config.threads):
+            self._start(sim, walkthrough_frames)
+
+    def _start(self, sim, walkthrough_frames: list[Frame]) -> None:
         from dsg_env.envs.map_cache import MapCache, Walkthrough, cache_inputs, cache_key
 
         self.dsg = self._new()
@@ -255,8 +272,11 @@ class DSGSource(GraphSource):
         self.dsg.begin_stage()
 
     def observe(self, sim, frame: Frame) -> None:
-        self.dsg.update(self._numbered(frame))  # the episode's stage runs online, one agent frame at a time
-        self._graph = self.dsg.scene_graph(relations=self.config.relations)
+        from dsg_env.splat.threads import limited_threads
+
+        with limited_threads(self.config.threads):
+            self.dsg.update(self._numbered(frame))  # the episode's stage runs online, one agent frame at a time
+            self._graph = self.dsg.scene_graph(relations=self.config.relations)
 
 
 def make_graph_source(name: str, dsg_config: DSGSourceConfig | dict | None = None, cache_dir: str | None = None,

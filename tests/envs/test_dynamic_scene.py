@@ -153,6 +153,47 @@ def test_dsg_source_smoke():
     assert 0.0 <= acc["f1"] <= 1.0
 
 
+def test_dsg_source_maps_on_its_own_thread_count(monkeypatch):
+    # the walkthrough and every update run on DSGSourceConfig.threads (default 1); the caller's pools come back
+    from dsg_env.pipeline import DSG
+    from dsg_env.splat.threads import set_threads, thread_counts
+
+    seen = []
+    real = DSG.update
+
+    def spy(self, *a, **k):
+        seen.append(thread_counts())
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(DSG, "update", spy)
+    before = thread_counts()
+    set_threads(2)
+    two = thread_counts()
+    try:
+        env = DynamicSceneEnv(graph_source="dsg-single", graph_every=2, walkthrough_spacing=50.0, num_moved=2,
+                              dsg={"map_width": 64, "map_height": 48}, cache_dir=None, **FAST)
+        env.reset(seed=0)
+        env.step(1)
+        env.step(1)
+        assert len(seen) == 4 + 1 + 1  # walkthrough, start frame, step 2 and set(seen) == {(1, 1)}
+        assert thread_counts() == two
+        env.close()
+        env = DynamicSceneEnv(graph_source="dsg-single", graph_every=2, walkthrough_spacing=50.0, num_moved=2,
+                              dsg={"map_width": 64, "map_height": 48, "threads": None}, cache_dir=None, **FAST)
+        seen.clear()
+        env.reset(seed=0)
+        assert seen and set(seen) == {two}
+        env.close()
+    finally:
+        import numba
+        import torch
+
+        torch.set_num_threads(before[0])
+        numba.set_num_threads(before[1])
+    with pytest.raises(ValueError, match="threads must be None or an int >= 1"):
+        DynamicSceneEnv(graph_source="dsg", dsg={"threads": 0}, **FAST)
+
+
 def test_wrappers():
     env = GymGraphObservation(DropKeys(DynamicSceneEnv(graph_source="oracle", **FAST), ("rgb",)))
     obs, _ = env.reset(seed=0)
