@@ -38,14 +38,9 @@ import sys
 import time
 from pathlib import Path
 
-# One intra-op thread per library (set before they load): on a shared 2-core machine more threads
-# only contend (a DSG keyframe took ~1 s with the defaults and ~0.25 s with one thread each).
-for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-    os.environ.setdefault(_var, os.environ.get("DSG_BENCH_THREADS", "1"))
-
-import gymnasium as gym  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import gymnasium as gym
+import numpy as np
+import torch
 
 # DSG_BENCH_ROOT: the tree to measure (--train-mix --ref runs this script on another checkout)
 sys.path.insert(0, os.environ.get("DSG_BENCH_ROOT") or str(Path(__file__).resolve().parents[1]))
@@ -59,8 +54,12 @@ WARM_RESET_TARGET_S = 1.0
 WARM_RESETS = 5  # warm resets per source; the table gives their median
 
 
-def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: int = 0) -> dict:
-    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source=source, graph_every=graph_every, cache_dir=cache_dir)
+def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: int = 0, threads="default") -> dict:
+    """One source's resets and steps; ``threads`` (DSG-family sources): ``DSGSourceConfig.threads``
+    (an int, None: the process's pools, "default": the env's default)."""
+    kw = {} if threads == "default" else {"dsg": {"threads": threads}}
+    env = gym.make("DSG/ObjectSearch-Kitchen-v0", graph_source=source, graph_every=graph_every, cache_dir=cache_dir,
+                   **kw)
     t0 = time.perf_counter()
     env.reset(seed=seed)
     t_cold = time.perf_counter() - t0
@@ -81,8 +80,9 @@ def throughput(source: str, steps: int, graph_every: int, cache_dir: str, seed: 
             env.reset()
     dt = time.perf_counter() - t0
     env.close()
+    threads = getattr(getattr(env.unwrapped.source, "config", None), "threads", "-")
     return {"source": source, "graph_every": graph_every, "cold_reset_s": t_cold, "reset_s": t_reset,
-            "cache": status, "steps": n, "steps_per_s": n / dt}
+            "cache": status, "steps": n, "steps_per_s": n / dt, "threads": threads}
 
 
 #: target of issue 17: env steps/s aggregate with 2 processes during training (oracle source)
@@ -176,8 +176,12 @@ def main(argv=None) -> int:
     p.add_argument("--dsg-episodes", type=int, default=None, help="episodes for DSG-family planner sources")
     p.add_argument("--skip-throughput", action="store_true")
     p.add_argument("--out", default=None, help="write the numbers as JSON here")
-    p.add_argument("--threads", type=int, default=int(os.environ.get("DSG_BENCH_THREADS", "1")),
-                   help="torch intra-op threads (DSG_BENCH_THREADS sets the OpenMP/numba ones)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch intra-op threads of this process (default: torch's own; the DSG-family sources "
+                        "size their map work with --dsg-threads)")
+    p.add_argument("--dsg-threads", default="default",
+                   help="DSG-family sources: comma list of DSGSourceConfig.threads to measure, each its own row "
+                        "(an int, 'none': the process's pools; default: the env's default, 1)")
     p.add_argument("--cache-dir", default=None,
                    help="walkthrough map cache folder (default: a fresh temporary folder, so the first reset is cold)")
     p.add_argument("--seed", type=int, default=0)
@@ -189,7 +193,8 @@ def main(argv=None) -> int:
     p.add_argument("--ref", default=None, help="--train-mix: a reference checkout measured in alternate rounds")
     p.add_argument("--json-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     results: dict = {"argv": sys.argv[1:]}
     if args.train_mix:
         if args.json_only:
@@ -207,17 +212,22 @@ def main(argv=None) -> int:
         load0 = os.getloadavg()
         with tempfile.TemporaryDirectory(prefix="dsg-bench-cache-") as tmp:
             cache = args.cache_dir or tmp
+            thread_list = [None if t == "none" else t if t == "default" else int(t)
+                           for t in args.dsg_threads.split(",") if t]
             for s in [x for x in args.sources.split(",") if x]:
                 live = s in TARGETS and s != "oracle"
-                rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1, cache, args.seed))
-                print(f"  measured {s}: cold reset {rows[-1]['cold_reset_s']:.2f} s, warm reset "
-                      f"{rows[-1]['reset_s']:.2f} s, {rows[-1]['steps_per_s']:.1f} steps/s", flush=True)
+                for t in thread_list if live else ["default"]:
+                    rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1, cache,
+                                           args.seed, t))
+                    print(f"  measured {s} (threads {rows[-1]['threads']}): cold reset {rows[-1]['cold_reset_s']:.2f} "
+                          f"s, warm reset {rows[-1]['reset_s']:.2f} s, {rows[-1]['steps_per_s']:.1f} steps/s",
+                          flush=True)
         load1 = os.getloadavg()
         base = next((r["steps_per_s"] for r in rows if r["source"] == "oracle"), None)
         print("\nEnv throughput, DSG/ObjectSearch-Kitchen-v0, 96x96, random actions "
               f"(seed {args.seed}; load average {load0[0]:.2f} at start, {load1[0]:.2f} at end, "
               f"{os.cpu_count()} CPUs)")
-        head = f"{'source':<14} {'graph_every':>11} {'cold reset s':>12} {'warm reset s':>12} {'cold/warm':>9} " \
+        head = f"{'source':<14} {'threads':>7} {'graph_every':>11} {'cold reset s':>12} {'warm reset s':>12} {'cold/warm':>9} " \
                f"{'cache':>5} {'steps':>6} {'steps/s':>8} {'vs oracle':>9} {'target':>7} {'ok':>3}"
         print(head)
         print("-" * len(head))
@@ -227,7 +237,7 @@ def main(argv=None) -> int:
             ok = tgt is None or r["steps_per_s"] >= tgt
             if r["cache"] in ("hit", "miss"):
                 ok = ok and r["reset_s"] <= WARM_RESET_TARGET_S
-            print(f"{r['source']:<14} {r['graph_every']:>11} {r['cold_reset_s']:>12.2f} {r['reset_s']:>12.2f} "
+            print(f"{r['source']:<14} {str(r['threads']):>7} {r['graph_every']:>11} {r['cold_reset_s']:>12.2f} {r['reset_s']:>12.2f} "
                   f"{r['cold_reset_s'] / max(r['reset_s'], 1e-9):>9.1f} {r['cache']:>5} {r['steps']:>6} "
                   f"{r['steps_per_s']:>8.1f} {ratio:>9.3f} {'' if tgt is None else tgt:>7} "
                   f"{'yes' if ok else 'NO':>3}")

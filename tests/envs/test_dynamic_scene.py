@@ -175,7 +175,7 @@ def test_dsg_source_maps_on_its_own_thread_count(monkeypatch):
         env.reset(seed=0)
         env.step(1)
         env.step(1)
-        assert len(seen) == 4 + 1 + 1  # walkthrough, start frame, step 2 and set(seen) == {(1, 1)}
+        assert len(seen) == 4 + 1 + 1  # walkthrough, start frame, step 2 and set(seen) == {(1, 1, 1)}
         assert thread_counts() == two
         env.close()
         env = DynamicSceneEnv(graph_source="dsg-single", graph_every=2, walkthrough_spacing=50.0, num_moved=2,
@@ -188,8 +188,11 @@ def test_dsg_source_maps_on_its_own_thread_count(monkeypatch):
         import numba
         import torch
 
+        from threadpoolctl import threadpool_limits
+
         torch.set_num_threads(before[0])
         numba.set_num_threads(before[1])
+        threadpool_limits(limits=before[2], user_api="blas")
     with pytest.raises(ValueError, match="threads must be None or an int >= 1"):
         DynamicSceneEnv(graph_source="dsg", dsg={"threads": 0}, **FAST)
 

@@ -10,7 +10,7 @@ def test_limited_threads_sizes_both_pools_and_restores_them():
     two = thread_counts()
     try:
         with limited_threads(1):
-            assert thread_counts() == (1, 1)
+            assert thread_counts() == (1, 1, 1)
         assert thread_counts() == two
         with pytest.raises(RuntimeError), limited_threads(1):
             raise RuntimeError("boom")
@@ -20,8 +20,10 @@ def test_limited_threads_sizes_both_pools_and_restores_them():
     finally:
         torch.set_num_threads(before[0])
         import numba
+        from threadpoolctl import threadpool_limits
 
         numba.set_num_threads(before[1])
+        threadpool_limits(limits=before[2], user_api="blas")
 
 
 def test_set_threads_rejects_zero():
