@@ -187,7 +187,6 @@ def test_dsg_source_maps_on_its_own_thread_count(monkeypatch):
     finally:
         import numba
         import torch
-
         from threadpoolctl import threadpool_limits
 
         torch.set_num_threads(before[0])
