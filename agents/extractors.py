@@ -11,11 +11,11 @@
    object node, ``h <- h + MLP([h ; sum])`` on filled slots only;
 3. masked mean, masked max and goal-conditioned attention pooling over the node slots;
 4. the goal summary (``goal_summary=True``): the egocentric columns of the nearest node with the
-   goal flag, ``(distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
+   goal flag that is not marked ``missing``, ``(distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
    bearing_sin, height, present)``, zeros when no
    node has the flag, straight into the head (no pooling between the policy and the goal's bearing);
 5. a small CNN on depth (metres / ``max_depth``; ``use_depth=False`` leaves it out), and the pose,
-   the goal and the path cues ``goal_path`` and ``explore_path`` (when the space has them) as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
+   the goal and the cues ``goal_path``, ``explore_path`` and ``graph_fresh`` (when the space has them) as they are (``use_graph=False`` leaves items 1-3 out, ``use_pose=False`` the pose);
 6. all concatenated and projected to ``features_dim``.
 
 ``rgb`` is not used (drop it with :class:`dsg_env.envs.wrappers.DropKeys` to save rollout memory).
@@ -37,7 +37,7 @@ _GRAPH_KEYS = ("node_feats", "node_mask", "edge_index", "edge_type", "edge_mask"
 #: the graph keys the extractor reads without the message passing (``use_graph=False``).
 _NODE_KEYS = ("node_feats", "node_mask")
 #: every observation key the extractor can read.
-READABLE_KEYS = (*_GRAPH_KEYS, "goal", "goal_path", "explore_path", "pose", "depth")
+READABLE_KEYS = (*_GRAPH_KEYS, "goal", "goal_path", "explore_path", "graph_fresh", "pose", "depth")
 #: node_feats columns the goal summary reads (egocentric frame, ``GraphEncoder.feature_names``).
 GOAL_SUMMARY_COLUMNS = ("goal", "distance", "bearing_cos", "bearing_sin", "height")
 #: width of the goal summary (:meth:`SceneGraphExtractor.goal_features`).
@@ -77,13 +77,15 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             ``agents.ppo.POLICY_DEFAULTS``.
         use_explore: append ``explore_path`` (the path to the nearest unvisited exploration
             viewpoint, ``tasks.object_search.EXPLORE_PATH_COLUMNS``) when the space has it.
+        use_fresh: append ``graph_fresh`` (1 when the graph holds the observation's frame,
+            ``MovedObjectSearch``'s ``fresh_cue``) when the space has it.
     """
 
     def __init__(self, observation_space: spaces.Dict, features_dim: int = 256, hidden: int = 64, rounds: int = 2,
                  cnn_channels: tuple[int, int, int] = (16, 32, 32), goal_summary: bool = True,
                  use_depth: bool = True, feature_names: list[str] | None = None, max_range: float = 20.0,
                  near_range: float = 2.0, use_graph: bool = True, use_pose: bool = True, use_path: bool = True,
-                 use_explore: bool = True):
+                 use_explore: bool = True, use_fresh: bool = True):
         super().__init__(observation_space, features_dim)
         sp = observation_space.spaces
         missing = [k for k in (*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal") if k not in sp]
@@ -114,6 +116,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
                 raise ValueError(f"goal_summary needs node_feats columns {GOAL_SUMMARY_COLUMNS} (egocentric frame); "
                                  f"feature_names has {len(names)} names for {feat_dim} columns")
             self.summary_cols = [names.index(c) for c in GOAL_SUMMARY_COLUMNS]
+            # a node marked missing (the graph's record of where a moved object was) is no goal
+            self.missing_col = names.index("state=missing") if "state=missing" in names else None
             self.max_range = float(max_range)
             self.near_range = float(near_range)
             out += SUMMARY_DIM
@@ -123,6 +127,9 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
         self.has_explore = bool(use_explore) and "explore_path" in sp
         if self.has_explore:
             out += int(sp["explore_path"].shape[0])
+        self.has_fresh = bool(use_fresh) and "graph_fresh" in sp
+        if self.has_fresh:
+            out += int(sp["graph_fresh"].shape[0])
         self.has_pose = bool(use_pose) and "pose" in sp
         if self.has_pose:
             out += int(sp["pose"].shape[0])
@@ -143,12 +150,12 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
 
     @staticmethod
     def keys_read(use_graph: bool = True, use_depth: bool = True, use_pose: bool = True, use_path: bool = True,
-                  use_explore: bool = True, **_) -> tuple[str, ...]:
+                  use_explore: bool = True, use_fresh: bool = True, **_) -> tuple[str, ...]:
         """The observation keys an extractor with these settings reads (when the space has them); the
         rest of :data:`READABLE_KEYS` (and ``rgb``) can be dropped before the policy sees them."""
         keys = [*(_GRAPH_KEYS if use_graph else _NODE_KEYS), "goal"]
-        keys += [k for k, on in (("goal_path", use_path), ("explore_path", use_explore), ("pose", use_pose),
-                                 ("depth", use_depth)) if on]
+        keys += [k for k, on in (("goal_path", use_path), ("explore_path", use_explore), ("graph_fresh", use_fresh),
+                                 ("pose", use_pose), ("depth", use_depth)) if on]
         return tuple(keys)
 
     def graph_features(self, obs: dict) -> torch.Tensor:
@@ -183,11 +190,14 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
 
     def goal_features(self, obs: dict) -> torch.Tensor:
         """``[B, 6]``: (distance / max_range, 1 - min(distance, near_range) / near_range, bearing_cos,
-        bearing_sin, height, 1) of the nearest filled node with the goal flag; zeros when there is
-        none."""
+        bearing_sin, height, 1) of the nearest filled node with the goal flag that is not marked
+        ``missing`` (a live graph's record of where a moved object was, which ``goal_path`` skips
+        too; the oracle graphs have none); zeros when there is none."""
         x = obs["node_feats"].float()
         g, dist, cos, sin, height = (x[..., c] for c in self.summary_cols)
         is_goal = (obs["node_mask"].float() > 0) & (g > 0.5)
+        if self.missing_col is not None:
+            is_goal = is_goal & (x[..., self.missing_col] < 0.5)
         idx = torch.where(is_goal, dist, torch.full_like(dist, float("inf"))).argmin(1, keepdim=True)
         present = is_goal.any(1, keepdim=True).float()
         near = 1.0 - dist.clamp(max=self.near_range) / self.near_range
@@ -204,6 +214,8 @@ class SceneGraphExtractor(BaseFeaturesExtractor):
             parts.append(obs["goal_path"].float())
         if self.has_explore:
             parts.append(obs["explore_path"].float())
+        if self.has_fresh:
+            parts.append(obs["graph_fresh"].float())
         if self.has_pose:
             parts.append(obs["pose"].float())
         if self.has_depth:

@@ -1,6 +1,7 @@
 """Does PPO learn from the scene graph? PPO with the graph vs the same PPO without it.
 
     .venv/bin/python benchmarks/agents_learning.py --returns                       # why the recipe
+    .venv/bin/python benchmarks/agents_learning.py --moved-cues --seed 300         # MovedObjectSearch's cues
     .venv/bin/python benchmarks/agents_learning.py --steps 100000 --seeds 0,1,2    # the study
     .venv/bin/python benchmarks/agents_learning.py --tasks DSG/ObjectSearch-Kitchen-v0,DSG/MovedObjectSearch-Kitchen-v0
 
@@ -12,6 +13,15 @@ policy) and ``planner`` (:class:`agents.planner.GraphPlannerAgent`, a policy tha
 returns come from the same episodes (the old reward is the new one minus the success bonus
 difference plus the failed-Stop penalty). The recipe is right when ``stop-at-once`` is no longer
 the best of the policies PPO starts from.
+
+Part 1b (``--moved-cues``): what ``DSG/MovedObjectSearch-Kitchen-v0``'s observation can carry and what
+its reward prefers. A scripted ``cue`` policy that reads only what PPO reads (``goal_path``, else
+``explore_path``; ``Stop`` at the end of ``goal_path`` facing its box; walking at a 30-degree pitch),
+``cue-fresh`` (the same, but at the end of ``goal_path`` it stops only when ``graph_fresh`` is 1 and
+otherwise turns to and fro), ``goal-only`` (``goal_path``, turning in place without it) and
+``random``: success and SPL per graph source under the task's rules, and the mean return (plain and
+discounted at PPO's 0.95) under the training envs' rules (``agents.ppo.training_env_kwargs``: 150
+steps, a failed ``Stop`` goes on at 0.1) with the task's ``explore_shaping`` and with it at 0.
 
 Part 2 (the study): for each task, each arm (``graph``: ``graph_source=oracle``; ``nograph``:
 ``graph_source=none``, the same network, whose node slots are then all empty) and each seed,
@@ -106,6 +116,93 @@ def print_returns(rows: list[dict]) -> None:
     best_old = max(rows[:2], key=lambda r: r["return_old"])["policy"]
     best_new = max(rows[:2], key=lambda r: r["return_new"])["policy"]
     print(f"of the policies PPO starts from, the old reward prefers {best_old}, the new one {best_new}")
+
+
+# -- part 1b: MovedObjectSearch's cues ------------------------------------------------------------
+class CuePolicy:
+    """A policy on MovedObjectSearch's cues alone (``goal_path``, ``explore_path``, ``graph_fresh``, the pitch
+    of ``pose``); ``kind``: ``cue``, ``cue-fresh``, ``goal-only`` or ``random`` (part 1b of the docstring)."""
+
+    def __init__(self, kind: str, seed: int = 0):
+        self.kind, self.rng, self.flip = kind, np.random.default_rng(seed), False
+
+    def reset(self, obs=None, info=None) -> None:
+        self.flip = False
+
+    @staticmethod
+    def _steer(cos: float, sin: float) -> int:
+        from dsg_env.envs.dynamic_scene import ACTIONS
+
+        if cos < np.cos(np.deg2rad(20)):
+            return ACTIONS.index("RotateLeft" if sin > 0 else "RotateRight")
+        return ACTIONS.index("MoveAhead")
+
+    def act(self, obs, info=None) -> int:
+        from dsg_env.envs.dynamic_scene import ACTIONS, STOP
+
+        if self.kind == "random":
+            return int(self.rng.integers(len(ACTIONS)))
+        pitch = float(np.rad2deg(obs["pose"][5]))
+        if not 15 <= pitch <= 45:
+            return ACTIONS.index("LookDown" if pitch < 15 else "LookUp")
+        gp, ep = obs["goal_path"], obs["explore_path"]
+        if gp[3] > 0.5:
+            if gp[0] > 1e-6:
+                return self._steer(gp[1], gp[2])
+            if gp[1] < np.cos(np.deg2rad(20)):
+                return self._steer(gp[1], gp[2])
+            if self.kind == "cue-fresh" and obs["graph_fresh"][0] < 0.5:
+                self.flip = not self.flip  # wait for the graph to take a frame from here
+                return ACTIONS.index("RotateLeft" if self.flip else "RotateRight")
+            return STOP
+        if self.kind != "goal-only" and ep[3] > 0.5:
+            return self._steer(ep[1], ep[2])
+        return ACTIONS.index("RotateLeft")
+
+
+def moved_cues(seed: int, episodes: int, sources=("noisy-oracle", "stale", "oracle"),
+               kinds=("cue", "cue-fresh", "goal-only", "random")) -> list[dict]:
+    """Part 1b: one row per (kind, source) with success / SPL under the task's rules and, on the first
+    source, the training-rule returns with the task's ``explore_shaping`` and with 0."""
+    from agents.ppo import training_env_kwargs
+
+    task = "DSG/MovedObjectSearch-Kitchen-v0"
+    rows = []
+    for src in sources:
+        train_kw, _ = training_env_kwargs(task, src)
+        train_kw.pop("simulator_settings", None)
+        envs = {"eval": gym.make(task, graph_source=src)}
+        if src == sources[0]:
+            envs["train"] = gym.make(task, graph_source=src, **train_kw)
+            envs["train, explore_shaping 0"] = gym.make(task, graph_source=src, explore_shaping=0.0, **train_kw)
+        for kind in kinds:
+            row = {"policy": kind, "graph_source": src, "episodes": episodes}
+            for name, env in envs.items():
+                pol = CuePolicy(kind, seed)
+                ret, disc, succ, spl_, lens = [], [], [], [], []
+                for ep in range(episodes):
+                    obs, info = env.reset(seed=seed + ep)
+                    pol.reset(obs, info)
+                    rs, done = [], False
+                    while not done:
+                        obs, r, term, trunc, info = env.step(pol.act(obs, info))
+                        rs.append(r)
+                        done = term or trunc
+                    ret.append(sum(rs))
+                    disc.append(sum(r * 0.95 ** t for t, r in enumerate(rs)))
+                    succ.append(float(info["success"]))
+                    spl_.append(float(info["spl"]))
+                    lens.append(len(rs))
+                if name == "eval":
+                    row.update(success=float(np.mean(succ)), spl=float(np.mean(spl_)), length=float(np.mean(lens)))
+                else:
+                    row[f"return ({name})"] = float(np.mean(ret))
+                    row[f"discounted ({name})"] = float(np.mean(disc))
+            rows.append(row)
+            print(f"  {row}", flush=True)
+        for env in envs.values():
+            env.close()
+    return rows
 
 
 # -- part 2: learning curves ---------------------------------------------------------------------
@@ -224,6 +321,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--returns", action="store_true", help="part 1 only: returns of scripted policies")
     p.add_argument("--returns-episodes", type=int, default=10)
+    p.add_argument("--moved-cues", action="store_true", help="part 1b only: MovedObjectSearch's cue policies")
+    p.add_argument("--seed", type=int, default=300, help="first episode seed of --moved-cues")
+    p.add_argument("--cue-episodes", type=int, default=40)
     p.add_argument("--tasks", default="DSG/ObjectSearch-Kitchen-v0")
     p.add_argument("--arms", default="graph,nograph")
     p.add_argument("--seeds", default="0,1,2")
@@ -243,6 +343,10 @@ def main(argv=None) -> int:
         rows = scripted_returns(args.returns_episodes)
         print_returns(rows)
         write_json_atomic(out / "returns.json", {**results, "returns": rows})
+        return 0
+    if args.moved_cues:
+        rows = moved_cues(args.seed, args.cue_episodes)
+        write_json_atomic(out / f"moved_cues_seed{args.seed}.json", {**results, "moved_cues": rows})
         return 0
     arms = [a for a in args.arms.split(",") if a]
     bad = [a for a in arms if a not in ARMS]

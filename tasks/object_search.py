@@ -22,6 +22,9 @@ where the graph says. With ``explore_cue=True`` (``MovedObjectSearch``'s default
 ``explore_path`` (columns :data:`EXPLORE_PATH_COLUMNS`): the same kind of path to the nearest
 exploration viewpoint the agent has not yet stood near this episode (the planner's farthest-point
 cover of the grid, :meth:`~dsg_env.envs.NavGrid.cover`; all unvisited again once every one was).
+With ``fresh_cue=True`` (``MovedObjectSearch``'s default) also ``graph_fresh`` (``[1]``): 1 when the
+graph already holds the frame of this observation (the env updated it from the agent's frame at this
+step, every ``graph_every``-th one, or at the reset), 0 otherwise.
 
 ## Rewards
 
@@ -35,7 +38,10 @@ of a target instance, ``a`` the angle between the agent's heading and the next s
 potential-based term (Ng et al. 1999), so the optimal policy does not change (undiscounted: the
 env does not know the agent's gamma; a loop back to the same state sums to 0); ``-failed_action_penalty`` (0.05) when an action changes nothing (the simulator
 reports it failed: a blocked ``MoveAhead``, ``LookUp``/``LookDown`` at the pitch limit). ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
-RoboTHOR reward. Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
+RoboTHOR reward. With ``explore_shaping > 0`` (``MovedObjectSearch``: 0.25) each shaped step also earns
+``explore_shaping`` times the same kind of progress down ``explore_path`` (the gain of
+``-(d + heading_shaping * (1 - cos a) / 2)`` in the distance field the agent saw before the step, so
+reaching a viewpoint and being given the next one costs nothing). Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
 of scripted policies under the old and the new reward, and ``ObjectSearchEnv`` says what each
 value did in training (they stop the collapse to "Stop at step 1", not yet a policy that succeeds).
 
@@ -225,6 +231,27 @@ class ObjectSearchEnv(DynamicSceneEnv):
         explore_spacing: the viewpoints cover the grid at this radius (m; the planner's 1.5).
         explore_visit_radius: a viewpoint counts as visited once the agent stands within this
             distance (m) of it.
+        explore_shaping: weight of the progress down ``explore_path`` (see Rewards; needs
+            ``explore_cue``); 0 here, 0.25 for ``MovedObjectSearch``. Measured reason: the
+            true-distance shaping leads to where the target is, which a graph that has not yet seen the
+            move cannot show, and exploring gets no credit within PPO's 0.95 discount (a target found
+            100 steps later is worth 2.5 * 0.95^100). Mean discounted (0.95) return on ``noisy-oracle``
+            (seeds 300-329, the training envs' 150 steps and 0.1 failed-Stop penalty) of a scripted
+            policy that follows ``goal_path``, else ``explore_path``: +0.02 with 0, +0.43 with 0.25;
+            of ``goal_path`` alone (turning in place without a goal) +0.09 / +0.23; random -0.64 /
+            -0.52 (``benchmarks/agents_learning.py --moved-cues``). Paid only while ``goal_path``
+            showed no goal node (and at 1.0) it was gamed: the 200k-step PPO policy explored for all
+            500 steps looking up (-30 degrees, where frames show little of the room's objects) in 4 of
+            10 episodes (seeds 300-309; held-out success 0.20 on ``noisy-oracle``, seeds 20000-20019).
+            0.25 keeps exploring forever (0.0625 a step, 1.25 discounted) below a successful Stop (2.5).
+        fresh_cue: add ``obs["graph_fresh"]`` (see Observation Space); False here, True for
+            ``MovedObjectSearch``. Measured reason: at the end of ``goal_path`` the old place of a
+            moved object that the graph has not yet updated and the object itself read the same, so
+            the best memoryless policy there stops at random: PPO's 50k-step policy (``noisy-oracle``,
+            ``explore_shaping`` 1.0 paid only without a goal node) had P(Stop) 0.07-0.22 there (seeds 300-305) and its deterministic
+            policy never stopped (periodic evaluation 0 of 5, 500 steps). 7 of the 33 Stops of the
+            scripted cue follower on seeds 300-339 were at an old place before the graph update that
+            removes it; stopping only on a fresh graph: success 0.55 against 0.50 (stale 0.30 both).
     """
 
     has_goal = True  # node_feats' goal column marks the target category's nodes
@@ -234,7 +261,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
                  failed_stop_ends: bool = True, reward_shaping: bool = True, shaping_scale: float = 1.0,
                  step_penalty: float = 0.01, failed_action_penalty: float = 0.05, heading_shaping: float = 0.5,
                  path_cue: bool = True, goal_view_cache: bool = True, explore_cue: bool = False,
-                 explore_spacing: float = 1.5, explore_visit_radius: float = 0.5, **overrides):
+                 explore_spacing: float = 1.5, explore_visit_radius: float = 0.5, explore_shaping: float = 0.0, fresh_cue: bool = False,
+                 **overrides):
         super().__init__(config, render_mode=render_mode, **overrides)
         if heading_shaping < 0:
             raise ValueError(f"heading_shaping must be >= 0, got {heading_shaping}")
@@ -248,6 +276,14 @@ class ObjectSearchEnv(DynamicSceneEnv):
             raise ValueError(f"explore_spacing must be > 0 and explore_visit_radius >= 0, got {explore_spacing}, "
                              f"{explore_visit_radius}")
         self.explore_spacing, self.explore_visit_radius = float(explore_spacing), float(explore_visit_radius)
+        if explore_shaping < 0 or (explore_shaping > 0 and not self.explore_cue):
+            raise ValueError(f"explore_shaping must be >= 0 and needs explore_cue=True, got {explore_shaping}")
+        self.explore_shaping = float(explore_shaping)
+        self.fresh_cue = bool(fresh_cue)
+        if self.fresh_cue:
+            self.observation_space = spaces.Dict({**self.observation_space.spaces, "graph_fresh": spaces.Box(
+                0.0, 1.0, (1,), np.float32)})
+        self._graph_step = -1  # step_count when the env last updated the graph from an agent frame
         if self.explore_cue:
             self.observation_space = spaces.Dict({**self.observation_space.spaces, "explore_path": spaces.Box(
                 np.array([0, -1, -1, 0], np.float32), np.ones(len(EXPLORE_PATH_COLUMNS), np.float32),
@@ -255,6 +291,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._views: np.ndarray | None = None  # this episode's exploration viewpoints (grid nodes)
         self._unvisited: np.ndarray | None = None
         self._explore_dist: np.ndarray | None = None
+        self._explore_phi = float("nan")  # the explore potential where the agent last saw explore_path
         self._cue_key: tuple | None = None
         self._cue_dist: np.ndarray | None = None
         self._cue_boxes: list = []
@@ -455,6 +492,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
         out[1], out[2] = v[0] * c + v[1] * s, -v[0] * s + v[1] * c
         out[3] = 1.0
 
+    def _field_potential(self, dist: np.ndarray) -> float:
+        """``-(d + heading_shaping * (1 - cos a) / 2)`` for the path down the distance field ``dist``
+        (4-connected grid) from the agent: ``d`` its length (m), ``a`` the angle from the heading to its
+        next step (:func:`path_direction`); nan where no goal of ``dist`` is reachable."""
+        xy = self.sim.agent_xy
+        d = float(dist[self.nav.nearest(xy)])
+        v = path_direction(self.nav, dist, xy)
+        if not np.isfinite(d) or v is None:
+            return float("nan") if not np.isfinite(d) else -d
+        yaw = np.deg2rad(self.sim.agent_yaw)
+        return -(d + self.heading_shaping * 0.5 * (1.0 - float(v[0] * np.cos(yaw) + v[1] * np.sin(yaw))))
+
     def _explore_cue(self) -> np.ndarray:
         """``obs["explore_path"]`` (:data:`EXPLORE_PATH_COLUMNS`): the shortest 4-connected path on the
         static grid to the nearest exploration viewpoint not yet visited (the agent stood within
@@ -474,11 +523,18 @@ class ObjectSearchEnv(DynamicSceneEnv):
             self._explore_dist = None
         if self._explore_dist is None:
             self._explore_dist = self.nav.distances_to(self._unvisited, diagonal=False)
+        self._explore_phi = self._field_potential(self._explore_dist)
         self._path_columns(out, self._explore_dist)
         return out
 
+    def _set_graph(self, graph) -> None:
+        self._graph_step = self.step_count  # the env calls this right after the source observed a frame
+        super()._set_graph(graph)
+
     def _obs(self) -> dict:
         obs = super()._obs()
+        if self.fresh_cue:  # 1: the graph already holds this observation's frame
+            obs["graph_fresh"] = np.array([float(self._graph_step == self.step_count)], np.float32)
         if self.path_cue:
             obs["goal_path"] = self._path_cue()
         if self.explore_cue:
@@ -501,6 +557,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._phi_prev = phi
         if action_name != "Stop" and not self.last_action_success:
             reward -= self.failed_action_penalty
+        if self.reward_shaping and self.explore_shaping and self._explore_dist is not None:
+            # progress down the explore_path the agent saw (that step's field)
+            gain = self._field_potential(self._explore_dist) - self._explore_phi
+            reward += self.explore_shaping * (gain if np.isfinite(gain) else 0.0)
         terminated = False
         if action_name == "Stop":
             self.success = self.is_success()
@@ -531,11 +591,16 @@ class MovedObjectSearchEnv(ObjectSearchEnv):
     place empty, the node goes ``missing`` and ``goal_path`` has no path until a frame shows the new
     place, so a memoryless policy needs somewhere to go. PPO on ``noisy-oracle`` without it learnt
     nothing in 100k steps (periodic success 0/5 at 25k-100k; README "Train an agent").
+    ``explore_shaping`` (default 0.25 with the cue) and ``fresh_cue`` (True) are on for the same
+    reason (:class:`ObjectSearchEnv` documents the measurements).
     """
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *, explore_cue: bool = True,
-                 **kwargs):
-        super().__init__(config, render_mode=render_mode, explore_cue=explore_cue, **kwargs)
+                 explore_shaping: float | None = None, fresh_cue: bool = True, **kwargs):
+        if explore_shaping is None:
+            explore_shaping = 0.25 if explore_cue else 0.0
+        super().__init__(config, render_mode=render_mode, explore_cue=explore_cue, explore_shaping=explore_shaping,
+                         fresh_cue=fresh_cue, **kwargs)
 
     def _candidate_categories(self, objects=None) -> list[str]:
         objs = [o for o in (self.sim.objects() if objects is None else objects) if not o.structural]

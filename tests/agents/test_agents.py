@@ -122,6 +122,19 @@ def test_goal_summary_is_the_nearest_goal_node_in_the_egocentric_frame():
             x[near, col["bearing_sin"]],
             x[near, col["height"]], 1.0]
     assert np.allclose(ex.goal_features(t)[0].numpy(), want, atol=1e-6)
+    # a node marked missing (where a moved object was) is no goal: the summary skips it
+    ms = names.index("state=missing")
+    gone = {k: v.clone() for k, v in t.items()}
+    gone["node_feats"][0, near, ms] = 1.0
+    rest = [r for r in goal_rows if r != near]
+    got = ex.goal_features(gone)[0].numpy()
+    if rest:
+        nxt = rest[int(np.argmin(x[rest, col["distance"]]))]
+        assert got[0] == pytest.approx(x[nxt, col["distance"]] / 20.0, abs=1e-6) and got[-1] == 1.0
+    else:
+        assert not got.any()
+    gone["node_feats"][0, goal_rows, ms] = 1.0
+    assert not ex.goal_features(gone).any()
     t["node_feats"][0, goal_rows, col["goal"]] = 0.0  # no goal node: all zeros
     assert not ex.goal_features(t).any()
     assert not hasattr(SceneGraphExtractor(env.observation_space, use_depth=False), "cnn")
@@ -351,7 +364,7 @@ def test_training_envs_drop_only_the_keys_the_policy_does_not_read():
                         **CHEAP)
     space = venv.observation_space
     # explore_path is read where the task has it (MovedObjectSearch; ObjectSearch's default has none)
-    assert not set(drop) & set(space.spaces) and set(read) - {"explore_path"} <= set(space.spaces)
+    assert not set(drop) & set(space.spaces) and set(read) - {"explore_path", "graph_fresh"} <= set(space.spaces)
     SceneGraphExtractor(space, **POLICY_DEFAULTS)  # builds without the dropped edge arrays
     with pytest.raises(KeyError, match="edge_index"):
         SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_graph": True})
@@ -370,6 +383,10 @@ def test_extractor_reads_the_explore_cue_where_the_task_has_it():
     off = SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_explore": False})
     assert on.has_explore and not off.has_explore
     assert on.head[0].in_features == off.head[0].in_features + space["explore_path"].shape[0]
+    # and graph_fresh (MovedObjectSearch's fresh_cue)
+    assert "graph_fresh" not in unused_keys() and "graph_fresh" in unused_keys({"use_fresh": False})
+    no_fresh = SceneGraphExtractor(space, **{**POLICY_DEFAULTS, "use_fresh": False})
+    assert on.has_fresh and not no_fresh.has_fresh and on.head[0].in_features == no_fresh.head[0].in_features + 1
     from stable_baselines3.common.preprocessing import preprocess_obs
 
     obs = preprocess_obs({k: torch.as_tensor(v) for k, v in venv.reset().items()}, space)

@@ -310,6 +310,61 @@ def test_explore_cue_walks_through_every_viewpoint_then_starts_over():
         gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_spacing=0.0, **CHEAP)
 
 
+def test_explore_shaping_credits_following_explore_path_whatever_the_graph_shows():
+    def walk(graph_source, steps=60, **kw):
+        """Rewards of two envs, explore_shaping at its default and 0, following the explore cue."""
+        envs = [gym.make("DSG/MovedObjectSearch-Kitchen-v0", **{**CHEAP, "graph_source": graph_source, **kw}),
+                gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_shaping=0.0,
+                         **{**CHEAP, "graph_source": graph_source, **kw})]
+        obs = [e.reset(seed=4)[0] for e in envs]
+        out = []
+        for _ in range(steps):
+            _, c, s_, present = obs[0]["explore_path"]
+            assert present == 1.0
+            ang = np.rad2deg(np.arctan2(s_, c))
+            a = ACTIONS.index("RotateLeft" if ang > 15 else "RotateRight" if ang < -15 else "MoveAhead")
+            res = [e.step(a) for e in envs]
+            np.testing.assert_array_equal(res[0][0]["explore_path"], res[1][0]["explore_path"])
+            out.append((ACTIONS[a], abs(c - 1.0) < 1e-6, res[0][1] - res[1][1], res[0][0]["goal_path"][3]))
+            obs = [r[0] for r in res]
+        assert envs[0].unwrapped.explore_shaping == 0.25 and envs[1].unwrapped.explore_shaping == 0.0
+        return out
+
+    steps = walk("none")
+    moves = [d / 0.25 for a, aligned, d, _ in steps if a == "MoveAhead" and aligned]
+    turns = [d for a, _, d, _ in steps if a != "MoveAhead"]
+    # a grid step down the path facing it: 0.25 m, less the heading term where the path turns 90 degrees there
+    assert len(moves) > 5 and np.isin(np.round(moves, 9), [0.25, 0.0]).all() and np.mean(np.isclose(moves, 0.25)) > 0.7
+    assert turns and all(d > 0 for d in turns)  # a turn toward the path's next step (the heading term)
+    # the same term whether the graph shows a goal node or not (the oracle's always does)
+    with_goal = walk("oracle")
+    assert all(present == 1.0 for *_, present in with_goal)
+    assert [d for _, _, d, _ in with_goal] == pytest.approx([d for _, _, d, _ in steps], abs=1e-12)
+    assert gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP).unwrapped.explore_shaping == 0.0
+    assert gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_cue=False, **CHEAP).unwrapped.explore_shaping == 0.0
+    with pytest.raises(ValueError, match="explore_shaping"):
+        gym.make("DSG/ObjectSearch-Kitchen-v0", explore_shaping=1.0, **CHEAP)
+
+
+def test_graph_fresh_marks_the_steps_whose_frame_the_graph_holds():
+    env = gym.make("DSG/MovedObjectSearch-Kitchen-v0", failed_stop_ends=False, **CHEAP)
+    base = env.unwrapped
+    calls = []  # step_count at each frame the source is given
+    observe = base.source.observe
+    base.source.observe = lambda sim, frame: (calls.append(base.step_count), observe(sim, frame))[1]
+    obs, _ = env.reset(seed=4)
+    assert env.observation_space["graph_fresh"].contains(obs["graph_fresh"]) and obs["graph_fresh"][0] == 1.0
+    assert calls == [0]  # the reset's frame
+    fresh = []
+    for t in range(1, 13):
+        obs, *_ = env.step(STOP if t == 10 else ACTIONS.index("RotateLeft"))  # a failed Stop goes on here
+        fresh.append(obs["graph_fresh"][0] == 1.0)
+    assert [t for t, f in enumerate(fresh, 1) if f] == calls[1:] == [5]  # step 10, a Stop, takes no frame
+    assert "graph_fresh" not in gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP).observation_space.spaces
+    assert "graph_fresh" not in gym.make("DSG/MovedObjectSearch-Kitchen-v0", fresh_cue=False,
+                                         **CHEAP).observation_space.spaces
+
+
 def test_path_cue_kept_between_graph_updates_equals_a_fresh_one():
     # the cue skips re-reading a graph it has read; after every step (a relocation event at step 2,
     # graph updates every 3 steps) it must equal the cue computed from scratch
