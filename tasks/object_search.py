@@ -38,8 +38,8 @@ of a target instance, ``a`` the angle between the agent's heading and the next s
 potential-based term (Ng et al. 1999), so the optimal policy does not change (undiscounted: the
 env does not know the agent's gamma; a loop back to the same state sums to 0); ``-failed_action_penalty`` (0.05) when an action changes nothing (the simulator
 reports it failed: a blocked ``MoveAhead``, ``LookUp``/``LookDown`` at the pitch limit). ``reward_shaping=False, failed_stop_penalty=0, success_reward=1`` is the sparse
-RoboTHOR reward. With ``explore_shaping > 0`` (``MovedObjectSearch``: 0.25) each shaped step also earns
-``explore_shaping`` times the same kind of progress down ``explore_path`` (the gain of
+RoboTHOR reward. With ``explore_shaping > 0`` (``MovedObjectSearch``: 1.0) a shaped step taken while the
+agent's ``goal_path`` showed no goal node also earns ``explore_shaping`` times the same kind of progress down ``explore_path`` (the gain of
 ``-(d + heading_shaping * (1 - cos a) / 2)`` in the distance field the agent saw before the step, so
 reaching a viewpoint and being given the next one costs nothing). Why these values: ``benchmarks/agents_learning.py --returns`` prints the mean return
 of scripted policies under the old and the new reward, and ``ObjectSearchEnv`` says what each
@@ -231,19 +231,19 @@ class ObjectSearchEnv(DynamicSceneEnv):
         explore_spacing: the viewpoints cover the grid at this radius (m; the planner's 1.5).
         explore_visit_radius: a viewpoint counts as visited once the agent stands within this
             distance (m) of it.
-        explore_shaping: weight of the progress down ``explore_path`` (see Rewards; needs
-            ``explore_cue``); 0 here, 0.25 for ``MovedObjectSearch``. Measured reason: the
-            true-distance shaping leads to where the target is, which a graph that has not yet seen the
-            move cannot show, and exploring gets no credit within PPO's 0.95 discount (a target found
-            100 steps later is worth 2.5 * 0.95^100). Mean discounted (0.95) return on ``noisy-oracle``
-            (seeds 300-329, the training envs' 150 steps and 0.1 failed-Stop penalty) of a scripted
-            policy that follows ``goal_path``, else ``explore_path``: +0.02 with 0, +0.43 with 0.25;
-            of ``goal_path`` alone (turning in place without a goal) +0.09 / +0.23; random -0.64 /
-            -0.52 (``benchmarks/agents_learning.py --moved-cues``). Paid only while ``goal_path``
-            showed no goal node (and at 1.0) it was gamed: the 200k-step PPO policy explored for all
-            500 steps looking up (-30 degrees, where frames show little of the room's objects) in 4 of
-            10 episodes (seeds 300-309; held-out success 0.20 on ``noisy-oracle``, seeds 20000-20019).
-            0.25 keeps exploring forever (0.0625 a step, 1.25 discounted) below a successful Stop (2.5).
+        explore_shaping: weight of the progress down ``explore_path`` while ``goal_path`` shows no
+            goal node (see Rewards; needs
+            ``explore_cue``); 0 here, 1.0 for ``MovedObjectSearch``. Measured reason: the true-distance
+            shaping leads to where the target is, which a graph that has not yet seen the move cannot
+            show, and exploring gets no credit within PPO's 0.95 discount (a target found 100 steps
+            later is worth 2.5 * 0.95^100). Mean discounted (0.95) return on ``noisy-oracle`` (seeds
+            300-329, the training envs' 150 steps and 0.1 failed-Stop penalty) of a scripted policy that
+            follows ``goal_path``, else ``explore_path``: +0.02 with 0, +1.12 with 1.0; of ``goal_path`` alone (turning in place without a goal) +0.09 either way;
+            random -0.64 / -0.50 (``benchmarks/agents_learning.py --moved-cues`` prints them). Paid at
+            every step (0.25) instead, PPO stopped less (held-out success on seeds 20000-20019:
+            oracle 0.35, noisy-oracle 0.05, against 0.90 / 0.20 with this default); without the term
+            (``graph_fresh`` kept) it never stopped (0.05 / 0.00 stale / 0.00 oracle). Not enough: the
+            default's policy is gamed by looking up while exploring (README "Train an agent").
         fresh_cue: add ``obs["graph_fresh"]`` (see Observation Space); False here, True for
             ``MovedObjectSearch``. Measured reason: at the end of ``goal_path`` the old place of a
             moved object that the graph has not yet updated and the object itself read the same, so
@@ -292,6 +292,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._unvisited: np.ndarray | None = None
         self._explore_dist: np.ndarray | None = None
         self._explore_phi = float("nan")  # the explore potential where the agent last saw explore_path
+        self._goal_present = False  # obs["goal_path"]'s present column as the agent last saw it
         self._cue_key: tuple | None = None
         self._cue_dist: np.ndarray | None = None
         self._cue_boxes: list = []
@@ -476,6 +477,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
                 self._cue_dist = self.nav.distances_to(cells, diagonal=False)
             self._cue_graph = seen
         self._path_columns(out, self._cue_dist, self._cue_boxes)
+        self._goal_present = bool(out[3] > 0)
         return out
 
     def _path_columns(self, out: np.ndarray, dist: np.ndarray, boxes=()) -> None:
@@ -557,8 +559,8 @@ class ObjectSearchEnv(DynamicSceneEnv):
         self._phi_prev = phi
         if action_name != "Stop" and not self.last_action_success:
             reward -= self.failed_action_penalty
-        if self.reward_shaping and self.explore_shaping and self._explore_dist is not None:
-            # progress down the explore_path the agent saw (that step's field)
+        if self.reward_shaping and self.explore_shaping and self._explore_dist is not None and not self._goal_present:
+            # the agent saw no goal node: its progress down the explore_path it saw (that step's field)
             gain = self._field_potential(self._explore_dist) - self._explore_phi
             reward += self.explore_shaping * (gain if np.isfinite(gain) else 0.0)
         terminated = False
@@ -591,14 +593,14 @@ class MovedObjectSearchEnv(ObjectSearchEnv):
     place empty, the node goes ``missing`` and ``goal_path`` has no path until a frame shows the new
     place, so a memoryless policy needs somewhere to go. PPO on ``noisy-oracle`` without it learnt
     nothing in 100k steps (periodic success 0/5 at 25k-100k; README "Train an agent").
-    ``explore_shaping`` (default 0.25 with the cue) and ``fresh_cue`` (True) are on for the same
+    ``explore_shaping`` (default 1.0 with the cue) and ``fresh_cue`` (True) are on for the same
     reason (:class:`ObjectSearchEnv` documents the measurements).
     """
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *, explore_cue: bool = True,
                  explore_shaping: float | None = None, fresh_cue: bool = True, **kwargs):
         if explore_shaping is None:
-            explore_shaping = 0.25 if explore_cue else 0.0
+            explore_shaping = 1.0 if explore_cue else 0.0
         super().__init__(config, render_mode=render_mode, explore_cue=explore_cue, explore_shaping=explore_shaping,
                          fresh_cue=fresh_cue, **kwargs)
 

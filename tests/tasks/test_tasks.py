@@ -310,7 +310,7 @@ def test_explore_cue_walks_through_every_viewpoint_then_starts_over():
         gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_spacing=0.0, **CHEAP)
 
 
-def test_explore_shaping_credits_following_explore_path_whatever_the_graph_shows():
+def test_explore_shaping_credits_following_explore_path_only_while_no_goal_node_shows():
     def walk(graph_source, steps=60, **kw):
         """Rewards of two envs, explore_shaping at its default and 0, following the explore cue."""
         envs = [gym.make("DSG/MovedObjectSearch-Kitchen-v0", **{**CHEAP, "graph_source": graph_source, **kw}),
@@ -325,21 +325,19 @@ def test_explore_shaping_credits_following_explore_path_whatever_the_graph_shows
             a = ACTIONS.index("RotateLeft" if ang > 15 else "RotateRight" if ang < -15 else "MoveAhead")
             res = [e.step(a) for e in envs]
             np.testing.assert_array_equal(res[0][0]["explore_path"], res[1][0]["explore_path"])
-            out.append((ACTIONS[a], abs(c - 1.0) < 1e-6, res[0][1] - res[1][1], res[0][0]["goal_path"][3]))
+            out.append((ACTIONS[a], abs(c - 1.0) < 1e-6, res[0][1] - res[1][1], obs[0]["goal_path"][3]))
             obs = [r[0] for r in res]
-        assert envs[0].unwrapped.explore_shaping == 0.25 and envs[1].unwrapped.explore_shaping == 0.0
+        assert envs[0].unwrapped.explore_shaping == 1.0 and envs[1].unwrapped.explore_shaping == 0.0
         return out
 
-    steps = walk("none")
-    moves = [d / 0.25 for a, aligned, d, _ in steps if a == "MoveAhead" and aligned]
+    steps = walk("none")  # no goal node ever: every step along the cue is credited
+    moves = [d for a, aligned, d, _ in steps if a == "MoveAhead" and aligned]
     turns = [d for a, _, d, _ in steps if a != "MoveAhead"]
     # a grid step down the path facing it: 0.25 m, less the heading term where the path turns 90 degrees there
     assert len(moves) > 5 and np.isin(np.round(moves, 9), [0.25, 0.0]).all() and np.mean(np.isclose(moves, 0.25)) > 0.7
     assert turns and all(d > 0 for d in turns)  # a turn toward the path's next step (the heading term)
-    # the same term whether the graph shows a goal node or not (the oracle's always does)
-    with_goal = walk("oracle")
-    assert all(present == 1.0 for *_, present in with_goal)
-    assert [d for _, _, d, _ in with_goal] == pytest.approx([d for _, _, d, _ in steps], abs=1e-12)
+    # with a goal node in the graph (the oracle's) the explore cue earns nothing
+    assert all(present == 1.0 and d == 0.0 for _, _, d, present in walk("oracle", steps=20))
     assert gym.make("DSG/ObjectSearch-Kitchen-v0", **CHEAP).unwrapped.explore_shaping == 0.0
     assert gym.make("DSG/MovedObjectSearch-Kitchen-v0", explore_cue=False, **CHEAP).unwrapped.explore_shaping == 0.0
     with pytest.raises(ValueError, match="explore_shaping"):
