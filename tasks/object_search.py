@@ -239,7 +239,7 @@ class ObjectSearchEnv(DynamicSceneEnv):
             later is worth 2.5 * 0.95^100). Mean discounted (0.95) return on ``noisy-oracle`` (seeds
             300-329, the training envs' 150 steps and 0.1 failed-Stop penalty) of a scripted policy that
             follows ``goal_path``, else ``explore_path``: +0.02 with 0, +1.12 with 1.0; of ``goal_path`` alone (turning in place without a goal) +0.09 either way;
-            random -0.64 / -0.50 (``benchmarks/agents_learning.py --moved-cues`` prints them). Paid at
+            random -0.62 / -0.56 (``benchmarks/agents_learning.py --moved-cues --cue-episodes 30``). Paid at
             every step (0.25) instead, PPO stopped less (held-out success on seeds 20000-20019:
             oracle 0.35, noisy-oracle 0.05, against 0.90 / 0.20 with this default); without the term
             (``graph_fresh`` kept) it never stopped (0.05 / 0.00 stale / 0.00 oracle). Not enough: the
