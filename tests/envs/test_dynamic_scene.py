@@ -175,7 +175,8 @@ def test_dsg_source_maps_on_its_own_thread_count(monkeypatch):
         env.reset(seed=0)
         env.step(1)
         env.step(1)
-        assert len(seen) == 4 + 1 + 1  # walkthrough, start frame, step 2 and set(seen) == {(1, 1, 1)}
+        assert len(seen) == 4 + 1 + 1  # walkthrough, start frame, step 2
+        assert set(seen) == {(1, 1, 1)}
         assert thread_counts() == two
         env.close()
         env = DynamicSceneEnv(graph_source="dsg-single", graph_every=2, walkthrough_spacing=50.0, num_moved=2,
