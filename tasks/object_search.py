@@ -438,7 +438,12 @@ class ObjectSearchEnv(DynamicSceneEnv):
         """``(1 - cos a) / 2`` in [0, 1] for the angle ``a`` between the agent's heading and the next step
         of its shortest 4-connected path to a success position (at one: the direction to the nearest target
         instance); 0 where no success position is reachable."""
-        v = path_direction(self.nav, self._dist4, self.sim.agent_xy, self._target_boxes)
+        return self._heading_error_along(self._dist4, self._target_boxes)
+
+    def _heading_error_along(self, dist: np.ndarray, boxes=()) -> float:
+        """``(1 - cos a) / 2`` for the next step of the path down the distance field ``dist`` (4-connected
+        grid, :func:`path_direction`); 0 where it has none."""
+        v = path_direction(self.nav, dist, self.sim.agent_xy, boxes)
         if v is None:
             return 0.0
         yaw = np.deg2rad(self.sim.agent_yaw)
@@ -498,13 +503,10 @@ class ObjectSearchEnv(DynamicSceneEnv):
         """``-(d + heading_shaping * (1 - cos a) / 2)`` for the path down the distance field ``dist``
         (4-connected grid) from the agent: ``d`` its length (m), ``a`` the angle from the heading to its
         next step (:func:`path_direction`); nan where no goal of ``dist`` is reachable."""
-        xy = self.sim.agent_xy
-        d = float(dist[self.nav.nearest(xy)])
-        v = path_direction(self.nav, dist, xy)
-        if not np.isfinite(d) or v is None:
-            return float("nan") if not np.isfinite(d) else -d
-        yaw = np.deg2rad(self.sim.agent_yaw)
-        return -(d + self.heading_shaping * 0.5 * (1.0 - float(v[0] * np.cos(yaw) + v[1] * np.sin(yaw))))
+        d = float(dist[self.nav.nearest(self.sim.agent_xy)])
+        if not np.isfinite(d):
+            return float("nan")
+        return -(d + self.heading_shaping * self._heading_error_along(dist))
 
     def _explore_cue(self) -> np.ndarray:
         """``obs["explore_path"]`` (:data:`EXPLORE_PATH_COLUMNS`): the shortest 4-connected path on the

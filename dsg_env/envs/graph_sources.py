@@ -148,7 +148,8 @@ class DSGSourceConfig:
     threads: int | None = 1
 
     def __post_init__(self):
-        if self.threads is not None and (isinstance(self.threads, bool) or int(self.threads) < 1):
+        if self.threads is not None and (not isinstance(self.threads, int) or isinstance(self.threads, bool)
+                                         or self.threads < 1):
             raise ValueError(f"dsg: threads must be None or an int >= 1, got {self.threads!r}")
 
     @staticmethod

@@ -46,14 +46,19 @@ def thread_counts() -> tuple[int, int, int]:
             max((int(i["num_threads"]) for i in _blas().info()), default=0))
 
 
-def set_threads(n: int) -> None:
-    """Size the pools to ``n`` threads (numba's at most its ``NUMBA_NUM_THREADS``), process-wide for torch
-    and BLAS."""
+def _size_pools(n: int) -> None:
+    """torch's and numba's pools (numba's at most its ``NUMBA_NUM_THREADS``) to ``n`` threads."""
     if int(n) < 1:
         raise ValueError(f"threads must be >= 1, got {n}")
     numba = _numba()
     torch.set_num_threads(int(n))
     numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
+
+
+def set_threads(n: int) -> None:
+    """Size the pools to ``n`` threads (numba's at most its ``NUMBA_NUM_THREADS``), process-wide for torch
+    and BLAS."""
+    _size_pools(n)
     _blas().limit(limits=int(n))
 
 
@@ -64,15 +69,11 @@ def limited_threads(n: int | None) -> Iterator[None]:
     if n is None:
         yield
         return
-    if int(n) < 1:
-        raise ValueError(f"threads must be >= 1, got {n}")
-    numba = _numba()
-    before = torch.get_num_threads(), numba.get_num_threads()
-    with _blas().limit(limits=int(n)):  # (restores each BLAS library's own size on exit)
-        torch.set_num_threads(int(n))
-        numba.set_num_threads(min(int(n), numba.config.NUMBA_NUM_THREADS))
-        try:
+    before = torch.get_num_threads(), _numba().get_num_threads()
+    _size_pools(n)
+    try:
+        with _blas().limit(limits=int(n)):  # (restores each BLAS library's own size on exit)
             yield
-        finally:
-            torch.set_num_threads(before[0])
-            numba.set_num_threads(before[1])
+    finally:
+        torch.set_num_threads(before[0])
+        _numba().set_num_threads(before[1])
