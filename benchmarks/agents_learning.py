@@ -36,6 +36,10 @@ length of the last 100 training episodes, wall_s), ``final.csv``, ``results.json
 prints the final table with the graph - nograph difference and the targets of issue 17
 (graph success >= 0.5 and >= 0.3 above nograph at 100k steps).
 
+Each finished arm is saved as ``--out``/runs/<task>_<arm>_s<seed>/arm.json with the settings it ran under;
+a later run with the same settings reads it back instead of training it again (an interrupted study
+resumes; ``--fresh`` trains every arm again).
+
 Not a test: minutes to hours of CPU (a 100k-step run is ~25 min on 2 free cores).
 """
 
@@ -44,6 +48,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import json
 import os
 import sys
 import time
@@ -206,15 +211,56 @@ def moved_cues(seed: int, episodes: int, sources=("noisy-oracle", "stale", "orac
 
 
 # -- part 2: learning curves ---------------------------------------------------------------------
+def _arm_key(task: str, arm: str, seed: int, args) -> dict:
+    """What a finished arm's results depend on: a saved arm is reused only when all of it matches."""
+    return {"task": task, "arm": arm, "seed": seed, "steps": args.steps, "n_envs": args.n_envs,
+            "eval_every": args.eval_every, "eval_episodes": args.eval_episodes,
+            "final_episodes": args.final_episodes, "max_steps": args.max_steps}
+
+
+def _nan_to_none(rows: list[dict]) -> list[dict]:
+    return [{k: (None if isinstance(v, float) and v != v else v) for k, v in r.items()} for r in rows]
+
+
+def load_arm(path: Path, key: dict) -> tuple[list[dict], dict] | None:
+    """A finished arm saved by an earlier run of the same settings (``--fresh`` ignores it), else None."""
+    if not path.exists():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if saved.get("key") != key:
+        print(f"  {path}: saved with other settings; running the arm again", flush=True)
+        return None
+    curve = [{k: (float("nan") if v is None else v) for k, v in r.items()} for r in saved["curve"]]
+    return curve, saved["final"]
+
+
 def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
+    """Train and evaluate one (task, arm, seed); a finished arm of the same settings is read back instead."""
+    log_dir = Path(args.out) / "runs" / f"{task.replace('/', '_')}_{arm}_s{seed}"
+    key = _arm_key(task, arm, seed, args)
+    done = None if args.fresh else load_arm(log_dir / "arm.json", key)
+    if done is not None:
+        print(f"  {task} {arm} seed {seed}: resumed from {log_dir / 'arm.json'}", flush=True)
+        return done
+    curve, final = _train_arm(task, arm, seed, args, log_dir)
+    write_json_atomic(log_dir / "arm.json", {"key": key, "curve": _nan_to_none(curve), "final": final},
+                      sort_keys=False)  # the csv columns keep their order
+    return curve, final
+
+
+def _train_arm(task: str, arm: str, seed: int, args, log_dir: Path) -> tuple[list[dict], dict]:
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from agents.ppo import TaskEvalCallback, evaluate_model, make_vec_env, train
+    from agents.ppo import EVAL_SEED, TaskEvalCallback, evaluate_model, make_vec_env, train, unused_keys
 
     source = ARMS[arm]
     kw = {} if args.max_steps is None else {"max_steps": args.max_steps, "max_episode_steps": args.max_steps}
     t0 = time.perf_counter()
-    eval_env = make_vec_env(task, 1, 0, "dummy", graph_source=source, **kw)
+    # the keys train() drops from its envs (the policy's observation space has only the others)
+    eval_env = make_vec_env(task, 1, EVAL_SEED, "dummy", unused_keys(), graph_source=source, **kw)
     # --eval-every 0: no curve points (eval_freq 0 never evaluates), only the final evaluation
     cb = TaskEvalCallback(eval_env, n_eval_episodes=args.eval_episodes,
                           eval_freq=max(args.eval_every // args.n_envs, 1) if args.eval_every > 0 else 0,
@@ -235,7 +281,6 @@ def run_arm(task: str, arm: str, seed: int, args) -> tuple[list[dict], dict]:
             return True
 
     clock = Clock()
-    log_dir = Path(args.out) / "runs" / f"{task.replace('/', '_')}_{arm}_s{seed}"
     model = train(task, args.steps, graph_source=source, n_envs=args.n_envs, seed=seed, log_dir=str(log_dir),
                   progress=args.progress, callbacks=[cb, clock], **kw)
     train_s = time.perf_counter() - t0
@@ -336,6 +381,8 @@ def main(argv=None) -> int:
                    "a smaller one only for a quick check of the script")
     p.add_argument("--progress", action="store_true")
     p.add_argument("--out", default="results/agents_learning")
+    p.add_argument("--fresh", action="store_true", help="train every arm again, even those finished in --out "
+                   "with the same settings (by default they are read back: an interrupted study resumes)")
     args = p.parse_args(argv)
     out = Path(args.out)
     results: dict = {"argv": sys.argv[1:] if argv is None else list(argv)}
@@ -365,10 +412,10 @@ def main(argv=None) -> int:
     results.update({"curves": curves, "final": finals, "wall_s": time.perf_counter() - t0,
                     "load_average": os.getloadavg()})
     write_json_atomic(out / "results.json", results)
-    png = plot_curves(curves, out / "curves.png")
+    png = plot_curves(curves, out / "curves.png") if curves else None  # --eval-every 0: no curve points
     print_final(finals)
     print(f"\nwall time {results['wall_s']:.0f} s, load average {results['load_average']}; wrote {out}/curves.csv, "
-          f"final.csv, results.json, {png.name}")
+          f"final.csv, results.json{', ' + png.name if png else ''}")
     return 0
 
 
