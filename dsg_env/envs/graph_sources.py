@@ -120,6 +120,14 @@ def _env_dsg_config():
 
     cfg = DSGConfig()
     cfg.map.width, cfg.map.height = 80, 60  # the env's small mapping resolution (a reset maps its walkthrough)
+    # Half of the optimal-view stage's work (Eq. 7's viewpoint search 30 -> 15 steps, the refinement before Eq. 14
+    # 20 -> 10): that stage was 40% of 300 random live-dsg steps (14 of 60 updates, ~0.6 s each). Measured
+    # interleaved (2026-12-25, load ~4): 300 steps 22.6-24.0 steps/s against 15.2-21.2; the planner on
+    # MovedObjectSearch-Kitchen, seeds 140-149 (tuning): the same 10 successes and episodes, node F1 0.703 vs
+    # 0.705, 11.0 vs 13.7 s an episode; seeds 180-199 (report): success 0.90 either way, SPL 0.391 vs 0.387, F1
+    # 0.759 vs 0.753, MRR 0.083 vs 0.067, 13.0 vs 16.4 s an episode (results/agents_learning/
+    # planner_env_optimal_view_seeds{140,180}.jsonl). The Dyn-THOR benchmark keeps the full stage.
+    cfg.change.optimal.iterations, cfg.change.optimal.refine_iterations = 15, 10
     return cfg
 
 
@@ -134,7 +142,8 @@ class DSGSourceConfig:
 
     Attributes:
         dsg: the :class:`~dsg_env.pipeline.DSGConfig` the source builds its DSG from (its method is
-            the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution.
+            the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution with a lighter
+            optimal-view stage (15 viewpoint-search steps, 10 refinement steps).
         relations: run the relation reasoner when the graph is read (edges).
         threads: torch and numba threads of the source's map work (the walkthrough mapping and every
             update; :func:`~dsg_env.splat.threads.limited_threads`, the process's sizes restored after
@@ -161,7 +170,7 @@ class DSGSourceConfig:
         return {"DSGConfig": DSGConfig}
 
     def dsg_config(self) -> DSGConfig:
-        """The DSG tree this source builds from (``dsg``; None: the defaults at 80x60)."""
+        """The DSG tree this source builds from (``dsg``; None: the env's defaults, :func:`_env_dsg_config`)."""
         return _env_dsg_config() if self.dsg is None else self.dsg
 
     @classmethod
