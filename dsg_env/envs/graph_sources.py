@@ -128,6 +128,13 @@ def _env_dsg_config():
     # 0.759 vs 0.753, MRR 0.083 vs 0.067, 13.0 vs 16.4 s an episode (results/agents_learning/
     # planner_env_optimal_view_seeds{140,180}.jsonl). The Dyn-THOR benchmark keeps the full stage.
     cfg.change.optimal.iterations, cfg.change.optimal.refine_iterations = 15, 10
+    # 6 map iterations per keyframe (the benchmark's 10 at 160x120): with the lighter optimal-view stage the map
+    # optimisation was ~60% of 300 random steps. Measured against that tree, the planner as above: seeds 140-149
+    # (tuning) the same 10 successes and episodes, F1 0.706 vs 0.703, 7.7 vs 10.1 s an episode; seeds 220-239
+    # (report): success 0.80 either way, SPL 0.328 vs 0.339, F1 0.746 vs 0.749, MRR 0.083 vs 0.067 (one more
+    # ghost of 60 moved objects), 59 vs 73 ms an episode step, resets included
+    # (results/agents_learning/planner_env_map_iterations_seeds{140,220}.jsonl)
+    cfg.map.optim.iterations = 6
     return cfg
 
 
@@ -142,8 +149,8 @@ class DSGSourceConfig:
 
     Attributes:
         dsg: the :class:`~dsg_env.pipeline.DSGConfig` the source builds its DSG from (its method is
-            the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution with a lighter
-            optimal-view stage (15 viewpoint-search steps, 10 refinement steps).
+            the source's name); None: ``DSGConfig()`` at an 80x60 mapping resolution, 6 map iterations
+            per keyframe and a lighter optimal-view stage (15 viewpoint-search steps, 10 refinement steps).
         relations: run the relation reasoner when the graph is read (edges).
         threads: torch and numba threads of the source's map work (the walkthrough mapping and every
             update; :func:`~dsg_env.splat.threads.limited_threads`, the process's sizes restored after
