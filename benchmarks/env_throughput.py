@@ -27,6 +27,12 @@ the same measurement of that tree runs in alternate rounds (``--rounds``) in the
 table gives the ratio (the machine is shared: compare the ratio and the CPU seconds).
 
     .venv/bin/python benchmarks/env_throughput.py --train-mix --ref /path/to/main --rounds 2
+
+``--ref PATH`` without ``--train-mix`` does the same for part 1: alternate rounds of the reference
+checkout and this one, each in a fresh process on the same map cache, every row with its tree and round
+and a last line per source with this / ref steps/s.
+
+    .venv/bin/python benchmarks/env_throughput.py --sources oracle,dsg --episodes 0 --ref /path/to/main
 """
 
 from __future__ import annotations
@@ -165,11 +171,65 @@ def train_mix_table(args) -> list[dict]:
     return rows
 
 
+def measure_sources(args, cache: str, quiet: bool = False) -> list[dict]:
+    """Part 1 of the tree first on ``sys.path``: :func:`throughput` of every ``--sources`` entry (DSG-family
+    sources once per ``--dsg-threads`` value)."""
+    rows = []
+    thread_list = [None if t == "none" else t if t == "default" else int(t) for t in args.dsg_threads.split(",") if t]
+    for s in [x for x in args.sources.split(",") if x]:
+        live = s in TARGETS and s != "oracle"
+        for t in thread_list if live else ["default"]:
+            rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1, cache, args.seed, t))
+            if not quiet:
+                print(f"  measured {s} (threads {rows[-1]['threads']}): cold reset {rows[-1]['cold_reset_s']:.2f} "
+                      f"s, warm reset {rows[-1]['reset_s']:.2f} s, {rows[-1]['steps_per_s']:.1f} steps/s", flush=True)
+    return rows
+
+
+def _tree_run(args, tree: str | None, flags: list[str]) -> dict | list:
+    """This script with ``flags`` and ``--json-only`` in a fresh process on ``tree`` (None: this checkout)."""
+    import subprocess
+
+    root = Path(tree).resolve() if tree is not None else Path(__file__).resolve().parents[1]
+    env = {**os.environ, "DSG_BENCH_ROOT": str(root), "PYTHONPATH": str(root)}
+    out = subprocess.run([sys.executable, __file__, *flags, "--json-only"], env=env, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"the run on {root} failed: {(out.stderr.strip().splitlines() or ['?'])[-1]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def throughput_rows(args, cache: str) -> list[dict]:
+    """Part 1 with ``--ref``: alternate rounds of the reference checkout and this one, each a fresh process on
+    the same map cache (a first round fills it); one row per tree, source and round, with ``tree`` and
+    ``round``, then each tree's mean steps/s and its ratio to the reference's."""
+    flags = ["--sources", args.sources, "--steps", str(args.steps), "--dsg-steps", str(args.dsg_steps),
+             "--dsg-threads", args.dsg_threads, "--seed", str(args.seed), "--cache-dir", cache]
+    rows = []
+    for r in range(int(args.rounds)):
+        for tree in (args.ref, None):
+            for row in _tree_run(args, tree, flags):
+                row.update(tree="this" if tree is None else str(tree), round=r)
+                rows.append(row)
+                print(f"  round {r} {row['tree'][-30:]}: {row['source']} (threads {row['threads']}) "
+                      f"{row['steps_per_s']:.1f} steps/s, warm reset {row['reset_s']:.2f} s (load "
+                      f"{os.getloadavg()[0]:.2f})", flush=True)
+    print(f"\nsteps/s, mean of {args.rounds} rounds, interleaved:")
+    keys = list(dict.fromkeys((r["source"], str(r["threads"])) for r in rows))
+    for src, th in keys:
+        mean = {t: float(np.mean([r["steps_per_s"] for r in rows if (r["source"], str(r["threads"])) == (src, th)
+                                  and r["tree"] == t])) for t in ("this", str(args.ref))}
+        print(f"  {src:<14} threads {th:>4}: this {mean['this']:.1f}, ref {mean[str(args.ref)]:.1f}, this / ref "
+              f"{mean['this'] / mean[str(args.ref)]:.2f}")
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sources", default="oracle,stale,none,dsg,dsg-single,dynamicgsg")
     p.add_argument("--steps", type=int, default=400, help="steps for the cheap sources")
-    p.add_argument("--dsg-steps", type=int, default=40, help="steps for DSG-family sources")
+    # 300: later in an episode the map holds more keyframes and more objects are uncertain; over the first 40
+    # steps the same tree ran 38.7 steps/s, over 300 18.7 (2026-12-24)
+    p.add_argument("--dsg-steps", type=int, default=300, help="steps for DSG-family sources")
     p.add_argument("--task", default="DSG/MovedObjectSearch-v0")
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--planner-sources", default="oracle,stale,none")
@@ -189,8 +249,9 @@ def main(argv=None) -> int:
     p.add_argument("--mix-steps", type=int, default=2000, help="--train-mix: env steps per round (all envs)")
     p.add_argument("--episode-steps", type=int, default=35, help="--train-mix: episode truncation")
     p.add_argument("--train-envs", type=int, default=2, help="--train-mix: subprocess envs")
-    p.add_argument("--rounds", type=int, default=2, help="--train-mix: rounds (each tree once a round)")
-    p.add_argument("--ref", default=None, help="--train-mix: a reference checkout measured in alternate rounds")
+    p.add_argument("--rounds", type=int, default=2, help="with --ref: rounds (each tree once a round)")
+    p.add_argument("--ref", default=None, help="a reference checkout (e.g. main) measured in alternate rounds, "
+                   "each tree in a fresh process: the throughput table (or --train-mix) per tree with the ratio")
     p.add_argument("--json-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.threads is not None:
@@ -205,46 +266,42 @@ def main(argv=None) -> int:
             Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             Path(args.out).write_text(json.dumps(results, indent=2, default=float))
         return 0
+    if args.json_only:  # one tree's part-1 rows, for throughput_rows' --ref rounds
+        print(json.dumps(measure_sources(args, args.cache_dir, quiet=True), default=float))
+        return 0
     if not args.skip_throughput:
         import tempfile
 
-        rows = []
         load0 = os.getloadavg()
         with tempfile.TemporaryDirectory(prefix="dsg-bench-cache-") as tmp:
             cache = args.cache_dir or tmp
-            thread_list = [None if t == "none" else t if t == "default" else int(t)
-                           for t in args.dsg_threads.split(",") if t]
-            for s in [x for x in args.sources.split(",") if x]:
-                live = s in TARGETS and s != "oracle"
-                for t in thread_list if live else ["default"]:
-                    rows.append(throughput(s, args.dsg_steps if live else args.steps, 5 if live else 1, cache,
-                                           args.seed, t))
-                    print(f"  measured {s} (threads {rows[-1]['threads']}): cold reset {rows[-1]['cold_reset_s']:.2f} "
-                          f"s, warm reset {rows[-1]['reset_s']:.2f} s, {rows[-1]['steps_per_s']:.1f} steps/s",
-                          flush=True)
+            rows = throughput_rows(args, cache) if args.ref else measure_sources(args, cache)
         load1 = os.getloadavg()
-        base = next((r["steps_per_s"] for r in rows if r["source"] == "oracle"), None)
+        # the oracle of the same tree and round (with --ref), else of this run
+        oracle = {(r.get("tree"), r.get("round")): r["steps_per_s"] for r in rows if r["source"] == "oracle"}
         print("\nEnv throughput, DSG/ObjectSearch-Kitchen-v0, 96x96, random actions "
               f"(seed {args.seed}; load average {load0[0]:.2f} at start, {load1[0]:.2f} at end, "
               f"{os.cpu_count()} CPUs)")
-        head = f"{'source':<14} {'threads':>7} {'graph_every':>11} {'cold reset s':>12} {'warm reset s':>12} {'cold/warm':>9} " \
+        head = f"{'source':<14} {'tree':>12} {'threads':>7} {'graph_every':>11} {'cold reset s':>12} {'warm reset s':>12} {'cold/warm':>9} " \
                f"{'cache':>5} {'steps':>6} {'steps/s':>8} {'vs oracle':>9} {'target':>7} {'ok':>3}"
         print(head)
         print("-" * len(head))
         for r in rows:
             tgt = TARGETS.get(r["source"])
+            base = oracle.get((r.get("tree"), r.get("round")))
             ratio = r["steps_per_s"] / base if base else float("nan")
+            tree = "" if "tree" not in r else f"{Path(r['tree']).name[-9:]} r{r['round']}"
             ok = tgt is None or r["steps_per_s"] >= tgt
             if r["cache"] in ("hit", "miss"):
                 ok = ok and r["reset_s"] <= WARM_RESET_TARGET_S
-            print(f"{r['source']:<14} {str(r['threads']):>7} {r['graph_every']:>11} {r['cold_reset_s']:>12.2f} {r['reset_s']:>12.2f} "
+            print(f"{r['source']:<14} {tree:>12} {str(r['threads']):>7} {r['graph_every']:>11} {r['cold_reset_s']:>12.2f} {r['reset_s']:>12.2f} "
                   f"{r['cold_reset_s'] / max(r['reset_s'], 1e-9):>9.1f} {r['cache']:>5} {r['steps']:>6} "
                   f"{r['steps_per_s']:>8.1f} {ratio:>9.3f} {'' if tgt is None else tgt:>7} "
                   f"{'yes' if ok else 'NO':>3}")
         print(f"targets: steps/s as listed; warm reset of a cached walkthrough map <= {WARM_RESET_TARGET_S} s")
         results["throughput"] = rows
         results["load_average"] = {"start": load0, "end": load1}
-    srcs = [x for x in args.planner_sources.split(",") if x]
+    srcs = [x for x in args.planner_sources.split(",") if x] if args.episodes > 0 else []  # --episodes 0: no part 2
     cheap = [s for s in srcs if s not in TARGETS or s == "oracle"]
     live = [s for s in srcs if s not in cheap]
     reports = []
