@@ -40,7 +40,8 @@ Each finished arm is saved as ``--out``/runs/<task>_<arm>_s<seed>/arm.json with 
 a later run with the same settings reads it back instead of training it again (an interrupted study
 resumes; ``--fresh`` trains every arm again).
 
-Not a test: minutes to hours of CPU (a 100k-step run is ~25 min on 2 free cores).
+Not a test: minutes to hours of CPU (a 100k-step run with its curve points took 5-9 min, the 12 runs of
+both tasks x 2 arms x 3 seeds 95 min, at load 1.5-5 on 2 cores).
 """
 
 from __future__ import annotations
