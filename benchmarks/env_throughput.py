@@ -136,19 +136,13 @@ def train_mix(steps: int, episode_steps: int, n_envs: int = 2, seed: int = 0, so
 def train_mix_table(args) -> list[dict]:
     """Alternate rounds of ``args.ref`` (this script run in a subprocess with that tree first on the
     path) and this tree; prints the table."""
-    import subprocess
-
     rows = []
     load0 = os.getloadavg()
     for r in range(int(args.rounds)):
         for tree in ([args.ref] if args.ref else []) + [None]:
-            cmd = [sys.executable, __file__, "--train-mix", "--mix-steps", str(args.mix_steps), "--episode-steps",
-                   str(args.episode_steps), "--train-envs", str(args.train_envs), "--seed", str(args.seed + r),
-                   "--json-only"]
-            root = Path(tree).resolve() if tree is not None else Path(__file__).resolve().parents[1]
-            env = {**os.environ, "DSG_BENCH_ROOT": str(root)}  # each round a fresh process: caches start cold
-            out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-            res = json.loads(out.stdout.strip().splitlines()[-1])
+            flags = ["--train-mix", "--mix-steps", str(args.mix_steps), "--episode-steps", str(args.episode_steps),
+                     "--train-envs", str(args.train_envs), "--seed", str(args.seed + r)]
+            res = _tree_run(tree, flags)  # each round a fresh process: caches start cold
             res.update(tree="this" if tree is None else str(tree), round=r)
             rows.append(res)
             print(f"  round {r} {res['tree']}: {res['steps_per_s']:.1f} steps/s, {res['cpu_s_per_1000']:.1f} CPU s "
@@ -186,7 +180,7 @@ def measure_sources(args, cache: str, quiet: bool = False) -> list[dict]:
     return rows
 
 
-def _tree_run(args, tree: str | None, flags: list[str]) -> dict | list:
+def _tree_run(tree: str | None, flags: list[str]) -> dict | list:
     """This script with ``flags`` and ``--json-only`` in a fresh process on ``tree`` (None: this checkout)."""
     import subprocess
 
@@ -207,7 +201,7 @@ def throughput_rows(args, cache: str) -> list[dict]:
     rows = []
     for r in range(int(args.rounds)):
         for tree in (args.ref, None):
-            for row in _tree_run(args, tree, flags):
+            for row in _tree_run(tree, flags):
                 row.update(tree="this" if tree is None else str(tree), round=r)
                 rows.append(row)
                 print(f"  round {r} {row['tree'][-30:]}: {row['source']} (threads {row['threads']}) "
