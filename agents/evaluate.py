@@ -99,7 +99,8 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
     graphs: the agent's episodes on ``seeds`` (use seeds you do not report on), each episode-end
     graph against the ground truth of then (:meth:`NoiseModel.from_episodes`); the ghost rate counts
     only the moved objects whose old place one of the agent's graph-update frames showed
-    (:func:`~dsg_env.envs.noisy_graph.place_seen`), as the ``noisy-oracle`` applies it."""
+    (:func:`~dsg_env.envs.noisy_graph.place_seen`), and the misses of the objects those frames showed
+    give ``seen_miss_rate``, as the ``noisy-oracle`` applies them."""
     import gymnasium as gym
 
     import tasks  # noqa: F401
@@ -114,14 +115,23 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
         ag.reset(obs, info)
         old = {f"{o.object_id}#old": o.aabb for o in base.prior_objects if o.object_id in set(base.moved_ids)}
         px = NoiseModel().seen_pixels
-        looked = {k for k, b in old.items() if place_seen(b, base._frame, px)}
+        ids = {o.instance_id: o.object_id for o in base.sim.objects() if not o.structural}
+        looked, seen = set(), set()
+
+        def look(frame):  # what a graph-update frame shows: old places, objects (as the noisy-oracle reads it)
+            looked.update(k for k, b in old.items() if k not in looked and place_seen(b, frame, px))
+            if frame.instance is not None:
+                counts = np.bincount(np.asarray(frame.instance).ravel())
+                seen.update(ids[i] for i in np.flatnonzero(counts >= px) if i in ids)
+
+        look(base._frame)
         done = False
         while not done:
             obs, _, term, trunc, info = env.step(ag.act(obs, info))
             done = term or trunc
             if base.step_count % base.config.graph_every == 0:
-                looked |= {k for k, b in old.items() if k not in looked and place_seen(b, base._frame, px)}
-        eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked})
+                look(base._frame)
+        eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked, "seen": seen})
     env.close()
     return NoiseModel.from_episodes(eps, {"task": task, "graph_source": graph_source, "agent": agent,
                                           "seeds": [int(s) for s in seeds], "env_kwargs": dict(env_kwargs or {})})
@@ -199,7 +209,8 @@ def noise_sweep(task: str, episodes: int, scales=DEFAULT_SCALES, agent: str = "p
             "env_kwargs": kw, "base_noise": base.to_dict(), "rows": rows, "episodes_detail": detail}
 
 
-_RATES = ("miss_rate", "label_rate", "box_error_rate", "box_jitter", "duplicate_rate", "ghost_rate", "spurious_rate")
+_RATES = ("miss_rate", "seen_miss_rate", "label_rate", "box_error_rate", "box_jitter", "duplicate_rate", "ghost_rate",
+          "spurious_rate")
 _SWEEP_COLUMNS = ("scale", "success", "spl", "length", "node_f1", "node_precision", "node_recall", "mrr",
                   "episodes", "seconds")
 

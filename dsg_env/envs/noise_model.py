@@ -17,6 +17,7 @@ __all__ = ["MAX_FRAGMENTS", "NoiseModel"]
 _PROBS = ("miss_rate", "label_rate", "box_error_rate", "ghost_rate")
 _MEANS = ("duplicate_rate", "spurious_rate", "box_jitter")
 MAX_FRAGMENTS = 3  # duplicate fragments per node at most (draws are fixed per instance)
+_MISSED = ("never_created", "culled_stable", "taken")  # the lost classes that leave an object without a node
 
 
 def _jitter_iou_table(n: int = 4000) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +48,11 @@ class NoiseModel:
     oracle with change tracking; ``NoiseModel.from_results`` reads the rates of a benchmark run.
 
     Attributes:
-        miss_rate: probability that an object instance has no node.
+        miss_rate: probability that an object instance has no node (while no agent frame has shown it,
+            when ``seen_miss_rate`` is set).
+        seen_miss_rate: probability that an object has no node once one of the agent's graph-update
+            frames has shown ``seen_pixels`` of it (None: ``miss_rate`` throughout). A live map misses
+            what it never saw well; what the agent walks up to, it maps.
         label_rate: probability that a node carries another category of the room.
         box_error_rate: probability that a node's box is grossly wrong (IoU < 0.3 with the object).
         box_error_mix: relative frequency of ``large`` (x2.5-4 per side), ``small`` (x0.3-0.5) and
@@ -66,6 +71,7 @@ class NoiseModel:
     # measured (see the class docstring) at 92af2e7, with the depth evidence of change detection:
     # 102 of 341 objects never mapped, 1 taken (the 2026-12 rates before it: miss 0.346, ghosts 0.556)
     miss_rate: float = 0.302
+    seen_miss_rate: float | None = None
     label_rate: float = 0.0  # oracle perception: no label losses
     box_error_rate: float = 0.059  # 14 of the 238 kept: 1 too large, 11 too small, 2 offset
     box_error_mix: tuple[float, float, float] = (1.0, 11.0, 2.0)
@@ -83,6 +89,9 @@ class NoiseModel:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and 0.0 <= float(v) <= 1.0):
                 raise ValueError(f"NoiseModel.{k} must be a probability in [0, 1], got {v!r}")
+        v = self.seen_miss_rate
+        if v is not None and not (isinstance(v, (int, float)) and 0.0 <= float(v) <= 1.0):
+            raise ValueError(f"NoiseModel.seen_miss_rate must be None or a probability in [0, 1], got {v!r}")
         for k in _MEANS:
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(float(v)) and float(v) >= 0.0):
@@ -151,6 +160,8 @@ class NoiseModel:
         if not (math.isfinite(k) and k >= 0):
             raise ValueError(f"noise scale must be a finite number >= 0, got {k}")
         ch = {n: min(1.0, getattr(self, n) * k) for n in _PROBS}
+        if self.seen_miss_rate is not None:
+            ch["seen_miss_rate"] = min(1.0, self.seen_miss_rate * k)
         ch.update({n: getattr(self, n) * k for n in _MEANS})
         return replace(self, **ch, calibration={**self.calibration, "scale": k * self.calibration.get("scale", 1.0)})
 
@@ -233,15 +244,17 @@ class NoiseModel:
 
     @classmethod
     def from_counts(cls, tot: dict, lost: dict, fp: dict, ious, calibration: dict | None = None,
-                    ghost: tuple[int, int] | None = None, **overrides) -> NoiseModel:
+                    ghost: tuple[int, int] | None = None, seen: tuple[int, int, int, int] | None = None,
+                    **overrides) -> NoiseModel:
         """The rates of summed node counts (``tp n_pred n_gt n_missing n_residual``), loss attribution
         counts (``lost``, ``fp``: :mod:`dsg_env.eval.attribution`) and the true positives' IoUs (the rule
         is in :meth:`from_results`); ``ghost``: ``(residual, looked at)`` counts to use for the ghost rate
-        instead of ``n_residual / n_missing``."""
+        instead of ``n_residual / n_missing``; ``seen``: ``(missed, objects)`` among the objects no agent
+        frame showed, then among those one did: ``miss_rate`` and ``seen_miss_rate`` from them."""
         G = int(tot["n_gt"])
         if G <= 0:
             raise ValueError("graph noise: no ground-truth objects to calibrate from")
-        missed = lost["never_created"] + lost["culled_stable"] + lost["taken"]
+        missed = sum(lost[c] for c in _MISSED)
         K = max(1, G - missed)
         box = (lost["box_large"], lost["box_small"], lost["box_offset"])
         spur = fp["spurious"] + max(0, fp["mislocated"] - sum(box)) + max(0, fp["mislabelled"] - lost["label"])
@@ -250,14 +263,21 @@ class NoiseModel:
         if ious:
             sig, mean_iou = _jitter_iou_table()
             jitter = float(sig[int(np.argmin(np.abs(mean_iou - float(np.mean(ious)))))])
-        res, seen = ghost if ghost is not None else (tot["n_residual"], tot["n_missing"])
+        res, looked = ghost if ghost is not None else (tot["n_residual"], tot["n_missing"])
+        miss, seen_miss = missed / G, None
+        if seen is not None:
+            m_out, n_out, m_in, n_in = (int(x) for x in seen)
+            miss = m_out / n_out if n_out else miss
+            seen_miss = m_in / n_in if n_in else None
         kw = {
-            "miss_rate": missed / G, "label_rate": lost["label"] / K, "box_error_rate": sum(box) / K,
+            "miss_rate": miss, "seen_miss_rate": seen_miss, "label_rate": lost["label"] / K,
+            "box_error_rate": sum(box) / K,
             "box_error_mix": tuple(float(b) for b in box) if sum(box) else (1.0, 1.0, 1.0),
             "box_jitter": jitter, "duplicate_rate": fp["duplicate"] / K,
-            "ghost_rate": res / seen if seen else 0.0, "spurious_rate": spur / G,
+            "ghost_rate": res / looked if looked else 0.0, "spurious_rate": spur / G,
             "calibration": {**(calibration or {}), "counts": dict(tot), "lost": dict(lost), "fp": dict(fp),
-                            "ghost": [int(res), int(seen)], "mean_tp_iou": float(np.mean(ious)) if ious else None},
+                            "ghost": [int(res), int(looked)], "mean_tp_iou": float(np.mean(ious)) if ious else None,
+                            **({"seen": [int(x) for x in seen]} if seen is not None else {})},
         }
         kw.update(overrides)
         return cls(**kw)
@@ -269,16 +289,20 @@ class NoiseModel:
         ``episodes``: dicts with ``graph`` (a :class:`SceneGraph`), ``gt`` (the
         :class:`~dsg_env.eval.nodes.GTObject` list of :meth:`DynamicSceneEnv.ground_truth_objects`) and
         optionally ``looked`` (ids of its ``missing`` objects whose old place an agent frame showed):
-        then the ghost rate is the share of those still matched (a ghost the agent saw), not the MRR.
+        then the ghost rate is the share of those still matched (a ghost the agent saw), not the MRR;
+        and ``seen`` (ids of the final objects an agent frame showed, ``seen_pixels`` of them): then the
+        misses are counted apart for those (``seen_miss_rate``) and the others (``miss_rate``).
         Scored as :meth:`DynamicSceneEnv.graph_accuracy` scores (graph boxes, exact labels).
         """
         from dsg_env.eval.attribution import FP_CAUSES, LOST_CAUSES, attribute_nodes
         from dsg_env.eval.nodes import evaluate_nodes, exact_label_similarity, pred_objects_from_graph
+        from dsg_env.graph.state import NodeState
 
         episodes = list(episodes)
         tot = dict.fromkeys(("tp", "n_pred", "n_gt", "n_missing", "n_residual"), 0)
         lost, fp = dict.fromkeys(LOST_CAUSES, 0), dict.fromkeys(FP_CAUSES, 0)
         ious, res, looked, any_looked = [], 0, 0, False
+        seen_counts, any_seen = [0, 0, 0, 0], False  # missed / objects: not shown, shown
         for ep in episodes:
             preds = pred_objects_from_graph(ep["graph"])
             m = evaluate_nodes(preds, ep["gt"], label_sim=exact_label_similarity)
@@ -295,5 +319,16 @@ class NoiseModel:
                 seen = set(ep["looked"])
                 looked += len(seen)
                 res += len(seen & {r.gt_id for r in m.residuals})
+            if ep.get("seen") is not None:
+                any_seen = True
+                shown = set(ep["seen"])
+                missed = {str(i) for c in _MISSED for i in a.lost_ids.get(c, ())}
+                for g in ep["gt"]:
+                    if g.state == NodeState.MISSING:
+                        continue
+                    j = 2 if g.id in shown else 0
+                    seen_counts[j] += g.id in missed
+                    seen_counts[j + 1] += 1
         return cls.from_counts(tot, lost, fp, ious, {**(calibration or {}), "episodes": len(episodes)},
-                               ghost=(res, looked) if any_looked else None, **overrides)
+                               ghost=(res, looked) if any_looked else None,
+                               seen=tuple(seen_counts) if any_seen else None, **overrides)

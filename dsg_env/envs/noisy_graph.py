@@ -5,7 +5,10 @@ a :class:`NoiseModel`, so an agent trains at oracle speed on a graph about as wr
 one. Each rate undoes one term of the node metrics (:mod:`dsg_env.eval.nodes`), the classes of
 :mod:`dsg_env.eval.attribution`:
 
-- ``miss_rate``: an object has no node (lost: ``never_created``, ``culled_stable``, ``taken``).
+- ``miss_rate``: an object has no node (lost: ``never_created``, ``culled_stable``, ``taken``);
+  ``seen_miss_rate`` instead once one of the agent's graph-update frames has shown ``seen_pixels`` of
+  it (the live map creates a node for what the agent walks up to; the walkthrough's misses are mostly
+  what it never saw well).
 - ``label_rate``: a node carries another category of the room (lost ``label`` + FP ``mislabelled``).
 - ``box_error_rate``: a node's box is grossly wrong, IoU with the object < 0.3 (lost ``box_large`` /
   ``box_small`` / ``box_offset`` in the proportions ``box_error_mix``, + FP ``mislocated``).
@@ -145,6 +148,8 @@ class NoisyOracleSource(GraphSource):
         self._moved: dict[str, AABB] = {}  # moved id -> its old (walkthrough) box
         self._seen_new: set[str] = set()
         self._seen_old: set[str] = set()
+        self._seen_objs: set[str] = set()  # objects an agent frame showed (seen_miss_rate applies)
+        self._u0: dict[str, float] = {}
         self._labels = sorted({t for t, _ in self._prior.values()} | {o.object_type for o in sim.objects()
                                                                         if not o.structural})
         self._sim = sim
@@ -158,7 +163,8 @@ class NoisyOracleSource(GraphSource):
         self._rebuild()
 
     def observe(self, sim, frame: Frame) -> None:
-        if (self.noise.track_changes and self._moved and self._look(sim, frame)) or self._stale_version(sim):
+        shown = self._look_objects(frame)
+        if (self.noise.track_changes and self._moved and self._look(sim, frame)) or shown or self._stale_version(sim):
             self._rebuild()
 
     # -- internals ---------------------------------------------------------------------------------
@@ -184,6 +190,30 @@ class NoisyOracleSource(GraphSource):
         g = np.random.default_rng([self._seed & 0xFFFFFFFF, self._seed >> 32, zlib.crc32(key.encode())])
         return g.random(_NU), g.standard_normal(_NZ)
 
+    def _miss_rate(self, key: str) -> float:
+        nm = self.noise
+        return nm.seen_miss_rate if nm.seen_miss_rate is not None and key in self._seen_objs else nm.miss_rate
+
+    def _look_objects(self, frame: Frame) -> bool:
+        """Add the objects ``frame`` shows (``seen_pixels``) to the seen set; True when that gives one
+        of them a node it did not have (or takes one away: ``seen_miss_rate`` > ``miss_rate``)."""
+        nm = self.noise
+        if nm.seen_miss_rate is None or frame.instance is None:
+            return False
+        counts = np.bincount(np.asarray(frame.instance).ravel())
+        lo, hi = sorted((nm.miss_rate, nm.seen_miss_rate))
+        changed = False
+        for o in self._sim_objects:
+            i = o.instance_id
+            if o.object_id in self._seen_objs or i is None or i >= len(counts) or counts[i] < nm.seen_pixels:
+                continue
+            self._seen_objs.add(o.object_id)
+            u0 = self._u0.get(o.object_id)
+            if u0 is None:
+                u0 = self._u0[o.object_id] = float(self._draws(o.object_id)[0][0])
+            changed |= lo <= u0 < hi
+        return changed
+
     def _look(self, sim, frame: Frame) -> bool:
         """Mark the moved objects' new / old places this frame shows; True when anything changed."""
         changed = False
@@ -204,7 +234,7 @@ class NoisyOracleSource(GraphSource):
     def _node(self, g: SceneGraph, inst: _Inst, state: str, tag: str) -> bool:
         """Add ``inst`` corrupted by its draws (or nothing when missed); True when it got a node."""
         nm, u, z = self.noise, inst.u, inst.z
-        if u[0] < nm.miss_rate:
+        if u[0] < self._miss_rate(inst.key):
             return False
         label = inst.label
         if u[1] < nm.label_rate:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -235,3 +236,46 @@ def test_a_second_move_must_be_seen_again():
     assert "Apple|0" not in src.graph() and "Apple|0#old" in src.graph()
     src.observe(sim, frame)
     assert np.allclose(src.graph().node("Apple|0").box.min, new.aabb.min)
+
+
+def test_an_object_the_agent_sees_is_missed_at_the_seen_rate():
+    nm = NoiseModel(miss_rate=1.0, seen_miss_rate=0.0, box_error_rate=0.0, box_jitter=0.0, duplicate_rate=0.0,
+                    ghost_rate=0.0, spurious_rate=0.0)
+    g, sim, src = _graph(nm, n=20)
+    assert len(g) == 0  # the walkthrough mapped nothing
+    K = intrinsics_from_fov(64, 64, 90.0)
+    inst = np.zeros((64, 64), np.int32)
+    a, b = sim.objects()[3], sim.objects()[4]
+    inst[:6, :6] = a.instance_id  # 36 pixels: seen
+    inst[10:13, 10:13] = b.instance_id  # 9 pixels: below seen_pixels
+    frame = Frame(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), np.float32), K,
+                  yaw_pitch_pose([50.0, 50.0, 1.0], 0.0), instance=inst)
+    src.observe(sim, frame)
+    assert src.graph().node_ids() == [a.object_id] and np.allclose(src.graph().node(a.object_id).box.min, a.aabb.min)
+    src.observe(sim, Frame(frame.rgb, frame.depth, K, frame.T_wc, instance=np.zeros((64, 64), np.int32)))
+    assert src.graph().node_ids() == [a.object_id]  # once seen, it stays
+    # without seen_miss_rate, seeing changes nothing; a new episode forgets what was seen
+    g2, sim2, src2 = _graph(replace(nm, seen_miss_rate=None), n=20)
+    src2.observe(sim2, frame)
+    assert len(src2.graph()) == 0
+    src.begin_episode(sim, [])
+    assert len(src.graph()) == 0
+    assert nm.scaled(0.5).seen_miss_rate == 0.0 and NoiseModel(seen_miss_rate=0.2).scaled(2).seen_miss_rate == 0.4
+    with pytest.raises(ValueError, match="seen_miss_rate"):
+        NoiseModel(seen_miss_rate=1.5)
+
+
+def test_from_episodes_counts_the_misses_of_seen_objects_apart():
+    from dsg_env.eval.nodes import GTObject
+    from dsg_env.graph.scene_graph import SceneGraph
+
+    sim = FakeSim(10)
+    gts = [GTObject(o.object_id, o.object_type, o.aabb) for o in sim.objects()]
+    g = SceneGraph()
+    for o in sim.objects()[3:]:  # objects 0, 1, 2 missed
+        g.add_node(o.object_id, o.object_type, box=o.aabb)
+    ids = [o.object_id for o in sim.objects()]
+    m = NoiseModel.from_episodes([{"graph": g, "gt": gts, "seen": set(ids[2:6])}])  # 1 of 4 seen missed, 2 of 6 not
+    assert m.miss_rate == pytest.approx(2 / 6) and m.seen_miss_rate == pytest.approx(1 / 4)
+    assert m.calibration["seen"] == [2, 6, 1, 4]
+    assert NoiseModel.from_episodes([{"graph": g, "gt": gts}]).seen_miss_rate is None
