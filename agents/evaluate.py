@@ -93,6 +93,17 @@ def run_episodes(task: str, graph_source: str, seeds, agent: str = "planner", mo
         env.close()
 
 
+def _shown(frame, old: dict, ids: dict, px: int, looked: set, seen: set) -> None:
+    """Add what a graph-update frame shows, as the ``noisy-oracle`` reads it: the old places of ``old``
+    (id -> box) to ``looked``, the objects (instance id -> object id) with ``px`` pixels to ``seen``."""
+    from dsg_env.envs.noisy_graph import place_seen
+
+    looked.update(k for k, b in old.items() if k not in looked and place_seen(b, frame, px))
+    if frame.instance is not None:
+        counts = np.bincount(np.asarray(frame.instance).ravel())
+        seen.update(ids[i] for i in np.flatnonzero(counts >= px) if i in ids)
+
+
 def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "planner",
                     model_path: str | None = None, env_kwargs: dict | None = None, progress: bool = False):
     """A :class:`~dsg_env.envs.noisy_graph.NoiseModel` measured on the env's own ``graph_source``
@@ -104,7 +115,7 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
     import gymnasium as gym
 
     import tasks  # noqa: F401
-    from dsg_env.envs.noisy_graph import NoiseModel, place_seen
+    from dsg_env.envs.noisy_graph import NoiseModel
 
     env = gym.make(task, graph_source=graph_source, **(env_kwargs or {}))
     base = env.unwrapped
@@ -117,20 +128,13 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
         px = NoiseModel().seen_pixels
         ids = {o.instance_id: o.object_id for o in base.sim.objects() if not o.structural}
         looked, seen = set(), set()
-
-        def look(frame):  # what a graph-update frame shows: old places, objects (as the noisy-oracle reads it)
-            looked.update(k for k, b in old.items() if k not in looked and place_seen(b, frame, px))
-            if frame.instance is not None:
-                counts = np.bincount(np.asarray(frame.instance).ravel())
-                seen.update(ids[i] for i in np.flatnonzero(counts >= px) if i in ids)
-
-        look(base._frame)
+        _shown(base._frame, old, ids, px, looked, seen)
         done = False
         while not done:
             obs, _, term, trunc, info = env.step(ag.act(obs, info))
             done = term or trunc
             if base.step_count % base.config.graph_every == 0:
-                look(base._frame)
+                _shown(base._frame, old, ids, px, looked, seen)
         eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked, "seen": seen})
     env.close()
     return NoiseModel.from_episodes(eps, {"task": task, "graph_source": graph_source, "agent": agent,
