@@ -96,12 +96,10 @@ def run_episodes(task: str, graph_source: str, seeds, agent: str = "planner", mo
 def _shown(frame, old: dict, ids: dict, px: int, looked: set, seen: set) -> None:
     """Add what a graph-update frame shows, as the ``noisy-oracle`` reads it: the old places of ``old``
     (id -> box) to ``looked``, the objects (instance id -> object id) with ``px`` pixels to ``seen``."""
-    from dsg_env.envs.noisy_graph import place_seen
+    from dsg_env.envs.noisy_graph import frame_shows, place_seen
 
     looked.update(k for k, b in old.items() if k not in looked and place_seen(b, frame, px))
-    if frame.instance is not None:
-        counts = np.bincount(np.asarray(frame.instance).ravel())
-        seen.update(ids[i] for i in np.flatnonzero(counts >= px) if i in ids)
+    seen |= frame_shows(frame, ids, px)
 
 
 def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "planner",
@@ -110,24 +108,29 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
     graphs: the agent's episodes on ``seeds`` (use seeds you do not report on), each episode-end
     graph against the ground truth of then (:meth:`NoiseModel.from_episodes`); the ghost rate counts
     only the moved objects whose old place one of the agent's graph-update frames showed
-    (:func:`~dsg_env.envs.noisy_graph.place_seen`), and the misses of the objects those frames showed
-    give ``seen_miss_rate``, as the ``noisy-oracle`` applies them."""
+    (:func:`~dsg_env.envs.noisy_graph.place_seen`), and the misses of the objects those frames or the
+    walkthrough's showed give ``seen_miss_rate``, as the ``noisy-oracle`` applies them."""
     import gymnasium as gym
 
     import tasks  # noqa: F401
     from dsg_env.envs.noisy_graph import NoiseModel
 
     env = gym.make(task, graph_source=graph_source, **(env_kwargs or {}))
+    # the same seeds on the noisy-oracle: the objects its walkthrough shows (the seen_miss_rate's frames)
+    probe = gym.make(task, graph_source="noisy-oracle",
+                     **{**(env_kwargs or {}), "graph_noise": {"seen_miss_rate": 0.0}})
     base = env.unwrapped
     ag = make_agent(agent, env, model_path=model_path)
     eps = []
+    px = NoiseModel().seen_pixels
     for seed in tqdm(list(seeds), desc=f"calibrate {graph_source}", disable=None if progress else True):
         obs, info = env.reset(seed=int(seed))
+        probe.reset(seed=int(seed))
         ag.reset(obs, info)
-        old = {f"{o.object_id}#old": o.aabb for o in base.prior_objects if o.object_id in set(base.moved_ids)}
-        px = NoiseModel().seen_pixels
+        moved = set(base.moved_ids)
+        old = {f"{o.object_id}#old": o.aabb for o in base.prior_objects if o.object_id in moved}
         ids = {o.instance_id: o.object_id for o in base.sim.objects() if not o.structural}
-        looked, seen = set(), set()
+        looked, seen = set(), set(probe.unwrapped.source.walkthrough_shown) - moved
         _shown(base._frame, old, ids, px, looked, seen)
         done = False
         while not done:
@@ -135,8 +138,10 @@ def calibrate_noise(task: str, seeds, graph_source: str = "dsg", agent: str = "p
             done = term or trunc
             if base.step_count % base.config.graph_every == 0:
                 _shown(base._frame, old, ids, px, looked, seen)
-        eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked, "seen": seen})
+        eps.append({"graph": base.scene_graph, "gt": base.ground_truth_objects(), "looked": looked, "seen": seen,
+                    "skip": moved - seen})  # a move no frame showed: the noisy-oracle withholds it (track_changes)
     env.close()
+    probe.close()
     return NoiseModel.from_episodes(eps, {"task": task, "graph_source": graph_source, "agent": agent,
                                           "seeds": [int(s) for s in seeds], "env_kwargs": dict(env_kwargs or {})})
 

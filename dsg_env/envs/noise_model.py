@@ -290,8 +290,9 @@ class NoiseModel:
         :class:`~dsg_env.eval.nodes.GTObject` list of :meth:`DynamicSceneEnv.ground_truth_objects`) and
         optionally ``looked`` (ids of its ``missing`` objects whose old place an agent frame showed):
         then the ghost rate is the share of those still matched (a ghost the agent saw), not the MRR;
-        and ``seen`` (ids of the final objects an agent frame showed, ``seen_pixels`` of them): then the
-        misses are counted apart for those (``seen_miss_rate``) and the others (``miss_rate``).
+        and ``seen`` (ids of the final objects a frame showed, ``seen_pixels`` of them): then the
+        misses are counted apart for those (``seen_miss_rate``) and the others (``miss_rate``), leaving
+        out the ids in ``skip`` (moved objects no frame showed at their new place).
         Scored as :meth:`DynamicSceneEnv.graph_accuracy` scores (graph boxes, exact labels).
         """
         from dsg_env.eval.attribution import FP_CAUSES, LOST_CAUSES, attribute_nodes
@@ -321,10 +322,10 @@ class NoiseModel:
                 res += len(seen & {r.gt_id for r in m.residuals})
             if ep.get("seen") is not None:
                 any_seen = True
-                shown = set(ep["seen"])
+                shown, skip = set(ep["seen"]), set(ep.get("skip", ()))
                 missed = {str(i) for c in _MISSED for i in a.lost_ids.get(c, ())}
                 for g in ep["gt"]:
-                    if g.state == NodeState.MISSING:
+                    if g.state == NodeState.MISSING or g.id in skip:
                         continue
                     j = 2 if g.id in shown else 0
                     seen_counts[j] += g.id in missed

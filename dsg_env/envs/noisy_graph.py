@@ -6,9 +6,9 @@ one. Each rate undoes one term of the node metrics (:mod:`dsg_env.eval.nodes`), 
 :mod:`dsg_env.eval.attribution`:
 
 - ``miss_rate``: an object has no node (lost: ``never_created``, ``culled_stable``, ``taken``);
-  ``seen_miss_rate`` instead once one of the agent's graph-update frames has shown ``seen_pixels`` of
-  it (the live map creates a node for what the agent walks up to; the walkthrough's misses are mostly
-  what it never saw well).
+  ``seen_miss_rate`` instead once a frame has shown ``seen_pixels`` of it: one of the walkthrough's
+  (the prior map's, for the objects and the old places of moved ones) or one of the agent's
+  graph-update frames. A live map misses what no frame showed well and maps what the agent walks up to.
 - ``label_rate``: a node carries another category of the room (lost ``label`` + FP ``mislabelled``).
 - ``box_error_rate``: a node's box is grossly wrong, IoU with the object < 0.3 (lost ``box_large`` /
   ``box_small`` / ``box_offset`` in the proportions ``box_error_mix``, + FP ``mislocated``).
@@ -54,11 +54,12 @@ from dsg_env.geometry import AABB, Frame, project
 from dsg_env.graph.scene_graph import SceneGraph
 from dsg_env.graph.state import NodeState
 
-__all__ = ["NoiseModel", "NoisyOracleSource", "episode_rng", "place_seen"]
+__all__ = ["NoiseModel", "NoisyOracleSource", "episode_rng", "frame_shows", "place_seen"]
 
 _BOX_KINDS = ("large", "small", "offset")
 _NU = 9 + 4 * MAX_FRAGMENTS  # uniforms per instance: miss, label (2), box error (4), duplicates, ghost, fragments
 _NZ = 6  # normals per instance (box jitter)
+_WALK_SHOWN: dict[tuple, frozenset] = {}  # (cameras + objects digest, seen_pixels) -> ids a walkthrough shows
 
 
 def episode_rng(np_random: np.random.Generator) -> np.random.Generator:
@@ -129,6 +130,7 @@ class NoisyOracleSource(GraphSource):
     """The ground truth corrupted by a :class:`NoiseModel` (see the module docstring)."""
 
     name = "noisy-oracle"
+    renders_walkthrough = True  # which objects it shows (once per scene and process: _WALK_SHOWN)
 
     def __init__(self, noise: NoiseModel | dict | str | None = None):
         super().__init__()
@@ -139,8 +141,10 @@ class NoisyOracleSource(GraphSource):
 
     # -- the GraphSource calls -------------------------------------------------------------------
     def start(self, sim, walkthrough_frames) -> None:
-        self._prior = {o.object_id: (o.object_type, o.aabb) for o in sim.objects() if not o.structural}
+        objs = [o for o in sim.objects() if not o.structural]
+        self._prior = {o.object_id: (o.object_type, o.aabb) for o in objs}
         self._cur_boxes = dict((k, b) for k, (_, b) in self._prior.items())
+        self.walkthrough_shown = self._walkthrough_shown(objs, walkthrough_frames)
         self._graph = SceneGraph(name=self.name, meta={"source": self.name})
 
     def begin_episode(self, sim, moved_ids=()) -> None:
@@ -148,7 +152,7 @@ class NoisyOracleSource(GraphSource):
         self._moved: dict[str, AABB] = {}  # moved id -> its old (walkthrough) box
         self._seen_new: set[str] = set()
         self._seen_old: set[str] = set()
-        self._seen_objs: set[str] = set()  # objects an agent frame showed (seen_miss_rate applies)
+        self._seen_objs = set(self.walkthrough_shown)  # objects a frame showed (seen_miss_rate applies)
         self._u0: dict[str, float] = {}
         self._labels = sorted({t for t, _ in self._prior.values()} | {o.object_type for o in sim.objects()
                                                                         if not o.structural})
@@ -171,6 +175,7 @@ class NoisyOracleSource(GraphSource):
     def _objects_now(self, sim) -> None:
         self._sim_objects = [o for o in sim.objects() if not o.structural]
         self._instance = {o.object_id: o.instance_id for o in self._sim_objects}
+        self._instance_ids = {o.instance_id: o.object_id for o in self._sim_objects}
 
     def _add_moved(self, moved_ids) -> None:
         now = {o.object_id: o.aabb for o in self._sim_objects}
@@ -190,9 +195,26 @@ class NoisyOracleSource(GraphSource):
         g = np.random.default_rng([self._seed & 0xFFFFFFFF, self._seed >> 32, zlib.crc32(key.encode())])
         return g.random(_NU), g.standard_normal(_NZ)
 
-    def _miss_rate(self, key: str) -> float:
+    def _walkthrough_shown(self, objs, frames) -> frozenset:
+        """Ids of the objects a walkthrough frame shows with ``seen_pixels`` pixels (cached per process
+        by the cameras and the scene's objects, so a warm reset renders nothing)."""
+        if self.noise.seen_miss_rate is None or not len(frames):
+            return frozenset()
+        h = hashlib.sha256(frames.digest().encode() if hasattr(frames, "digest") else b"")
+        for o in sorted(objs, key=lambda o: o.object_id):
+            h.update(f"{o.object_id}|{o.instance_id}|".encode() + np.asarray([o.aabb.min, o.aabb.max]).tobytes())
+        key = (h.hexdigest(), int(self.noise.seen_pixels))
+        if key not in _WALK_SHOWN or not hasattr(frames, "digest"):
+            ids = {o.instance_id: o.object_id for o in objs}
+            shown: set[str] = set()
+            for f in frames:
+                shown |= frame_shows(f, ids, self.noise.seen_pixels)
+            _WALK_SHOWN[key] = frozenset(shown)
+        return _WALK_SHOWN[key]
+
+    def _miss_rate(self, seen: bool) -> float:
         nm = self.noise
-        return nm.seen_miss_rate if nm.seen_miss_rate is not None and key in self._seen_objs else nm.miss_rate
+        return nm.seen_miss_rate if nm.seen_miss_rate is not None and seen else nm.miss_rate
 
     def _look_objects(self, frame: Frame) -> bool:
         """Add the objects ``frame`` shows (``seen_pixels``) to the seen set; True when that gives one
@@ -200,17 +222,13 @@ class NoisyOracleSource(GraphSource):
         nm = self.noise
         if nm.seen_miss_rate is None or frame.instance is None:
             return False
-        counts = np.bincount(np.asarray(frame.instance).ravel())
         lo, hi = sorted((nm.miss_rate, nm.seen_miss_rate))
         changed = False
-        for o in self._sim_objects:
-            i = o.instance_id
-            if o.object_id in self._seen_objs or i is None or i >= len(counts) or counts[i] < nm.seen_pixels:
-                continue
-            self._seen_objs.add(o.object_id)
-            u0 = self._u0.get(o.object_id)
+        for k in frame_shows(frame, self._instance_ids, nm.seen_pixels) - self._seen_objs:
+            self._seen_objs.add(k)
+            u0 = self._u0.get(k)
             if u0 is None:
-                u0 = self._u0[o.object_id] = float(self._draws(o.object_id)[0][0])
+                u0 = self._u0[k] = float(self._draws(k)[0][0])
             changed |= lo <= u0 < hi
         return changed
 
@@ -231,10 +249,11 @@ class NoisyOracleSource(GraphSource):
                 changed = True
         return changed
 
-    def _node(self, g: SceneGraph, inst: _Inst, state: str, tag: str) -> bool:
-        """Add ``inst`` corrupted by its draws (or nothing when missed); True when it got a node."""
+    def _node(self, g: SceneGraph, inst: _Inst, state: str, tag: str, seen: bool) -> bool:
+        """Add ``inst`` corrupted by its draws (or nothing when missed; ``seen``: a frame showed it);
+        True when it got a node."""
         nm, u, z = self.noise, inst.u, inst.z
-        if u[0] < self._miss_rate(inst.key):
+        if u[0] < self._miss_rate(seen):
             return False
         label = inst.label
         if u[1] < nm.label_rate:
@@ -266,14 +285,14 @@ class NoisyOracleSource(GraphSource):
                 continue  # the agent has not seen it at its new place yet
             u, z = self._draws(n.id)
             if self._node(g, _Inst(n.id, n.label, n.box, u, z), NodeState.APPEARED if moved else NodeState.STABLE,
-                          "moved" if moved else "object"):
+                          "moved" if moved else "object", n.id in self._seen_objs):
                 shown.add(n.id)
         for m in sorted(self._moved):
             u, z = self._draws(m + "#old")
             ghost = bool(u[8] < nm.ghost_rate)
             if ghost or (nm.track_changes and m not in self._seen_old):
                 self._node(g, _Inst(f"{m}#old", self._prior[m][0], self._moved[m], u, z), NodeState.STABLE,
-                           "ghost" if ghost else "old")
+                           "ghost" if ghost else "old", m in self.walkthrough_shown)
         self._spurious(g, gt)
         for s, p, o in gt.edges():
             if s in shown and o in shown:
@@ -297,6 +316,15 @@ class NoisyOracleSource(GraphSource):
             c[:2] = lo[:2] + u[2:4] * (hi[:2] - lo[:2])
             g.add_node(f"spurious#{i}", label, state=NodeState.STABLE, box=AABB.from_center_size(c, tmpl.box.size), n_obs=1,
                        attrs={"noise": "spurious"})
+
+
+def frame_shows(frame: Frame, ids: dict, min_pixels: int) -> set:
+    """Ids of the objects (``ids``: instance id -> object id) with at least ``min_pixels`` pixels in
+    ``frame``'s instance mask (none without a mask)."""
+    if frame.instance is None:
+        return set()
+    counts = np.bincount(np.asarray(frame.instance).ravel())
+    return {ids[i] for i in np.flatnonzero(counts >= min_pixels) if i in ids}
 
 
 def place_seen(box: AABB, frame: Frame, min_pixels: int, tol: float = 0.15) -> bool:

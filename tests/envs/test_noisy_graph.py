@@ -279,3 +279,25 @@ def test_from_episodes_counts_the_misses_of_seen_objects_apart():
     assert m.miss_rate == pytest.approx(2 / 6) and m.seen_miss_rate == pytest.approx(1 / 4)
     assert m.calibration["seen"] == [2, 6, 1, 4]
     assert NoiseModel.from_episodes([{"graph": g, "gt": gts}]).seen_miss_rate is None
+    skipped = NoiseModel.from_episodes([{"graph": g, "gt": gts, "seen": set(ids[2:6]), "skip": {ids[0]}}])
+    assert skipped.calibration["seen"] == [1, 5, 1, 4]
+
+
+def test_what_the_walkthrough_showed_is_mapped_at_the_seen_rate():
+    nm = NoiseModel(miss_rate=1.0, seen_miss_rate=0.0, box_error_rate=0.0, box_jitter=0.0, duplicate_rate=0.0,
+                    ghost_rate=0.0, spurious_rate=0.0)
+    sim = FakeSim(20)
+    a, b = sim.objects()[0], sim.objects()[5]
+    K = intrinsics_from_fov(64, 64, 90.0)
+    inst = np.zeros((64, 64), np.int32)
+    inst[:6, :6] = a.instance_id
+    inst[20:26, 20:26] = b.instance_id
+    walk = [Frame(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 64), np.float32), K,
+                  yaw_pitch_pose([50.0, 50.0, 1.0], 0.0), instance=inst)]
+    src = NoisyOracleSource(nm)
+    src.start(sim, walk)
+    assert src.walkthrough_shown == {a.object_id, b.object_id}
+    sim.move([a.object_id])
+    src.begin_episode(sim, [a.object_id])
+    # b is mapped; a moved: its old node is the walkthrough's (shown), its new place is not known yet
+    assert sorted(src.graph().node_ids()) == sorted([b.object_id, f"{a.object_id}#old"])
