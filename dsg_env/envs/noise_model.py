@@ -43,7 +43,8 @@ class NoiseModel:
 
     The defaults are the rates measured on the env's own live ``dsg`` graphs at its default settings
     (:func:`agents.evaluate.calibrate_noise`: the planner on ``DSG/MovedObjectSearch-Kitchen-v0``,
-    seeds 100-107, each episode-end graph against the ground truth of then; 341 objects, 24 moved):
+    seeds 100-107, each episode-end graph against the ground truth of then; 341 objects, 24 moved;
+    ``benchmarks/noisy_oracle_validation.py --calibrate-seeds 100:108``):
     ``noisy-oracle`` is then about as wrong as ``dsg`` in the same env. :meth:`scaled` ``(0)`` is the
     oracle with change tracking; ``NoiseModel.from_results`` reads the rates of a benchmark run.
 
@@ -68,17 +69,18 @@ class NoiseModel:
         calibration: where the rates came from (free-form, recorded with every result).
     """
 
-    # measured (see the class docstring) at 92af2e7, with the depth evidence of change detection:
-    # 102 of 341 objects never mapped, 1 taken (the 2026-12 rates before it: miss 0.346, ghosts 0.556)
-    miss_rate: float = 0.302
-    seen_miss_rate: float | None = None
+    # measured (see the class docstring) at 30476c4 (the env's lighter live source): of the 76 objects no
+    # frame showed with 25 px all 76 had no node (the oracle detector's minimum mask), of the 254 shown 10
+    # (the 2026-12-24 rates, one miss rate for all: miss 0.302, box errors 0.059, duplicates 0.071, ghosts 0.071)
+    miss_rate: float = 1.0
+    seen_miss_rate: float | None = 0.039
     label_rate: float = 0.0  # oracle perception: no label losses
-    box_error_rate: float = 0.059  # 14 of the 238 kept: 1 too large, 11 too small, 2 offset
-    box_error_mix: tuple[float, float, float] = (1.0, 11.0, 2.0)
-    box_jitter: float = 0.09  # the true positives' mean IoU, 0.643
-    duplicate_rate: float = 0.071  # 17 duplicate fragments
-    ghost_rate: float = 0.071  # 1 of the 14 old places the agent looked at kept the old instance
-    spurious_rate: float = 0.012  # 4 spurious nodes
+    box_error_rate: float = 0.078  # 19 of the 244 kept: 1 too large, 17 too small, 1 offset
+    box_error_mix: tuple[float, float, float] = (1.0, 17.0, 1.0)
+    box_jitter: float = 0.09
+    duplicate_rate: float = 0.061  # 15 duplicate fragments
+    ghost_rate: float = 0.0625  # 1 of the 16 old places the agent looked at kept the old instance
+    spurious_rate: float = 0.018  # 4 spurious nodes and 2 mislocated ones no box error explains (of 341 objects)
     track_changes: bool = True
     seen_pixels: int = 25
     calibration: dict = field(default_factory=lambda: {"source": "NoiseModel defaults: the live dsg graphs of "
