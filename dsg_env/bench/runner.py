@@ -251,7 +251,9 @@ def relocation_audit(dsg: DSG, seq: DynThorSequence) -> dict | None:
     those with an old instance removed (or flagged Missing by a method that removes nothing).
     ``stable_culled``: unmoved objects with a stage-1 instance culled; ``stable_lost``: unmoved objects
     left with no map object at all because of it (over-segmented fragments culled while the object
-    survives count only in ``stable_culled``).
+    survives count only in ``stable_culled``). An instance removed while stage 1 itself was mapped (a
+    fragment whose Gaussians were all pruned before any relocation: 26 of them on the full test split,
+    in every method, ConceptGraphs included) is neither mapped nor culled here: no change had happened.
     """
     inst = seq.instance_ids
 
@@ -275,7 +277,7 @@ def relocation_audit(dsg: DSG, seq: DynThorSequence) -> dict | None:
             old.setdefault(g, []).append(o.state == NodeState.MISSING)
     for r in dsg.map.removed:
         g = owner(r.get("source_ids"))
-        if g is not None and r.get("stage_created", 0) == 0:
+        if g is not None and r.get("stage_created", 0) == 0 and r.get("stage", 1) != 0:
             old.setdefault(g, []).append(True)
     if not old:
         return None
@@ -344,16 +346,14 @@ def _worker(args):
 
 
 #: Seconds per keyframe of one single-threaded worker at 160x120 (the default: two workers on two cores),
-#: measured by the runner's timing table on the small split at stride 2 (2026-12-16, 2 workers, load 0.3-3.4;
-#: 394 s wall for 480 keyframes, against 492 s for one worker with two threads). The estimate printed before
-#: a run scales them by the pixels, and prefers the times of tasks cached in the same output folder.
-#: ConceptGraphs: 2.0 x 0.9, the mean wall ratio of benchmarks/keyframe.py after the box pre-filter of the
-#: point association against the commit before it (stride 2, one run each: 0071_FloorPlan418 0.83, integrate
-#: 0.46x, load 7.4-8.9; 0070_FloorPlan318 0.99, integrate 0.94x, load 6.8-7.5); DSG measured 0.96 and 1.12
-#: (CPU 0.99, 1.02) there, within noise, so the DSG methods are unchanged.
+#: the runner's timing table of the full test split (`dsg data dynthor --preset full`, 20 sequences,
+#: `dsg bench dynthor --stride 2`, 1600 keyframes a method, 2026-12-25 at 8fb1dc8, load average 3.3: 2958 s
+#: wall, against the 115 min the table before (2026-12-16, the small split) estimated; this one gives 46 min).
+#: The estimate printed before a run scales them by the pixels, and prefers the times of tasks cached in the
+#: same output folder.
 REFERENCE_S_PER_KEYFRAME: dict[str, float] = {
-    "dsg": 2.0, "dsg-single": 1.15, "dsg-noremove": 2.15, "dynamicgsg": 1.5, "conceptgraphs": 1.8,
-    ORACLE_MAP: 0.02,
+    "dsg": 0.71, "dsg-single": 0.52, "dsg-noremove": 1.01, "dynamicgsg": 0.55, "conceptgraphs": 0.64,
+    ORACLE_MAP: 0.05,
 }
 
 

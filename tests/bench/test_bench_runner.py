@@ -160,6 +160,10 @@ def test_relocation_audit_traces_culled_objects_to_ground_truth():
     objs.pop(12)  # the chair flagged Missing is gone too, with nothing left of it: lost
     removed.append({"source_ids": {"3": 4}, "stage_created": 0})
     assert relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)["stable_lost"] == 1
+    # a fragment pruned while stage 1 was mapped (before any change) is neither mapped nor culled
+    removed.append({"source_ids": {"Sofa|e": 3}, "stage_created": 0, "stage": 0})
+    a = relocation_audit(NS(map=NS(objects_by_id=objs, removed=removed)), seq)
+    assert a["stable_mapped"] == 2 and "Sofa|e" not in a["stable_culled_ids"]
 
 
 def test_quiet_benchmark_workers_no_numba_tbb_warning():
