@@ -115,6 +115,10 @@ class MergeConfig:
     # one surface sample points up to a pixel apart
     radius: float = 0.05
     every: int = 1  # keyframes between merge passes
+    # never merge two objects that were each associated a detection of the same keyframe: association gave
+    # them two detections, so they are two objects (adjacent instances of one category: two stove burners,
+    # two remotes side by side were merged into one box on the full test split, both lost)
+    distinct_codetected: bool = True
 
     def validate(self) -> MergeConfig:
         _config.check_range(self, "overlap", 0.0, 1.0)

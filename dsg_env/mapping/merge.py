@@ -10,6 +10,8 @@ points, :attr:`dsg_env.mapping.objects.MapObject.support`):
   ``MergeConfig.semantic`` and the *overlap ratio* -- the fraction of the smaller support's points
   that have a point of the other support within ``MergeConfig.radius`` (ConceptGraphs' overlap, with
   a KD-tree) -- is at least ``MergeConfig.overlap``;
+- never two objects that were each associated a detection of one keyframe
+  (``MergeConfig.distinct_codetected``; association already told them apart);
 - pairs are merged greedily, most overlapping first, each into the older object (an earlier stage,
   then more observations), so a stage-2 fragment of a stable object joins it instead of appearing.
 
@@ -60,6 +62,8 @@ def merge_pairs(objects: Mapping[int, MapObject], config: MergeConfig) -> list[t
         for b in range(a + 1, len(ids)):
             if not touch[a, b] or sim[a, b] < config.semantic:
                 continue
+            if config.distinct_codetected and objects[ids[a]].seen_in & objects[ids[b]].seen_in:
+                continue  # two detections of one keyframe: two objects
             pa, pb = objects[ids[a]].support.points, objects[ids[b]].support.points
             ta = trees.setdefault(a, cKDTree(pa))
             tb = trees.setdefault(b, cKDTree(pb))
@@ -68,11 +72,13 @@ def merge_pairs(objects: Mapping[int, MapObject], config: MergeConfig) -> list[t
                 cands.append((r, ids[a], ids[b]))
     out: list[tuple[int, int]] = []
     gone: set[int] = set()
+    seen = {o: set(objects[o].seen_in) for o in ids}  # grows as this pass merges
     for _, a, b in sorted(cands, key=lambda t: (-t[0], t[1], t[2])):
-        if a in gone or b in gone:
+        if a in gone or b in gone or (config.distinct_codetected and seen[a] & seen[b]):
             continue
         oa, ob = objects[a], objects[b]
         keep, drop = (a, b) if (oa.stage_created, -oa.n_obs, a) <= (ob.stage_created, -ob.n_obs, b) else (b, a)
         out.append((keep, drop))
         gone.add(drop)
+        seen[keep] |= seen[drop]
     return out

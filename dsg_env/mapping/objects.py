@@ -48,6 +48,9 @@ class MapObject:
     state: NodeState = NodeState.STABLE
     best_view: BestView | None = None
     source_ids: Counter = field(default_factory=Counter)  # GT ids of oracle detections (debugging only)
+    # (stage, keyframe index) of every keyframe a detection was associated to it: two objects seen in the
+    # same keyframe were two detections, so two objects (MergeConfig.distinct_codetected)
+    seen_in: set = field(default_factory=set)
     cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
     support: Support | None = None  # back-projected points of the associated detections (mapping.support)
 
@@ -69,6 +72,7 @@ class MapObject:
             "obj_id": self.obj_id, "feature": self.feature.tolist(), "n_obs": self.n_obs,
             "label_votes": dict(self.label_votes), "first_seen": self.first_seen, "last_seen": self.last_seen,
             "stage_created": self.stage_created, "state": self.state, "source_ids": dict(self.source_ids),
+            "seen_in": sorted([int(a), int(b)] for a, b in self.seen_in),
         }
 
     @classmethod
@@ -78,4 +82,5 @@ class MapObject:
             label_votes=Counter(d.get("label_votes", {})), first_seen=int(d["first_seen"]),
             last_seen=int(d["last_seen"]), stage_created=int(d.get("stage_created", 0)),
             state=NodeState.parse(d.get("state", NodeState.STABLE)), source_ids=Counter(d.get("source_ids", {})),
+            seen_in={(int(a), int(b)) for a, b in d.get("seen_in", ())},
         )

@@ -261,6 +261,7 @@ class SemanticGaussianMap:
                 self.objects_by_id[oid].observe(d.feature, d.label, d.score, f.index)
                 rep.matched[int(i)] = oid
                 seed = m & unmapped
+            self.objects_by_id[oid].seen_in.add((self.stage, int(f.index)))
             if d.source_id:
                 self.objects_by_id[oid].source_ids[d.source_id] += 1
             if det_pts is not None:
@@ -377,6 +378,7 @@ class SemanticGaussianMap:
         a.n_obs += b.n_obs
         a.label_votes.update(b.label_votes)
         a.source_ids.update(b.source_ids)
+        a.seen_in |= b.seen_in
         a.first_seen, a.last_seen = min(a.first_seen, b.first_seen), max(a.last_seen, b.last_seen)
         if b.support is not None:
             if a.support is None:

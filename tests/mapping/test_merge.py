@@ -56,6 +56,21 @@ def test_merge_pairs_joins_overlapping_fragments_of_one_label_into_the_older():
     assert merge_pairs(objs, MergeConfig(overlap=1.01)) == []
 
 
+def test_objects_detected_in_one_keyframe_are_never_merged():
+    rng = np.random.default_rng(1)
+    box = rng.uniform([0, 0, 0], [0.3, 0.3, 0.3], size=(800, 3))
+    objs = {1: _obj(1, box[:500], n_obs=5), 2: _obj(2, box[300:]), 5: _obj(5, box[100:600])}
+    objs[1].seen_in = {(0, 3), (0, 4)}
+    objs[2].seen_in = {(0, 4)}  # two detections of keyframe 4: two objects, however they overlap
+    objs[5].seen_in = {(1, 4)}  # keyframe 4 of the next stage: another frame
+    assert merge_pairs(objs, MergeConfig()) == [(1, 5)]
+    assert merge_pairs(objs, MergeConfig(distinct_codetected=False))[0] in {(1, 2), (1, 5)}
+    objs[5].seen_in = {(1, 7)}
+    objs[2].seen_in = {(1, 7)}  # 2 and 5 are apart; once 5 joins 1, 2 may not join in the same pass
+    assert merge_pairs(objs, MergeConfig()) == [(1, 5)] or merge_pairs(objs, MergeConfig()) == [(1, 2)]
+    assert len(merge_pairs(objs, MergeConfig())) == 1
+
+
 def test_map_merges_a_duplicate_and_relabels_its_gaussians(box_scene):
     m = SemanticGaussianMap(MapConfig(width=96, height=72, merge=MergeConfig(enabled=False)))
     frames = [box_scene.render(T, i) for i, T in enumerate(poses(3))]
