@@ -209,6 +209,8 @@ class NoisyOracleSource(GraphSource):
             shown: set[str] = set()
             for f in frames:
                 shown |= frame_shows(f, ids, self.noise.seen_pixels)
+            if len(_WALK_SHOWN) >= 1024:  # random layouts: a new scene every episode
+                _WALK_SHOWN.clear()
             _WALK_SHOWN[key] = frozenset(shown)
         return _WALK_SHOWN[key]
 
