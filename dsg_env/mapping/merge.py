@@ -10,8 +10,8 @@ points, :attr:`dsg_env.mapping.objects.MapObject.support`):
   ``MergeConfig.semantic`` and the *overlap ratio* -- the fraction of the smaller support's points
   that have a point of the other support within ``MergeConfig.radius`` (ConceptGraphs' overlap, with
   a KD-tree) -- is at least ``MergeConfig.overlap``;
-- never two objects that were each associated a detection of one keyframe
-  (``MergeConfig.distinct_codetected``; association already told them apart);
+- with ``MergeConfig.distinct_codetected`` (off: measured neutral), never two objects that were each
+  associated a detection of one keyframe (association already told them apart);
 - pairs are merged greedily, most overlapping first, each into the older object (an earlier stage,
   then more observations), so a stage-2 fragment of a stable object joins it instead of appearing.
 

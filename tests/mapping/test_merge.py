@@ -63,12 +63,12 @@ def test_objects_detected_in_one_keyframe_are_never_merged():
     objs[1].seen_in = {(0, 3), (0, 4)}
     objs[2].seen_in = {(0, 4)}  # two detections of keyframe 4: two objects, however they overlap
     objs[5].seen_in = {(1, 4)}  # keyframe 4 of the next stage: another frame
-    assert merge_pairs(objs, MergeConfig()) == [(1, 5)]
-    assert merge_pairs(objs, MergeConfig(distinct_codetected=False))[0] in {(1, 2), (1, 5)}
+    veto = MergeConfig(distinct_codetected=True)
+    assert merge_pairs(objs, veto) == [(1, 5)]
+    assert merge_pairs(objs, MergeConfig())[0] in {(1, 2), (1, 5)}  # the default merges by overlap alone
     objs[5].seen_in = {(1, 7)}
-    objs[2].seen_in = {(1, 7)}  # 2 and 5 are apart; once 5 joins 1, 2 may not join in the same pass
-    assert merge_pairs(objs, MergeConfig()) == [(1, 5)] or merge_pairs(objs, MergeConfig()) == [(1, 2)]
-    assert len(merge_pairs(objs, MergeConfig())) == 1
+    objs[2].seen_in = {(1, 7)}  # 2 and 5 are apart; once one joins 1, the other may not join in the same pass
+    assert len(merge_pairs(objs, veto)) == 1
 
 
 def test_map_merges_a_duplicate_and_relabels_its_gaussians(box_scene):
