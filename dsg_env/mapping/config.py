@@ -117,7 +117,7 @@ class MergeConfig:
     every: int = 1  # keyframes between merge passes
     # never merge two objects that were each associated a detection of the same keyframe (association gave
     # them two detections): off, measured neutral. Adjacent instances of one category (two stove burners, two
-    # remotes side by side) are merged into one box on the full test split, both lost; with the veto, DSG's
+    # remotes 14 cm apart) are merged into one box on the full test split, both lost; with the veto, DSG's
     # F1 on splits nobody tuned on: full-preset seeds 24:28 --seed 31 87.9 -> 87.7 (1 object recovered, 2
     # more mislocated fragments), small 40:48 --seed 13 82.3 -> 82.1 (two co-located chairs), small 130:138
     # --seed 29 83.1 -> 83.1, oracle-noisy 40:48 51.8 -> 51.7 (stride 2)
