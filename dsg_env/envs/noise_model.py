@@ -49,11 +49,11 @@ class NoiseModel:
     oracle with change tracking; ``NoiseModel.from_results`` reads the rates of a benchmark run.
 
     Attributes:
-        miss_rate: probability that an object instance has no node (while no agent frame has shown it,
-            when ``seen_miss_rate`` is set).
-        seen_miss_rate: probability that an object has no node once one of the agent's graph-update
-            frames has shown ``seen_pixels`` of it (None: ``miss_rate`` throughout). A live map misses
-            what it never saw well; what the agent walks up to, it maps.
+        miss_rate: probability that an object instance has no node (while no frame has shown it, when
+            ``seen_miss_rate`` is set).
+        seen_miss_rate: probability that an object has no node once a walkthrough frame or one of the
+            agent's graph-update frames has shown ``seen_pixels`` of it (None: ``miss_rate`` throughout).
+            A live map misses what no frame showed well; what the agent walks up to, it maps.
         label_rate: probability that a node carries another category of the room.
         box_error_rate: probability that a node's box is grossly wrong (IoU < 0.3 with the object).
         box_error_mix: relative frequency of ``large`` (x2.5-4 per side), ``small`` (x0.3-0.5) and
@@ -77,7 +77,7 @@ class NoiseModel:
     label_rate: float = 0.0  # oracle perception: no label losses
     box_error_rate: float = 0.078  # 19 of the 244 kept: 1 too large, 17 too small, 1 offset
     box_error_mix: tuple[float, float, float] = (1.0, 17.0, 1.0)
-    box_jitter: float = 0.09
+    box_jitter: float = 0.09  # the true positives' mean IoU, 0.641
     duplicate_rate: float = 0.061  # 15 duplicate fragments
     ghost_rate: float = 0.0625  # 1 of the 16 old places the agent looked at kept the old instance
     spurious_rate: float = 0.018  # 4 spurious nodes and 2 mislocated ones no box error explains (of 341 objects)
@@ -251,8 +251,8 @@ class NoiseModel:
         """The rates of summed node counts (``tp n_pred n_gt n_missing n_residual``), loss attribution
         counts (``lost``, ``fp``: :mod:`dsg_env.eval.attribution`) and the true positives' IoUs (the rule
         is in :meth:`from_results`); ``ghost``: ``(residual, looked at)`` counts to use for the ghost rate
-        instead of ``n_residual / n_missing``; ``seen``: ``(missed, objects)`` among the objects no agent
-        frame showed, then among those one did: ``miss_rate`` and ``seen_miss_rate`` from them."""
+        instead of ``n_residual / n_missing``; ``seen``: ``(missed, objects)`` among the objects no frame
+        showed, then among those one did: ``miss_rate`` and ``seen_miss_rate`` from them."""
         G = int(tot["n_gt"])
         if G <= 0:
             raise ValueError("graph noise: no ground-truth objects to calibrate from")
