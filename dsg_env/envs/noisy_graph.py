@@ -167,14 +167,14 @@ class NoisyOracleSource(GraphSource):
         self._rebuild()
 
     def observe(self, sim, frame: Frame) -> None:
-        shown = self._look_objects(frame)
-        if (self.noise.track_changes and self._moved and self._look(sim, frame)) or shown or self._stale_version(sim):
+        shown = frame_shows(frame, self._instance_ids, self.noise.seen_pixels)  # one count of the mask a frame
+        newly = self._look_objects(shown)
+        if (self.noise.track_changes and self._moved and self._look(frame, shown)) or newly or self._stale_version(sim):
             self._rebuild()
 
     # -- internals ---------------------------------------------------------------------------------
     def _objects_now(self, sim) -> None:
         self._sim_objects = [o for o in sim.objects() if not o.structural]
-        self._instance = {o.object_id: o.instance_id for o in self._sim_objects}
         self._instance_ids = {o.instance_id: o.object_id for o in self._sim_objects}
 
     def _add_moved(self, moved_ids) -> None:
@@ -200,33 +200,33 @@ class NoisyOracleSource(GraphSource):
         by the cameras and the scene's objects, so a warm reset renders nothing)."""
         if self.noise.seen_miss_rate is None or not len(frames):
             return frozenset()
-        h = hashlib.sha256(frames.digest().encode() if hasattr(frames, "digest") else b"")
+        if not hasattr(frames, "digest"):  # plain frames (tests, callers' own): nothing to key a cache on
+            ids = {o.instance_id: o.object_id for o in objs}
+            return frozenset().union(*(frame_shows(f, ids, self.noise.seen_pixels) for f in frames))
+        h = hashlib.sha256(frames.digest().encode())
         for o in sorted(objs, key=lambda o: o.object_id):
             h.update(f"{o.object_id}|{o.instance_id}|".encode() + np.asarray([o.aabb.min, o.aabb.max]).tobytes())
         key = (h.hexdigest(), int(self.noise.seen_pixels))
-        if key not in _WALK_SHOWN or not hasattr(frames, "digest"):
+        if key not in _WALK_SHOWN:
             ids = {o.instance_id: o.object_id for o in objs}
-            shown: set[str] = set()
-            for f in frames:
-                shown |= frame_shows(f, ids, self.noise.seen_pixels)
             if len(_WALK_SHOWN) >= 1024:  # random layouts: a new scene every episode
                 _WALK_SHOWN.clear()
-            _WALK_SHOWN[key] = frozenset(shown)
+            _WALK_SHOWN[key] = frozenset().union(*(frame_shows(f, ids, self.noise.seen_pixels) for f in frames))
         return _WALK_SHOWN[key]
 
     def _miss_rate(self, seen: bool) -> float:
         nm = self.noise
         return nm.seen_miss_rate if nm.seen_miss_rate is not None and seen else nm.miss_rate
 
-    def _look_objects(self, frame: Frame) -> bool:
-        """Add the objects ``frame`` shows (``seen_pixels``) to the seen set; True when that gives one
-        of them a node it did not have (or takes one away: ``seen_miss_rate`` > ``miss_rate``)."""
+    def _look_objects(self, shown: set) -> bool:
+        """Add the objects a frame shows (``shown``: :func:`frame_shows`) to the seen set; True when that
+        gives one of them a node it did not have (or takes one away: ``seen_miss_rate`` > ``miss_rate``)."""
         nm = self.noise
-        if nm.seen_miss_rate is None or frame.instance is None:
+        if nm.seen_miss_rate is None:
             return False
         lo, hi = sorted((nm.miss_rate, nm.seen_miss_rate))
         changed = False
-        for k in frame_shows(frame, self._instance_ids, nm.seen_pixels) - self._seen_objs:
+        for k in shown - self._seen_objs:
             self._seen_objs.add(k)
             u0 = self._u0.get(k)
             if u0 is None:
@@ -234,17 +234,12 @@ class NoisyOracleSource(GraphSource):
             changed |= lo <= u0 < hi
         return changed
 
-    def _look(self, sim, frame: Frame) -> bool:
-        """Mark the moved objects' new / old places this frame shows; True when anything changed."""
-        changed = False
-        if frame.instance is not None and any(m not in self._seen_new for m in self._moved):
-            counts = np.bincount(np.asarray(frame.instance).ravel())
-            for m in self._moved:
-                i = self._instance.get(m)
-                if m not in self._seen_new and i is not None and i < len(counts) \
-                        and counts[i] >= self.noise.seen_pixels:
-                    self._seen_new.add(m)
-                    changed = True
+    def _look(self, frame: Frame, shown: set) -> bool:
+        """Mark the moved objects' new places (``shown``: the objects ``frame`` shows) and old places
+        this frame shows; True when anything changed."""
+        new = (set(self._moved) & shown) - self._seen_new
+        self._seen_new |= new
+        changed = bool(new)
         for m, box in self._moved.items():
             if m not in self._seen_old and place_seen(box, frame, self.noise.seen_pixels):
                 self._seen_old.add(m)
