@@ -342,6 +342,7 @@ def main() -> None:
                      "vacated": None if c is None else c.vacated,
                      "lam_star": (rep.change.optimal.get(oid) if rep.change is not None else None),
                      "occluded": (rep.change.occluded.get(oid) if rep.change is not None else None),
+                     "retained": (rep.change.retained.get(oid) if rep.change is not None else None),
                      "probe": probe(dsg, oid) if a.probe and c is not None and gt_px > 0 else None}
                 if alive or (rep.removed and oid in rep.removed):
                     ev.append(e)
@@ -382,6 +383,7 @@ def main() -> None:
                     lam += "" if e["vacated"] is None else f" vacated={e['vacated']:.2f}"
                     ls = "" if e["lam_star"] is None else f" lam*={e['lam_star']:.2f}"
                     ls += "" if e["occluded"] is None else f" (newly occluded at R*,t* on {e['occluded']:.0%})"
+                    ls += "" if e["retained"] is None else f" retained={e['retained']:.2f}"
                     print(f"    kf {e['kf']:3d} gt_px {e['gt_px']:4d} now={e['now']:<14s} mask {e['mask']:4d} "
                           f"{e['state']}{lam}{ls} [{e['reason']}]{fmt_probe(e['probe'])}")
         for r in dsg.map.removed:

@@ -107,6 +107,22 @@ class OptimalViewConfig:
     # fresh split (seeds 110:118 --seed 23, oracle) it keeps one relocated object's old instance (dual-view MRR
     # 4.2 -> 8.3, F1 80.4 -> 80.2, stable culls 6 -> 6 of 179).
     max_new_occluded: float | None = None
+    # Departure (None: Eq. 14 alone). An Uncertain object is Missing when, at (R*, t*), the refined current map
+    # renders (its own mask, threshold 0.5) less than this share of its historical mask on ``vanished_checks``
+    # keyframes of the revisit, and no detection of the revisit was associated with it. Why: tracing the Eq. 14
+    # comparisons of the relocated objects' old instances that dual-view kept (12 of 57, seeds 70:78 --seed 43,
+    # --preset full, stride 2, oracle) shows 9 of them with lambda* >= tau_low while the refined map had erased
+    # them (a watch, a statue, an alarm clock on flat furniture: SSIM is blind to it, and the observed depth lies
+    # within the object's own thickness, so the current view's depth evidence reads 0.1-0.3); stable objects at
+    # the optimal view kept >= 0.43 of it (oracle). With oracle-noisy perception the map also erases stable objects
+    # a detector missed: one low check culled 31 stable objects of 184 (seeds 40:48 --seed 13), against 9 without
+    # the rule; the revisit-detection gate 24, two checks 12, three 11. Chosen on those two splits (dsg, stride 2):
+    # oracle MRR 15.6 -> 5.6, F1 86.2 -> 87.2, stable culls 1 -> 1 of 209; oracle-noisy F1 / MRR 51.8 / 4.2 either
+    # way, stable culls 9 -> 11 of 184. Reported on splits nobody tuned it on: the full test split (oracle) MRR
+    # 16.1 -> 10.4, F1 88.8 -> 89.5, stable culls 3 -> 3 of 506; seeds 24:28 --seed 31 (full preset), 130:138
+    # --seed 29 (oracle and oracle-noisy) unchanged (results/change_vanished_ab/, results/dynthor_full_s2_vanished/).
+    vanished_fraction: float | None = 0.15
+    vanished_checks: int = 3
 
     def validate(self) -> OptimalViewConfig:
         for name in ("alpha", "refine_lr_scale", "min_clearance", "max_travel", "lr_translation", "lr_rotation"):
@@ -117,6 +133,10 @@ class OptimalViewConfig:
         _config.check_below(self, "min_height", "max_height")
         if self.max_new_occluded is not None:
             _config.check_range(self, "max_new_occluded", 0.0, 1.0)
+        if self.vanished_fraction is not None:
+            _config.check_range(self, "vanished_fraction", 0.0, 1.0)
+        if self.vanished_checks < 1:
+            raise ValueError(f"vanished_checks must be >= 1, got {self.vanished_checks}")
         if self.iterations < 0 or self.refine_iterations < 0:
             raise ValueError(f"iterations and refine_iterations must be >= 0, got {self.iterations}, "
                              f"{self.refine_iterations}")

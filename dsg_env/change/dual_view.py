@@ -27,6 +27,7 @@ class ChangeReport:
     checks: dict[int, ViewCheck] = field(default_factory=dict)
     optimal: dict[int, float] = field(default_factory=dict)  # uncertain object -> lambda* (Eq. 14)
     occluded: dict[int, float] = field(default_factory=dict)  # share of its mask newly covered at (R*, t*), if any
+    retained: dict[int, float] = field(default_factory=dict)  # share of its historical mask the current map keeps at (R*, t*)
     viewpoint: ViewpointResult | None = None
     missing: list[int] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
@@ -72,13 +73,15 @@ def current_view_stage(m: SemanticGaussianMap, kf_index: int, matched: set[int],
 
 def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncertain: list[int], kf_index: int,
                        cfg: ChangeConfig, floor_z: float = 0.0, seconds: dict[str, float] | None = None,
-                       occluded: dict[int, float] | None = None) -> tuple[dict[int, float], ViewpointResult | None]:
+                       occluded: dict[int, float] | None = None,
+                       retained: dict[int, float] | None = None) -> tuple[dict[int, float], ViewpointResult | None]:
     """Search (R*, t*) for the uncertain objects, then compare historical vs current renders (Eq. 14).
 
     ``seconds`` (optional) receives the time of the viewpoint search, the refinement and the re-render;
     ``occluded`` (optional) the objects the current map has something new in front of at (R*, t*), with the
     share of the mask it covers (``OptimalViewConfig.max_new_occluded``: compared without those pixels, or not
-    at all above that share).
+    at all above that share); ``retained`` (optional) the share of each object's historical mask at (R*, t*)
+    that the refined current map still renders as the object (``OptimalViewConfig.vanished_fraction``).
     """
     kf = m.keyframes[kf_index]
     W, H = m.config.width, m.config.height
@@ -100,7 +103,7 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
     after = m.render(kf.K, vp.T_wc, W, H)
     out = {}
     guard = cfg.optimal.max_new_occluded
-    if guard is not None:
+    if guard is not None or retained is not None:
         d_before, d_after = before.expected_depth.cpu().numpy(), after.expected_depth.cpu().numpy()
         a_after = after.alpha.cpu().numpy()
     for o in present:
@@ -108,10 +111,16 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
         if not mask.any():
             out[o] = float("nan")
             continue
-        if guard is not None:
+        if guard is not None or retained is not None:
             # the current map nearer than the historical one: something new stands in front of the object there.
             # Eq. 14 compares the object where both maps can show it; mostly covered, it is not compared at all
             new = mask & (a_after > 0.5) & (d_after < d_before - cfg.current.occlusion_margin)
+        if retained is not None:  # where nothing new covers it, how much of the object the refined map still shows
+            judged = mask & ~new
+            now = render_mask_of(m.store, o, kf.K, W, H, vp.T_wc, m.config.backend) if o in m.objects_by_id else None
+            if judged.any():
+                retained[o] = 0.0 if now is None else float((now & judged).sum() / judged.sum())
+        if guard is not None:
             share = float(new.sum() / mask.sum())
             if share > 0 and occluded is not None:
                 occluded[o] = share
@@ -122,6 +131,19 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
         out[o] = masked_rgb_ssim(before.rgb, after.rgb, mask)  # Eq. 14
     sec["rerender"] = time.perf_counter() - t2
     return out, vp
+
+
+def _vanished_again(m: SemanticGaussianMap, obj_id: int, keyframe: int, cfg: ChangeConfig) -> bool:
+    """Record that the refined map no longer renders the object at this keyframe's optimal view; True once that
+    happened at ``vanished_checks`` keyframes of this stage and no detection of this stage was associated with
+    it (``OptimalViewConfig.vanished_fraction``)."""
+    ob = m.objects_by_id.get(obj_id)
+    if ob is None:
+        return False
+    ob.vanished_in.add((m.stage, int(keyframe)))
+    if any(stage == m.stage for stage, _ in ob.seen_in):
+        return False  # detected during this revisit: a detector saw it, the erasure is the map's
+    return sum(stage == m.stage for stage, _ in ob.vanished_in) >= cfg.optimal.vanished_checks
 
 
 def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, matched: set[int],
@@ -141,15 +163,20 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
     if uncertain and use_optimal_view and historical is not None:
         t1 = time.perf_counter()
+        vanish = cfg.optimal.vanished_fraction
         rep.optimal, rep.viewpoint = optimal_view_stage(m, historical, uncertain, kfi, cfg, floor_z, rep.seconds,
-                                                        rep.occluded)
+                                                        rep.occluded, rep.retained if vanish is not None else None)
         rep.seconds["optimal_view"] = time.perf_counter() - t1
         for o, lam in rep.optimal.items():
-            if np.isfinite(lam) and lam < cfg.current.tau_low:
+            if np.isfinite(lam) and lam < cfg.current.tau_low:  # Eq. 14 below tau_low: Missing
                 missing.append(o)
+            elif vanish is not None and rep.retained.get(o, 1.0) < vanish and _vanished_again(m, o, rep.keyframe, cfg):
+                missing.append(o)  # departure: the refined current map no longer renders it (OptimalViewConfig)
     for o in missing:
         if o in m.objects_by_id:
-            why = "missing (dual-view)" if o in rep.optimal else "missing (current view)"
+            why = ("missing (current view)" if o not in rep.optimal else "missing (dual-view)"
+                   if not (np.isfinite(rep.optimal[o]) and rep.optimal[o] >= cfg.current.tau_low)
+                   else "missing (dual-view: vanished from the refined map)")
             m.set_state(o, NodeState.MISSING, why)
             if remove:
                 m.remove_object(o, reason=why)

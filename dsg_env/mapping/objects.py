@@ -51,6 +51,9 @@ class MapObject:
     # (stage, keyframe index) of every keyframe a detection was associated to it: two objects seen in the
     # same keyframe were two detections, so two objects (MergeConfig.distinct_codetected)
     seen_in: set = field(default_factory=set)
+    # (stage, keyframe index) of every optimal-view check at which the refined map no longer rendered it
+    # (OptimalViewConfig.vanished_fraction)
+    vanished_in: set = field(default_factory=set)
     cloud: np.ndarray | None = None  # accumulated detection points (ConceptGraphs-style association only)
     support: Support | None = None  # back-projected points of the associated detections (mapping.support)
 
@@ -73,6 +76,7 @@ class MapObject:
             "label_votes": dict(self.label_votes), "first_seen": self.first_seen, "last_seen": self.last_seen,
             "stage_created": self.stage_created, "state": self.state, "source_ids": dict(self.source_ids),
             "seen_in": sorted([int(a), int(b)] for a, b in self.seen_in),
+            "vanished_in": sorted([int(a), int(b)] for a, b in self.vanished_in),
         }
 
     @classmethod
@@ -83,4 +87,5 @@ class MapObject:
             last_seen=int(d["last_seen"]), stage_created=int(d.get("stage_created", 0)),
             state=NodeState.parse(d.get("state", NodeState.STABLE)), source_ids=Counter(d.get("source_ids", {})),
             seen_in={(int(a), int(b)) for a, b in d.get("seen_in", ())},
+            vanished_in={(int(a), int(b)) for a, b in d.get("vanished_in", ())},
         )

@@ -379,6 +379,7 @@ class SemanticGaussianMap:
         a.label_votes.update(b.label_votes)
         a.source_ids.update(b.source_ids)
         a.seen_in |= b.seen_in
+        a.vanished_in |= b.vanished_in
         a.first_seen, a.last_seen = min(a.first_seen, b.first_seen), max(a.last_seen, b.last_seen)
         if b.support is not None:
             if a.support is None:

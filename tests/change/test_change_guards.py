@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from dsg_env.change.config import ChangeConfig, CurrentViewConfig
+from dsg_env.change.config import ChangeConfig, CurrentViewConfig, OptimalViewConfig
 from dsg_env.change.current_view import classify, masked_rgb_ssim
 from dsg_env.change.states import UNCERTAIN, NodeState
 from dsg_env.geometry import look_at
@@ -197,3 +197,33 @@ def test_eq14_does_not_judge_an_object_behind_a_newcomer():
     # without the guard the same comparison is made over the crate (the comparison the guard removes)
     _, ch0, box0 = _behind_a_newcomer(None)
     assert np.isfinite(ch0.optimal[box0]) and not ch0.occluded
+
+
+def _vacated_box(vanished_fraction, vanished_checks=1):
+    """The box leaves the scene; three revisit frames see its empty place. Eq. 14 never reaches tau_low here
+    (tau_low 0.01, the depth evidence off): only the refined map's own render of the box can tell."""
+    sc = BoxScene()
+    s1 = [sc.render(T, i) for i, T in enumerate(poses(3))]
+    sc.move(1, [4.5, 2.5, 0.0])  # out of every view
+    s2 = [sc.render(T, 10 + i) for i, T in enumerate(poses(3))]
+    cfg = DSGConfig(method="dsg", map=MapConfig(width=W, height=H),
+                    change=ChangeConfig(current=CurrentViewConfig(vacated_fraction=None, tau_low=0.01),
+                                        optimal=OptimalViewConfig(vanished_fraction=vanished_fraction,
+                                                                  vanished_checks=vanished_checks)))
+    return run_stages(cfg, s1, s2, BoxDetector())
+
+
+def test_an_object_the_refined_map_no_longer_renders_is_missing():
+    d, reps = _vacated_box(None)  # the paper's Eq. 14 alone: lambda* stays above tau_low, the box stays
+    assert "Box" not in _labels_removed(d) and all(not r.change.retained for r in reps)
+    assert all(lam >= 0.01 for r in reps for lam in r.change.optimal.values())
+    d, reps = _vacated_box(0.8)
+    kept = [v for r in reps for v in r.change.retained.values()]
+    assert kept and kept[0] > 0.8 and min(kept) < 0.8  # the refinement erases the box frame by frame
+    gone = [r for r in d.map.removed if r["label"] == "Box"]
+    assert gone and gone[0]["reason"] == "missing (dual-view: vanished from the refined map)"
+    # the verdict waits for vanished_checks such keyframes of the revisit (each is recorded as (stage, keyframe))
+    d, reps = _vacated_box(0.8, vanished_checks=10)
+    assert "Box" not in _labels_removed(d)
+    box = next(o for o in d.map.objects_by_id.values() if o.label == "Box")
+    assert box.vanished_in and all(stage == 1 for stage, _ in box.vanished_in)
