@@ -161,6 +161,7 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
     rep.seconds["current_view"] = time.perf_counter() - t0
     missing = [o for o, c in rep.checks.items() if c.state == NodeState.MISSING]
     uncertain = [o for o, c in rep.checks.items() if c.state == UNCERTAIN]
+    vanished: set[int] = set()
     if uncertain and use_optimal_view and historical is not None:
         t1 = time.perf_counter()
         vanish = cfg.optimal.vanished_fraction
@@ -172,11 +173,11 @@ def dual_view_update(m: SemanticGaussianMap, historical: GaussianStore | None, m
                 missing.append(o)
             elif vanish is not None and rep.retained.get(o, 1.0) < vanish and _vanished_again(m, o, rep.keyframe, cfg):
                 missing.append(o)  # departure: the refined current map no longer renders it (OptimalViewConfig)
+                vanished.add(o)
     for o in missing:
         if o in m.objects_by_id:
-            why = ("missing (current view)" if o not in rep.optimal else "missing (dual-view)"
-                   if not (np.isfinite(rep.optimal[o]) and rep.optimal[o] >= cfg.current.tau_low)
-                   else "missing (dual-view: vanished from the refined map)")
+            why = ("missing (dual-view: vanished from the refined map)" if o in vanished
+                   else "missing (dual-view)" if o in rep.optimal else "missing (current view)")
             m.set_state(o, NodeState.MISSING, why)
             if remove:
                 m.remove_object(o, reason=why)
