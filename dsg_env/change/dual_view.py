@@ -116,10 +116,10 @@ def optimal_view_stage(m: SemanticGaussianMap, historical: GaussianStore, uncert
             # Eq. 14 compares the object where both maps can show it; mostly covered, it is not compared at all
             new = mask & (a_after > 0.5) & (d_after < d_before - cfg.current.occlusion_margin)
         if retained is not None:  # where nothing new covers it, how much of the object the refined map still shows
-            judged = mask & ~new
-            now = render_mask_of(m.store, o, kf.K, W, H, vp.T_wc, m.config.backend) if o in m.objects_by_id else None
+            judged = mask & ~new  # (the refinement prunes nothing: every object in ``present`` is still mapped)
             if judged.any():
-                retained[o] = 0.0 if now is None else float((now & judged).sum() / judged.sum())
+                now = render_mask_of(m.store, o, kf.K, W, H, vp.T_wc, m.config.backend)
+                retained[o] = float((now & judged).sum() / judged.sum())
         if guard is not None:
             share = float(new.sum() / mask.sum())
             if share > 0 and occluded is not None:
